@@ -1,0 +1,118 @@
+//! The command line: clap definitions and thin handlers that parse, build
+//! the library's config and call it. Output meant for scripts goes to
+//! stdout (one JSON document with `--json`); logs and summaries to stderr.
+
+mod preprocess;
+
+use clap::{Parser, Subcommand};
+
+/// Pose and shape tags from 3D depth-sensor point clouds.
+#[derive(Debug, Parser)]
+#[command(name = "scantag", version, about, long_about = None)]
+pub struct Cli {
+    /// Log filter (tracing `EnvFilter` syntax, e.g. `info`, `scantag=debug`);
+    /// overrides `RUST_LOG`.
+    #[arg(long, global = true)]
+    pub log: Option<String>,
+    /// The command to run.
+    #[command(subcommand)]
+    pub command: Command,
+}
+
+/// Subcommands.
+#[derive(Debug, Subcommand)]
+pub enum Command {
+    /// Preprocess a point cloud or mesh file: non-finite removal, crop,
+    /// voxel downsample, outlier removal, resample, normalise — in that
+    /// order — and write the result (format from OUT's extension).
+    Preprocess(preprocess::PreprocessArgs),
+    /// Print a cloud or mesh file's size, bounds and attributes.
+    Info(preprocess::InfoArgs),
+}
+
+/// Runs a parsed command line.
+///
+/// # Errors
+/// Whatever the command fails with, with context.
+pub fn run(cli: Cli) -> anyhow::Result<()> {
+    match cli.command {
+        Command::Preprocess(a) => preprocess::run_preprocess(a),
+        Command::Info(a) => preprocess::run_info(a),
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn parses_preprocess_flags() {
+        let cli = Cli::try_parse_from([
+            "scantag",
+            "preprocess",
+            "in.ply",
+            "out.pcd",
+            "--voxel",
+            "0.01",
+            "--outliers",
+            "20,2.0",
+            "--crop",
+            "-1,-1,-1,1,1,1",
+            "--normalize",
+            "--points",
+            "1024",
+            "--seed",
+            "7",
+        ])
+        .unwrap();
+        let Command::Preprocess(a) = cli.command else {
+            panic!("wrong command")
+        };
+        let steps = a.steps().unwrap();
+        assert_eq!(steps.voxel, Some(0.01));
+        assert_eq!(steps.outliers.map(|o| o.neighbors), Some(20));
+        assert_eq!(steps.points.map(|p| p.0), Some(1024));
+        assert_eq!(steps.seed, 7);
+        assert!(steps.normalize.is_some());
+    }
+
+    #[test]
+    fn rejects_bad_values() {
+        for bad in [
+            vec!["--outliers", "20"],
+            vec!["--outliers", "x,2"],
+            vec!["--crop", "1,2,3"],
+            vec!["--crop", "1,1,1,0,0,0"],
+            vec!["--points", "-3"],
+            vec!["--voxel", "abc"],
+        ] {
+            let mut args = vec!["scantag", "preprocess", "a.ply", "b.ply"];
+            args.extend(bad.iter().copied());
+            let parsed = Cli::try_parse_from(&args);
+            let ok = match parsed {
+                Err(_) => false,
+                Ok(Cli {
+                    command: Command::Preprocess(a),
+                    ..
+                }) => a.steps().is_ok(),
+                Ok(_) => true,
+            };
+            assert!(!ok, "{bad:?} should be refused");
+        }
+        // Last occurrence wins for repeated scalar flags.
+        let cli = Cli::try_parse_from([
+            "scantag",
+            "preprocess",
+            "a.ply",
+            "b.ply",
+            "--seed",
+            "1",
+            "--seed",
+            "2",
+        ]);
+        assert!(
+            cli.is_err()
+                || matches!(cli, Ok(Cli { command: Command::Preprocess(ref a), .. }) if a.seed == 2)
+        );
+    }
+}

@@ -1,0 +1,70 @@
+//! Wavefront OBJ meshes, read with `tobj` (triangulated, single index) and
+//! written as plain `v`/`f` lines.
+
+use std::io::Write;
+use std::path::Path;
+
+use super::TriangleMesh;
+use crate::{Error, Result};
+
+/// Reads every model of an OBJ file into one mesh (indices offset per
+/// model). Materials are ignored.
+///
+/// # Errors
+/// [`Error::Parse`] naming the file when `tobj` rejects it, or a face index
+/// is out of range.
+pub fn read_mesh(path: &Path) -> Result<TriangleMesh> {
+    let opts = tobj::LoadOptions {
+        triangulate: true,
+        single_index: true,
+        ignore_points: true,
+        ignore_lines: true,
+    };
+    let (models, _materials) = tobj::load_obj(path, &opts).map_err(|e| match e {
+        tobj::LoadError::OpenFileFailed | tobj::LoadError::ReadError => {
+            Error::io(path, std::io::Error::other(e.to_string()))
+        }
+        other => Error::parse(
+            path,
+            crate::error::Location::Header,
+            format!("OBJ: {other}"),
+        ),
+    })?;
+    let mut mesh = TriangleMesh::default();
+    for m in models {
+        let base = mesh.vertices.len() as u32;
+        let pos = &m.mesh.positions;
+        if pos.len() % 3 != 0 {
+            return Err(Error::parse(
+                path,
+                crate::error::Location::Header,
+                format!("model `{}` has a partial vertex", m.name),
+            ));
+        }
+        mesh.vertices
+            .extend(pos.chunks_exact(3).map(|c| [c[0], c[1], c[2]]));
+        mesh.faces.extend(
+            m.mesh
+                .indices
+                .chunks_exact(3)
+                .map(|c| [base + c[0], base + c[1], base + c[2]]),
+        );
+    }
+    mesh.validate(path)?;
+    Ok(mesh)
+}
+
+/// Writes a mesh as OBJ (1-based indices).
+///
+/// # Errors
+/// Whatever the writer returns.
+pub fn write<W: Write + ?Sized>(w: &mut W, mesh: &TriangleMesh) -> std::io::Result<()> {
+    writeln!(w, "# written by scantag")?;
+    for v in &mesh.vertices {
+        writeln!(w, "v {} {} {}", v[0], v[1], v[2])?;
+    }
+    for f in &mesh.faces {
+        writeln!(w, "f {} {} {}", f[0] + 1, f[1] + 1, f[2] + 1)?;
+    }
+    Ok(())
+}
