@@ -67,39 +67,123 @@ pub fn voxel_downsample(cloud: &PointCloud, voxel_size: f64) -> Result<PointClou
         let mut k = [0u64; 3];
         for a in 0..3 {
             // Division (not multiplication by 1/size) to match Open3D bit for bit.
-            let r = ((p[a] as f64 - anchor[a]) / voxel_size).floor();
-            k[a] = r.max(0.0) as u64;
+            // `p >= min > anchor`, and rounding is monotonic, so the quotient
+            // is >= 0 and truncation (`as u64`) is floor; `f64::floor` is a
+            // libm call on baseline x86-64 and costs more than the division.
+            k[a] = ((p[a] as f64 - anchor[a]) / voxel_size) as u64;
         }
         k
     };
     let bits = |n: u64| 64 - n.saturating_sub(1).leading_zeros();
     let (bx, by, bz) = (bits(cells[0]), bits(cells[1]), bits(cells[2]));
-    if bx + by + bz <= 64 && cloud.len() <= u32::MAX as usize {
-        // Fast path: pack (ix, iy, iz) into one u64 whose order is the
-        // lexicographic order of the triple, then radix-sort.
-        let pack = |k: [u64; 3]| -> u64 {
-            let x = if by + bz >= 64 { 0 } else { k[0] << (by + bz) };
-            let y = if bz >= 64 { 0 } else { k[1] << bz };
-            x | y | k[2]
-        };
-        let mut pairs: Vec<(u64, u32)> = cloud
-            .points
-            .iter()
-            .enumerate()
-            .map(|(i, p)| (pack(index(p)), i as u32))
-            .collect();
-        let max_key = pairs.iter().map(|p| p.0).max().unwrap_or(0);
-        radix_sort_pairs(&mut pairs, max_key);
-        Ok(accumulate(cloud, pairs.into_iter()))
-    } else {
+    let total_cells = cells[0]
+        .checked_mul(cells[1])
+        .and_then(|c| c.checked_mul(cells[2]));
+    match total_cells {
+        // Small grid (≤ 2^21 cells or ~4 cells per point): a dense table of
+        // slot numbers, indexed by the linear cell index, whose order is the
+        // lexicographic order of (ix, iy, iz). No hashing, no point sort.
+        Some(total)
+            if cloud.len() <= u32::MAX as usize
+                && total <= (1 << 21).max(4 * cloud.len() as u64) =>
+        {
+            let (cy, cz) = (cells[1], cells[2]);
+            let mut table = vec![u32::MAX; total as usize];
+            let mut keys: Vec<u64> = Vec::new();
+            let slots: Vec<u32> = cloud
+                .points
+                .iter()
+                .map(|p| {
+                    let k = index(p);
+                    let linear = (k[0] * cy + k[1]) * cz + k[2];
+                    let entry = &mut table[linear as usize];
+                    if *entry == u32::MAX {
+                        *entry = keys.len() as u32;
+                        keys.push(linear);
+                    }
+                    *entry
+                })
+                .collect();
+            Ok(means_by_slot(cloud, &slots, &keys))
+        }
+        // Large grid that packs into 64 bits: radix-sort (key, index) pairs.
+        _ if bx + by + bz <= 64 && cloud.len() <= u32::MAX as usize => {
+            let pack = |k: [u64; 3]| -> u64 {
+                let x = if by + bz >= 64 { 0 } else { k[0] << (by + bz) };
+                let y = if bz >= 64 { 0 } else { k[1] << bz };
+                x | y | k[2]
+            };
+            let mut pairs: Vec<(u64, u32)> = cloud
+                .points
+                .iter()
+                .enumerate()
+                .map(|(i, p)| (pack(index(p)), i as u32))
+                .collect();
+            let max_key = pairs.iter().map(|p| p.0).max().unwrap_or(0);
+            radix_sort_pairs(&mut pairs, max_key);
+            Ok(accumulate(cloud, pairs.into_iter()))
+        }
         // Wide grid (more than 64 bits of index): sort by the triple itself.
-        let keys: Vec<[u64; 3]> = cloud.points.iter().map(index).collect();
-        let mut order: Vec<u32> = (0..cloud.len() as u32).collect();
-        order.sort_by_key(|&i| keys[i as usize]);
-        Ok(accumulate(
-            cloud,
-            order.into_iter().map(|i| (keys[i as usize], i)),
-        ))
+        _ => {
+            let keys: Vec<[u64; 3]> = cloud.points.iter().map(index).collect();
+            let mut order: Vec<u32> = (0..cloud.len() as u32).collect();
+            order.sort_by_key(|&i| keys[i as usize]);
+            Ok(accumulate(
+                cloud,
+                order.into_iter().map(|i| (keys[i as usize], i)),
+            ))
+        }
+    }
+}
+
+/// Means per voxel from each point's slot number (`slots[i]`) and each
+/// slot's sortable key (`keys[slot]`); output in ascending key order. Sums
+/// run in point order, as Open3D's do.
+fn means_by_slot(cloud: &PointCloud, slots: &[u32], keys: &[u64]) -> PointCloud {
+    let mut order: Vec<(u64, u32)> = keys
+        .iter()
+        .enumerate()
+        .map(|(i, &k)| (k, i as u32))
+        .collect();
+    let max_key = keys.iter().copied().max().unwrap_or(0);
+    radix_sort_pairs(&mut order, max_key);
+    let sum_by_slot = |values: &[[f32; 3]]| -> Vec<[f64; 3]> {
+        let mut acc = vec![[0f64; 3]; keys.len()];
+        for (v, &slot) in values.iter().zip(slots) {
+            let a = &mut acc[slot as usize];
+            a[0] += v[0] as f64;
+            a[1] += v[1] as f64;
+            a[2] += v[2] as f64;
+        }
+        acc
+    };
+    let mut counts = vec![0u32; keys.len()];
+    for &s in slots {
+        counts[s as usize] += 1;
+    }
+    let mean = |acc: &[[f64; 3]], unit: bool| -> Vec<[f32; 3]> {
+        order
+            .iter()
+            .map(|&(_, i)| {
+                let s = acc[i as usize];
+                let n = if unit {
+                    let l = (s[0] * s[0] + s[1] * s[1] + s[2] * s[2]).sqrt();
+                    if l > 0.0 {
+                        l
+                    } else {
+                        1.0
+                    }
+                } else {
+                    counts[i as usize] as f64
+                };
+                [(s[0] / n) as f32, (s[1] / n) as f32, (s[2] / n) as f32]
+            })
+            .collect()
+    };
+    PointCloud {
+        points: mean(&sum_by_slot(&cloud.points), false),
+        colors: cloud.colors.as_ref().map(|c| mean(&sum_by_slot(c), false)),
+        normals: cloud.normals.as_ref().map(|n| mean(&sum_by_slot(n), true)),
     }
 }
 
