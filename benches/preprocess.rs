@@ -6,6 +6,8 @@
 //! `benches/compare_open3d.py` runs this and times Open3D on the same
 //! cloud in the same run, and prints the ratios recorded in BENCHMARKS.md.
 
+#![allow(clippy::unwrap_used, clippy::expect_used)] // test code: a panic is the failure report
+
 use std::path::Path;
 
 use criterion::{criterion_group, criterion_main, Criterion, Throughput};

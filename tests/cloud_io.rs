@@ -1,6 +1,8 @@
 //! I/O round trips for every format and malformed-file errors that name the
 //! file and the place (issue #2).
 
+#![allow(clippy::unwrap_used, clippy::expect_used)] // test code: a panic is the failure report
+
 use std::path::{Path, PathBuf};
 
 use proptest::prelude::*;

@@ -2,6 +2,8 @@
 //! one point, bad parameters, voxels too small for a 32-bit grid, and a
 //! BTreeMap f64 twin of the voxel grid.
 
+#![allow(clippy::unwrap_used, clippy::expect_used)] // test code: a panic is the failure report
+
 use std::collections::BTreeMap;
 
 use proptest::prelude::*;
