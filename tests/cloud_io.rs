@@ -3,7 +3,7 @@
 
 #![allow(clippy::unwrap_used, clippy::expect_used)] // test code: a panic is the failure report
 
-use std::path::{Path, PathBuf};
+use std::path::Path;
 
 use proptest::prelude::*;
 use scantag::cloud::{self, CloudFormat, PointCloud, TriangleMesh};
@@ -137,7 +137,7 @@ fn ply_double_coordinates_and_unknown_properties_are_read() {
     assert_eq!(m.faces, vec![[0, 1, 1]]);
 }
 
-fn expect_parse_error(path: &PathBuf, needle: &str) {
+fn expect_parse_error(path: &Path, needle: &str) {
     let err = cloud::read_cloud(path).expect_err("should fail");
     let msg = err.to_string();
     assert!(matches!(err, Error::Parse { .. }), "{msg}");
