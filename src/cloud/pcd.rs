@@ -10,7 +10,7 @@ use super::PointCloud;
 use crate::error::Location;
 use crate::{Error, Result};
 
-/// PCD body encoding for [`write`].
+/// PCD body encoding for [`write()`].
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum PcdEncoding {
     /// Text.

@@ -1,0 +1,21 @@
+#!/usr/bin/env bash
+# The project's test command (README "Tests"). Needs the Rust toolchain and,
+# for the Open3D parity check, python3 with open3d-cpu, numpy and scipy
+# (`.ci/run` installs them). Every step must pass; nothing is skipped.
+set -euo pipefail
+cd "$(dirname "$0")/.."
+step() { printf '\n== %s\n' "$*"; }
+
+step "cargo fmt --check"
+cargo fmt --all -- --check
+step "cargo clippy (all targets, warnings denied)"
+cargo clippy --workspace --all-targets -- -D warnings
+step "cargo test --workspace"
+cargo test --workspace
+step "cargo bench --no-run (benches compile)"
+cargo bench --workspace --no-run
+step "cargo doc (warnings denied)"
+RUSTDOCFLAGS="-D warnings" cargo doc --workspace --no-deps
+step "Open3D parity (tests/open3d/parity.py)"
+cargo build --bin scantag
+python3 tests/open3d/parity.py --bin target/debug/scantag
