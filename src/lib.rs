@@ -18,6 +18,7 @@
 //! ```
 #![warn(missing_docs)]
 
+pub mod body;
 pub mod cloud;
 pub mod error;
 pub mod preprocess;
