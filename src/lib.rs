@@ -22,5 +22,6 @@ pub mod body;
 pub mod cloud;
 pub mod error;
 pub mod preprocess;
+pub mod train;
 
 pub use error::{Error, Result};
