@@ -263,7 +263,7 @@ fn lanczos_largest(
     m: usize,
     k: usize,
 ) -> (Vec<f64>, bool) {
-    let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(0x5ca7_7a9);
+    let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(0x05ca_77a9);
     let mut q: Vec<Vec<f64>> = Vec::with_capacity(m + 1);
     let norm = |v: &[f64]| v.iter().map(|x| x * x).sum::<f64>().sqrt();
     let mut v: Vec<f64> = (0..n).map(|_| rng.random::<f64>() - 0.5).collect();
@@ -320,7 +320,7 @@ fn lanczos_largest(
     for &i in idx.iter().take(k) {
         let theta = eig.eigenvalues[i];
         let resid = (b_last * eig.eigenvectors[(m - 1, i)]).abs();
-        if !(theta > 0.0) || resid > 1e-10 * theta {
+        if theta.is_nan() || theta <= 0.0 || resid > 1e-10 * theta {
             converged = false;
         }
         out.push(theta);
