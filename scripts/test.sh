@@ -19,3 +19,5 @@ RUSTDOCFLAGS="-D warnings" cargo doc --workspace --no-deps
 step "Open3D parity (tests/open3d/parity.py)"
 cargo build --bin scantag
 python3 tests/open3d/parity.py --bin target/debug/scantag
+step "LBO spectra vs libigl + scipy (tests/spectrum/libigl_check.py)"
+python3 tests/spectrum/libigl_check.py --bin target/debug/scantag

@@ -2,6 +2,7 @@
 //! the library's config and call it. Output meant for scripts goes to
 //! stdout (one JSON document with `--json`); logs and summaries to stderr.
 
+mod body;
 mod preprocess;
 
 use clap::{Parser, Subcommand};
@@ -28,6 +29,10 @@ pub enum Command {
     Preprocess(preprocess::PreprocessArgs),
     /// Print a cloud or mesh file's size, bounds and attributes.
     Info(preprocess::InfoArgs),
+    /// Write an Anny body mesh: a phenotype, and a sampled, scripted or rest pose.
+    Body(body::BodyArgs),
+    /// Print the Laplace–Beltrami spectrum (λ₁..λₙ, raw and ·area) of a mesh as JSON.
+    Spectrum(body::SpectrumArgs),
 }
 
 /// Runs a parsed command line.
@@ -38,6 +43,8 @@ pub fn run(cli: Cli) -> anyhow::Result<()> {
     match cli.command {
         Command::Preprocess(a) => preprocess::run_preprocess(a),
         Command::Info(a) => preprocess::run_info(a),
+        Command::Body(a) => body::run_body(a),
+        Command::Spectrum(a) => body::run_spectrum(a),
     }
 }
 

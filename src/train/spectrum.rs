@@ -234,98 +234,95 @@ pub fn smallest_eigenvalues(l: &CsMat<f64>, mass: &[f64], k: usize) -> Result<Ve
         let x = ldl.solve(&rhs);
         x.iter().zip(&sqrt_m).map(|(a, b)| a * b).collect()
     };
-    let mut m = (2 * k + 20).min(n);
-    loop {
-        let (theta, converged) = lanczos_largest(&apply, n, m, k);
-        if converged || m == n {
-            if !converged {
-                return Err(Error::Unprocessable {
-                    operation: "smallest_eigenvalues",
-                    message: format!(
-                        "Lanczos did not converge for {k} eigenvalues at dimension {m}"
-                    ),
-                });
-            }
-            let mut ev: Vec<f64> = theta.iter().map(|t| sigma + 1.0 / t).collect();
-            ev.sort_by(f64::total_cmp);
-            return Ok(ev);
-        }
-        m = (m * 2).min(n);
-    }
+    let (theta, m) = lanczos_largest(&apply, n, k).ok_or_else(|| Error::Unprocessable {
+        operation: "smallest_eigenvalues",
+        message: format!("Lanczos did not converge for {k} eigenvalues within {n} steps"),
+    })?;
+    tracing::debug!(n, k, steps = m, "lanczos converged");
+    let mut ev: Vec<f64> = theta.iter().map(|t| sigma + 1.0 / t).collect();
+    ev.sort_by(f64::total_cmp);
+    Ok(ev)
 }
 
-/// Lanczos with full reorthogonalisation: the `k` largest Ritz values of a
-/// symmetric positive operator after `m` steps, and whether all of them have
-/// relative residual below 1e-10.
+/// Relative Ritz residual below which a Ritz value counts as converged.
+/// |θ − θ*| ≤ residual, so λ = σ + 1/θ is then right to ~1e-9 relative.
+const RESIDUAL_TOL: f64 = 1e-9;
+
+/// Lanczos with full reorthogonalisation on a symmetric positive operator:
+/// runs until the `k` largest Ritz values have converged (checked at
+/// 2k + 10 steps, then every 10), returns them with the step count, or
+/// `None` if `n` steps did not suffice.
 fn lanczos_largest(
     apply: &dyn Fn(&[f64]) -> Vec<f64>,
     n: usize,
-    m: usize,
     k: usize,
-) -> (Vec<f64>, bool) {
+) -> Option<(Vec<f64>, usize)> {
     let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(0x05ca_77a9);
-    let mut q: Vec<Vec<f64>> = Vec::with_capacity(m + 1);
-    let norm = |v: &[f64]| v.iter().map(|x| x * x).sum::<f64>().sqrt();
-    let mut v: Vec<f64> = (0..n).map(|_| rng.random::<f64>() - 0.5).collect();
-    let nv = norm(&v);
-    v.iter_mut().for_each(|x| *x /= nv);
-    q.push(v);
-    let (mut alpha, mut beta) = (Vec::with_capacity(m), Vec::with_capacity(m));
-    for j in 0..m {
-        let mut w = apply(&q[j]);
-        let a: f64 = w.iter().zip(&q[j]).map(|(x, y)| x * y).sum();
-        alpha.push(a);
+    let dot = |a: &[f64], b: &[f64]| a.iter().zip(b).map(|(x, y)| x * y).sum::<f64>();
+    let orthogonalize = |w: &mut Vec<f64>, q: &[Vec<f64>]| {
         // Two passes of classical Gram–Schmidt against every Lanczos vector.
         for _ in 0..2 {
-            for qi in &q {
-                let c: f64 = w.iter().zip(qi).map(|(x, y)| x * y).sum();
+            for qi in q {
+                let c = dot(w, qi);
                 w.iter_mut().zip(qi).for_each(|(x, y)| *x -= c * y);
             }
         }
-        let mut b = norm(&w);
+    };
+    let random_unit = |rng: &mut rand_chacha::ChaCha8Rng, q: &[Vec<f64>]| {
+        let mut v: Vec<f64> = (0..n).map(|_| rng.random::<f64>() - 0.5).collect();
+        orthogonalize(&mut v, q);
+        let nv = dot(&v, &v).sqrt();
+        v.iter_mut().for_each(|x| *x /= nv);
+        v
+    };
+    let mut q: Vec<Vec<f64>> = vec![random_unit(&mut rng, &[])];
+    let (mut alpha, mut beta): (Vec<f64>, Vec<f64>) = (Vec::new(), Vec::new());
+    let mut next_check = (2 * k + 10).min(n);
+    for j in 0..n {
+        let mut w = apply(&q[j]);
+        let a = dot(&w, &q[j]);
+        alpha.push(a);
+        orthogonalize(&mut w, &q);
+        let b = dot(&w, &w).sqrt();
         if b < 1e-12 * a.abs().max(1e-300) {
-            // Invariant subspace: continue with a fresh direction orthogonal to q.
-            w = (0..n).map(|_| rng.random::<f64>() - 0.5).collect();
-            for _ in 0..2 {
-                for qi in &q {
-                    let c: f64 = w.iter().zip(qi).map(|(x, y)| x * y).sum();
-                    w.iter_mut().zip(qi).for_each(|(x, y)| *x -= c * y);
-                }
-            }
-            let nw = norm(&w);
-            w.iter_mut().for_each(|x| *x /= nw);
-            b = 0.0;
+            // Invariant subspace: continue with a fresh orthogonal direction.
+            beta.push(0.0);
+            let fresh = random_unit(&mut rng, &q);
+            q.push(fresh);
+        } else {
             beta.push(b);
+            w.iter_mut().for_each(|x| *x /= b);
             q.push(w);
+        }
+        let m = j + 1;
+        if m < next_check && m < n {
             continue;
         }
-        beta.push(b);
-        w.iter_mut().for_each(|x| *x /= b);
-        q.push(w);
-    }
-    let mut t = DMatrix::<f64>::zeros(m, m);
-    for i in 0..m {
-        t[(i, i)] = alpha[i];
-        if i + 1 < m {
-            t[(i, i + 1)] = beta[i];
-            t[(i + 1, i)] = beta[i];
+        next_check = (m + 10).min(n);
+        let mut t = DMatrix::<f64>::zeros(m, m);
+        for i in 0..m {
+            t[(i, i)] = alpha[i];
+            if i + 1 < m {
+                t[(i, i + 1)] = beta[i];
+                t[(i + 1, i)] = beta[i];
+            }
+        }
+        let eig = t.symmetric_eigen();
+        let mut idx: Vec<usize> = (0..m).collect();
+        idx.sort_by(|&x, &y| eig.eigenvalues[y].total_cmp(&eig.eigenvalues[x]));
+        let b_last = beta[m - 1];
+        let top: Vec<usize> = idx.into_iter().take(k).collect();
+        let converged = top.len() == k
+            && top.iter().all(|&i| {
+                let theta = eig.eigenvalues[i];
+                let resid = (b_last * eig.eigenvectors[(m - 1, i)]).abs();
+                theta > 0.0 && resid <= RESIDUAL_TOL * theta
+            });
+        if converged || m == n {
+            return converged.then(|| (top.iter().map(|&i| eig.eigenvalues[i]).collect(), m));
         }
     }
-    let eig = t.symmetric_eigen();
-    let mut idx: Vec<usize> = (0..m).collect();
-    idx.sort_by(|&a, &b| eig.eigenvalues[b].total_cmp(&eig.eigenvalues[a]));
-    let b_last = beta[m - 1];
-    let mut converged = true;
-    let mut out = Vec::with_capacity(k);
-    for &i in idx.iter().take(k) {
-        let theta = eig.eigenvalues[i];
-        let resid = (b_last * eig.eigenvectors[(m - 1, i)]).abs();
-        if theta.is_nan() || theta <= 0.0 || resid > 1e-10 * theta {
-            converged = false;
-        }
-        out.push(theta);
-    }
-    (out, converged && m >= k)
+    None
 }
 
 /// A mesh's LBO spectrum, λ₀ dropped (see the module doc).
