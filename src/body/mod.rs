@@ -8,6 +8,7 @@
 //! simulator renders posed bodies too, and neither should link the ML stack.
 
 mod forward;
+mod phenotype;
 mod pose;
 mod tensors;
 
@@ -16,6 +17,7 @@ use std::path::{Path, PathBuf};
 use nalgebra::Matrix3;
 
 pub use forward::{BodyOutput, RestState};
+pub use phenotype::sample_phenotype;
 pub use pose::{sample_pose, BodyFrame, BodySequence, Pose, PoseSpec, POSE_SAMPLER_VERSION};
 
 use crate::cloud::TriangleMesh;

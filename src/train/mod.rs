@@ -2,4 +2,5 @@
 //! height fields), Laplace–Beltrami spectra, datasets. The networks, losses
 //! and export land here with issue #4, behind the `train` feature.
 
+pub mod digits;
 pub mod spectrum;
