@@ -3,6 +3,7 @@
 //! stdout (one JSON document with `--json`); logs and summaries to stderr.
 
 mod body;
+mod data;
 mod preprocess;
 
 use clap::{Parser, Subcommand};
@@ -33,6 +34,8 @@ pub enum Command {
     Body(body::BodyArgs),
     /// Print the Laplace–Beltrami spectrum (λ₁..λₙ, raw and ·area) of a mesh as JSON.
     Spectrum(body::SpectrumArgs),
+    /// Generate training datasets (bodies, digits) and contact sheets.
+    Data(data::DataArgs),
 }
 
 /// Runs a parsed command line.
@@ -45,6 +48,7 @@ pub fn run(cli: Cli) -> anyhow::Result<()> {
         Command::Info(a) => preprocess::run_info(a),
         Command::Body(a) => body::run_body(a),
         Command::Spectrum(a) => body::run_spectrum(a),
+        Command::Data(a) => data::run_data(a),
     }
 }
 

@@ -12,6 +12,7 @@ pub mod obj;
 pub mod off;
 pub mod pcd;
 pub mod ply;
+pub mod render;
 mod sample;
 
 pub use atomic::write_atomically;

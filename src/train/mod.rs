@@ -2,5 +2,6 @@
 //! height fields), Laplace–Beltrami spectra, datasets. The networks, losses
 //! and export land here with issue #4, behind the `train` feature.
 
+pub mod dataset;
 pub mod digits;
 pub mod spectrum;

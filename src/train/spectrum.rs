@@ -346,6 +346,16 @@ impl Spectrum {
 /// # Errors
 /// As [`cotangent_laplacian`] and [`smallest_eigenvalues`].
 pub fn lbo_spectrum(mesh: &TriangleMesh, n: usize, kind: MassKind) -> Result<Spectrum> {
+    if n + 1 > mesh.vertices.len() {
+        return Err(Error::Unprocessable {
+            operation: "lbo_spectrum",
+            message: format!(
+                "mesh has {} vertices, too few for λ₀..λ_{n} ({} eigenvalues)",
+                mesh.vertices.len(),
+                n + 1
+            ),
+        });
+    }
     let l = cotangent_laplacian(mesh)?;
     let mass = mass_diagonal(mesh, kind)?;
     let mut ev = smallest_eigenvalues(&l, &mass, n + 1)?;
