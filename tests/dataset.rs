@@ -1,0 +1,133 @@
+//! Datasets (issue #3): resumable generation equals a fresh run, settings
+//! mismatches are refused, records regenerate their meshes, spectra and
+//! points deterministically, and MNIST files are read and validated.
+
+#![allow(clippy::unwrap_used, clippy::expect_used)] // test code: a panic is the failure report
+
+use std::path::Path;
+
+use scantag::body::DEFAULT_MODEL_PATH;
+use scantag::train::dataset::{generate, Dataset, DatasetKind, Params, ShapeSource, Split};
+use scantag::train::spectrum::{lbo_spectrum, MassKind};
+
+fn params(count: usize) -> Params {
+    Params {
+        count,
+        seed: 9,
+        surface_points: 300,
+        spectrum_len: 10,
+        mass: MassKind::Voronoi,
+        test_fraction: 0.25,
+        pose_amplitude: 0.8,
+        min_age_years: 16.0,
+    }
+}
+
+#[test]
+fn bodies_resume_after_a_torn_write_and_match_a_fresh_run() {
+    let d = tempfile::tempdir().unwrap();
+    let (fresh, resumed) = (d.path().join("fresh"), d.path().join("resumed"));
+    let model = Path::new(DEFAULT_MODEL_PATH);
+    let s = generate(DatasetKind::Bodies, params(12), model, &fresh, false).unwrap();
+    assert_eq!((s.total, s.train, s.test, s.skipped), (12, 9, 3, 0));
+    // A crash mid-record: keep 5 full lines and half of the sixth.
+    generate(DatasetKind::Bodies, params(12), model, &resumed, false).unwrap();
+    let text = std::fs::read_to_string(resumed.join("shapes.jsonl")).unwrap();
+    let cut: usize = text.lines().take(5).map(|l| l.len() + 1).sum::<usize>() + 40;
+    std::fs::write(resumed.join("shapes.jsonl"), &text[..cut]).unwrap();
+    let s2 = generate(DatasetKind::Bodies, params(12), model, &resumed, false).unwrap();
+    assert_eq!((s2.resumed, s2.generated), (5, 7));
+    assert_eq!(
+        std::fs::read(fresh.join("shapes.jsonl")).unwrap(),
+        std::fs::read(resumed.join("shapes.jsonl")).unwrap(),
+        "resumed output must equal a fresh run byte for byte"
+    );
+    // Other settings on the same folder are refused.
+    let e = generate(DatasetKind::Bodies, params(13), model, &resumed, false).unwrap_err();
+    assert!(e.to_string().contains("other settings"), "{e}");
+}
+
+#[test]
+fn records_regenerate_meshes_spectra_and_points() {
+    let d = tempfile::tempdir().unwrap();
+    generate(
+        DatasetKind::Bodies,
+        params(4),
+        Path::new(DEFAULT_MODEL_PATH),
+        d.path(),
+        false,
+    )
+    .unwrap();
+    let ds = Dataset::open(d.path()).unwrap();
+    assert_eq!(ds.manifest.params, params(4));
+    let src = ShapeSource::open(&ds.manifest, None).unwrap();
+    for rec in &ds.shapes {
+        let mesh = src.mesh(rec).unwrap();
+        let s = lbo_spectrum(&mesh, 10, MassKind::Voronoi).unwrap();
+        assert_eq!(
+            s.raw, rec.spectrum,
+            "shape {}: spectrum from the stored pose",
+            rec.id
+        );
+        let p1 = src.surface_points(rec, 300).unwrap();
+        assert_eq!(p1, src.surface_points(rec, 300).unwrap());
+        assert_eq!(p1.len(), 300);
+        let pheno = rec.phenotype.unwrap();
+        assert!(pheno.iter().all(|v| (0.0..=1.0).contains(v)));
+        assert!(!rec.pose.as_ref().unwrap().bones.is_empty());
+    }
+    // Different shapes get different bodies.
+    assert_ne!(ds.shapes[0].phenotype, ds.shapes[1].phenotype);
+    assert_eq!(ds.split(Split::Test).count(), 1);
+}
+
+#[test]
+fn digits_from_a_package_folder_with_bad_files_reported() {
+    let d = tempfile::tempdir().unwrap();
+    let pkg = d.path().join("package/src/digits");
+    std::fs::create_dir_all(&pkg).unwrap();
+    for label in 0..10 {
+        // Two images per class: a filled bar of width label+2, and an empty one.
+        let mut data = vec![0f32; 2 * 784];
+        for r in 6..22 {
+            for c in 10..12 + label {
+                data[r * 28 + c] = 0.8;
+            }
+        }
+        std::fs::write(
+            pkg.join(format!("{label}.json")),
+            serde_json::json!({ "data": data }).to_string(),
+        )
+        .unwrap();
+    }
+    let out = d.path().join("digits");
+    let mut p = params(usize::MAX);
+    p.test_fraction = 0.5;
+    let s = generate(DatasetKind::Digits, p.clone(), d.path(), &out, false).unwrap();
+    assert_eq!(
+        (s.total, s.skipped),
+        (20, 10),
+        "the empty images are skipped with a reason"
+    );
+    let ds = Dataset::open(&out).unwrap();
+    assert!(ds
+        .shapes
+        .iter()
+        .filter(|r| r.skipped.is_some())
+        .all(|r| r.mnist_index == Some(1)));
+    assert_eq!(
+        ds.split(Split::Train).count() + ds.split(Split::Test).count(),
+        10
+    );
+    // A malformed class file names itself.
+    std::fs::write(pkg.join("3.json"), "{\"data\": [0.5, 2.0]}").unwrap();
+    let e = generate(
+        DatasetKind::Digits,
+        p,
+        d.path(),
+        &d.path().join("again"),
+        false,
+    )
+    .unwrap_err();
+    assert!(e.to_string().contains("3.json"), "{e}");
+}
