@@ -1,5 +1,10 @@
 //! Sensor sources: the serial protocol and its depth frames, unprojection
-//! to point clouds, and the sources that deliver frames (serial; replay and
-//! DepthAI land with issue #5's remaining work).
+//! to point clouds, the [`Source`] trait and its serial implementation
+//! (replay and DepthAI land with the rest of issue #5).
 
+pub mod depth;
 pub mod protocol;
+pub mod serial;
+mod source;
+
+pub use source::{SensorFrame, Source, SourceStats};

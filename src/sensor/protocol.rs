@@ -447,6 +447,14 @@ impl Decoder {
         }
     }
 
+    /// Drops a partially received frame (after a reconnect); counters stay.
+    /// A fresh connection starts at a frame boundary, so decoding resumes
+    /// with the next byte.
+    pub fn discard_partial(&mut self) {
+        self.buf.clear();
+        self.discarding = false;
+    }
+
     /// Feeds bytes; calls `out` for every delimited chunk (good, unknown or bad).
     pub fn push(&mut self, bytes: &[u8], mut out: impl FnMut(Decoded)) {
         self.stats.bytes += bytes.len() as u64;

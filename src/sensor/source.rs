@@ -1,0 +1,57 @@
+//! The source abstraction every sensor implements, and the frame envelope
+//! that travels from source to sink.
+
+use serde::Serialize;
+
+use crate::cloud::PointCloud;
+use crate::Result;
+
+/// One captured frame: the cloud in the sensor's camera frame plus where
+/// and when it came from.
+#[derive(Debug, Clone, PartialEq)]
+pub struct SensorFrame {
+    /// Sensor id (from the pipeline file or the source URL).
+    pub sensor: String,
+    /// Device sequence number (monotonic per sensor session).
+    pub seq: u64,
+    /// Capture time on the device clock, ns.
+    pub stamp_ns: u64,
+    /// Image size the cloud came from (0×0 for clouds without an image).
+    pub width: u16,
+    /// Image height.
+    pub height: u16,
+    /// Points, camera frame (x right, y down, z forward), metres.
+    pub cloud: PointCloud,
+    /// Ground truth JSON, when the device knows it (simulators).
+    pub ground_truth: Option<String>,
+}
+
+/// Counters every source keeps.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Serialize)]
+pub struct SourceStats {
+    /// Frames delivered.
+    pub frames: u64,
+    /// Frames rejected (CRC, framing, length, payload, oversize).
+    pub bad_frames: u64,
+    /// Frames of unknown type skipped.
+    pub unknown_frames: u64,
+    /// Gaps in the device sequence numbers (frames lost on the way).
+    pub missing_frames: u64,
+    /// Reconnections after a disconnect.
+    pub reconnects: u64,
+    /// Read timeouts while streaming (stalls).
+    pub stalls: u64,
+}
+
+/// A stream of frames.
+pub trait Source: Send {
+    /// The next frame; `Ok(None)` at the end of the stream.
+    ///
+    /// # Errors
+    /// When the source is gone for good (reconnect budget spent, file unreadable).
+    fn next_frame(&mut self) -> Result<Option<SensorFrame>>;
+    /// Counters so far.
+    fn stats(&self) -> SourceStats;
+    /// Sensor id.
+    fn id(&self) -> &str;
+}
