@@ -1,5 +1,5 @@
 //! The Anny parametric human body (CC0 MakeHuman assets, Apache-2.0 code
-//! origin; see `assets/anny/LICENSE-NOTES.md`): phenotype β ∈ [0,1]^6 →
+//! origin; see `assets/anny/LICENSE-NOTES.md`): phenotype β ∈ \[0, 1\]⁶ →
 //! rest mesh → posed mesh by forward kinematics and linear blend skinning,
 //! following `assets/anny/FORWARD.md` section by section, in f64.
 //!

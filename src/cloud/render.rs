@@ -46,7 +46,7 @@ impl Image {
     /// Writes a PNG atomically.
     ///
     /// # Errors
-    /// [`Error::Io`] naming the file.
+    /// [`crate::Error::Io`] naming the file.
     pub fn write_png(&self, path: &Path) -> Result<()> {
         super::write_atomically(path, |w| {
             let mut enc = png::Encoder::new(w, self.width as u32, self.height as u32);

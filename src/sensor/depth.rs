@@ -68,11 +68,23 @@ mod tests {
 
     #[test]
     fn unprojection_inverts_projection() {
-        let k = Intrinsics { fx: 200.0, fy: 210.0, cx: 3.5, cy: 2.5, depth_scale_m: 0.001 };
+        let k = Intrinsics {
+            fx: 200.0,
+            fy: 210.0,
+            cx: 3.5,
+            cy: 2.5,
+            depth_scale_m: 0.001,
+        };
         let mut depth = vec![0u16; 8 * 6];
         depth[2 * 8 + 5] = 1500;
         depth[0] = 700;
-        let img = DepthImage { seq: 0, device_time_us: 0, width: 8, height: 6, depth };
+        let img = DepthImage {
+            seq: 0,
+            device_time_us: 0,
+            width: 8,
+            height: 6,
+            depth,
+        };
         let c = unproject(&img, &k);
         assert_eq!(c.len(), 2);
         for p in &c.points {

@@ -63,7 +63,9 @@ impl SerialConfig {
                 v.parse::<f64>()
                     .ok()
                     .filter(|x| x.is_finite() && *x >= 0.0)
-                    .ok_or_else(|| Error::invalid(what, format!("`{v}` is not a non-negative number")))
+                    .ok_or_else(|| {
+                        Error::invalid(what, format!("`{v}` is not a non-negative number"))
+                    })
             };
             match k {
                 "baud" => c.baud = num("baud")? as u32,
@@ -71,7 +73,12 @@ impl SerialConfig {
                 "reconnect_s" => c.reconnect_budget = Duration::from_secs_f64(num("reconnect_s")?),
                 "rate" => c.rate_hz = Some(num("rate")? as f32),
                 "handshake_s" => c.handshake_timeout = Duration::from_secs_f64(num("handshake_s")?),
-                other => return Err(Error::invalid("source", format!("unknown serial option `{other}`"))),
+                other => {
+                    return Err(Error::invalid(
+                        "source",
+                        format!("unknown serial option `{other}`"),
+                    ))
+                }
             }
         }
         Ok(c)
@@ -96,7 +103,12 @@ pub struct SerialSource {
 const MAX_PENDING_TRUTH: usize = 64;
 
 fn is_disconnect(e: &std::io::Error) -> bool {
-    !matches!(e.kind(), std::io::ErrorKind::TimedOut | std::io::ErrorKind::Interrupted | std::io::ErrorKind::WouldBlock)
+    !matches!(
+        e.kind(),
+        std::io::ErrorKind::TimedOut
+            | std::io::ErrorKind::Interrupted
+            | std::io::ErrorKind::WouldBlock
+    )
 }
 
 impl SerialSource {
@@ -138,8 +150,12 @@ impl SerialSource {
 
     fn send(&mut self, f: &Frame) -> Result<()> {
         let bytes = encode(f);
-        let port = self.port.as_mut().ok_or_else(|| Error::io(&self.config.path, std::io::Error::other("not connected")))?;
-        port.write_all(&bytes).map_err(|e| Error::io(&self.config.path, e))?;
+        let port = self
+            .port
+            .as_mut()
+            .ok_or_else(|| Error::io(&self.config.path, std::io::Error::other("not connected")))?;
+        port.write_all(&bytes)
+            .map_err(|e| Error::io(&self.config.path, e))?;
         port.flush().map_err(|e| Error::io(&self.config.path, e))
     }
 
@@ -188,7 +204,9 @@ impl SerialSource {
                 }
             }
             if Instant::now() > deadline {
-                return Err(self.io_err(format!("no answer within {timeout:?} during the handshake")));
+                return Err(
+                    self.io_err(format!("no answer within {timeout:?} during the handshake"))
+                );
             }
             if !self.pump() {
                 return Err(self.io_err("disconnected during the handshake"));
@@ -296,7 +314,9 @@ impl Source for SerialSource {
                             ground_truth: truth,
                         }));
                     }
-                    Frame::Error(c, m) => tracing::warn!(sensor = %self.config.id, code = c, message = %m, "device error"),
+                    Frame::Error(c, m) => {
+                        tracing::warn!(sensor = %self.config.id, code = c, message = %m, "device error")
+                    }
                     _ => {}
                 }
             }
@@ -335,11 +355,24 @@ mod tests {
 
     #[test]
     fn urls_parse_and_bad_ones_are_refused() {
-        let c = SerialConfig::from_url("serial:///dev/ttyACM0?baud=115200&id=front&rate=15").unwrap();
+        let c =
+            SerialConfig::from_url("serial:///dev/ttyACM0?baud=115200&id=front&rate=15").unwrap();
         assert_eq!(c.path, PathBuf::from("/dev/ttyACM0"));
-        assert_eq!((c.baud, c.id.as_str(), c.rate_hz), (115200, "front", Some(15.0)));
-        assert_eq!(SerialConfig::from_url("serial:///dev/pts/4").unwrap().id, "4");
-        for bad in ["tcp://x", "serial://", "serial:///dev/x?baud=fast", "serial:///dev/x?color=red", "serial:///dev/x?baud"] {
+        assert_eq!(
+            (c.baud, c.id.as_str(), c.rate_hz),
+            (115200, "front", Some(15.0))
+        );
+        assert_eq!(
+            SerialConfig::from_url("serial:///dev/pts/4").unwrap().id,
+            "4"
+        );
+        for bad in [
+            "tcp://x",
+            "serial://",
+            "serial:///dev/x?baud=fast",
+            "serial:///dev/x?color=red",
+            "serial:///dev/x?baud",
+        ] {
             assert!(SerialConfig::from_url(bad).is_err(), "{bad}");
         }
     }

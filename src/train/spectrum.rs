@@ -179,7 +179,7 @@ pub fn mass_diagonal(mesh: &TriangleMesh, kind: MassKind) -> Result<Vec<f64>> {
 
 /// The `k` smallest eigenvalues of `L x = λ M x` (ascending, λ₀ included),
 /// for symmetric PSD `L` and positive diagonal `M`. Dense below
-/// [`DENSE_MAX`] vertices; shift-invert Lanczos with full
+/// 300 vertices; shift-invert Lanczos with full
 /// reorthogonalisation above, converged to a relative residual of 1e-10.
 ///
 /// # Errors

@@ -1,0 +1,99 @@
+//! What the simulated sensor looks at: a static mesh file, or Anny bodies
+//! following a scripted sequence (a `.toml`/`.json` body sequence, or a
+//! built-in one of seeded people), each frame's truth ready to emit.
+
+use std::path::Path;
+
+use anyhow::Context;
+use rand::SeedableRng;
+
+use scantag::body::{sample_phenotype, sample_pose, BodyFrame, BodyModel, BodySequence, PoseSpec};
+use scantag::cloud::TriangleMesh;
+
+pub enum Scene {
+    Mesh(TriangleMesh),
+    Bodies {
+        model: Box<BodyModel>,
+        frames: Vec<BodyFrame>,
+        hold: usize,
+    },
+}
+
+/// `count` people, each holding `keyframes` poses (gentle, amplitude 0.5).
+fn builtin_sequence(
+    model: &BodyModel,
+    seed: u64,
+    people: usize,
+    keyframes: usize,
+) -> Vec<BodyFrame> {
+    let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(seed);
+    let mut out = Vec::new();
+    for p in 0..people {
+        let phenotype = sample_phenotype(&mut rng, 18.0);
+        for _ in 0..keyframes {
+            let (_, angles) = sample_pose(model, &mut rng, 0.5);
+            let bones = angles
+                .iter()
+                .enumerate()
+                .filter(|(_, a)| a.iter().any(|&x| x != 0.0))
+                .map(|(j, a)| (model.bone_labels()[j].clone(), *a))
+                .collect();
+            out.push(BodyFrame {
+                label: format!("person-{p}"),
+                phenotype,
+                pose: PoseSpec {
+                    bones,
+                    ..Default::default()
+                },
+            });
+        }
+    }
+    out
+}
+
+impl Scene {
+    pub fn open(
+        mesh: Option<&Path>,
+        bodies: Option<&Path>,
+        model: &Path,
+        seed: u64,
+        people: usize,
+        hold: usize,
+    ) -> anyhow::Result<Scene> {
+        if let Some(m) = mesh {
+            return Ok(Scene::Mesh(
+                scantag::cloud::read_mesh(m).context("reading --mesh")?,
+            ));
+        }
+        let model = BodyModel::load(model).context("loading the body model")?;
+        let frames = match bodies {
+            Some(p) => BodySequence::load(p)?.frames,
+            None => builtin_sequence(&model, seed, people, 3),
+        };
+        anyhow::ensure!(!frames.is_empty(), "the body sequence has no frames");
+        Ok(Scene::Bodies {
+            model: Box::new(model),
+            frames,
+            hold: hold.max(1),
+        })
+    }
+
+    /// The mesh at device frame `k` and its ground truth (JSON object without camera).
+    pub fn at(&self, k: u64) -> anyhow::Result<(TriangleMesh, serde_json::Value)> {
+        match self {
+            Scene::Mesh(m) => Ok((m.clone(), serde_json::json!({"label": "mesh"}))),
+            Scene::Bodies {
+                model,
+                frames,
+                hold,
+            } => {
+                let f = &frames[(k as usize / hold) % frames.len()];
+                let out = model.forward(&f.phenotype, &f.pose.to_pose(model)?);
+                Ok((
+                    model.mesh(&out.vertices),
+                    serde_json::json!({"label": f.label, "phenotype": f.phenotype, "pose": f.pose}),
+                ))
+            }
+        }
+    }
+}

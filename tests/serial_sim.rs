@@ -1,0 +1,243 @@
+//! The serial source against the real firmware simulator on a real pty
+//! (issue #5): ≥ 100 frames whose points lie on the rendered body's surface
+//! within the noise model's bound, and survival of every injected fault.
+
+#![allow(clippy::unwrap_used, clippy::expect_used)] // test code: a panic is the failure report
+
+use std::io::{BufRead, BufReader};
+use std::path::{Path, PathBuf};
+use std::process::{Child, Command, Stdio};
+
+use nalgebra::{Matrix4, Vector3, Vector4};
+use scantag::body::{BodyModel, PoseSpec, DEFAULT_MODEL_PATH};
+use scantag::sensor::serial::{SerialConfig, SerialSource};
+use scantag::sensor::Source;
+
+/// Builds (if needed) and returns the firmware-sim binary next to this test's target dir.
+fn sim_binary() -> PathBuf {
+    let exe = std::env::current_exe().unwrap();
+    let dir = exe.parent().unwrap().parent().unwrap().to_path_buf();
+    let bin = dir.join("firmware-sim");
+    let profile = dir.file_name().unwrap().to_string_lossy().to_string();
+    let cargo = std::env::var("CARGO").unwrap_or_else(|_| "cargo".into());
+    let mut cmd = Command::new(cargo);
+    cmd.args(["build", "-q", "-p", "firmware-sim"]);
+    if profile == "release" {
+        cmd.arg("--release");
+    }
+    assert!(cmd.status().unwrap().success(), "building firmware-sim");
+    bin
+}
+
+struct Sim {
+    child: Child,
+    port: String,
+}
+
+impl Drop for Sim {
+    fn drop(&mut self) {
+        let _ = self.child.kill();
+        let _ = self.child.wait();
+    }
+}
+
+fn start_sim(args: &[&str]) -> Sim {
+    let mut child = Command::new(sim_binary())
+        .args(args)
+        .stdout(Stdio::piped())
+        .stderr(Stdio::inherit())
+        .spawn()
+        .unwrap();
+    let mut line = String::new();
+    BufReader::new(child.stdout.take().unwrap())
+        .read_line(&mut line)
+        .unwrap();
+    let port = line
+        .trim()
+        .strip_prefix("PORT ")
+        .expect("PORT line")
+        .to_string();
+    Sim { child, port }
+}
+
+fn point_triangle_distance(
+    p: Vector3<f64>,
+    a: Vector3<f64>,
+    b: Vector3<f64>,
+    c: Vector3<f64>,
+) -> f64 {
+    // Ericson, Real-Time Collision Detection, 5.1.5.
+    let (ab, ac, ap) = (b - a, c - a, p - a);
+    let (d1, d2) = (ab.dot(&ap), ac.dot(&ap));
+    if d1 <= 0.0 && d2 <= 0.0 {
+        return (p - a).norm();
+    }
+    let bp = p - b;
+    let (d3, d4) = (ab.dot(&bp), ac.dot(&bp));
+    if d3 >= 0.0 && d4 <= d3 {
+        return (p - b).norm();
+    }
+    let vc = d1 * d4 - d3 * d2;
+    if vc <= 0.0 && d1 >= 0.0 && d3 <= 0.0 {
+        let v = d1 / (d1 - d3);
+        return (p - (a + ab * v)).norm();
+    }
+    let cp = p - c;
+    let (d5, d6) = (ab.dot(&cp), ac.dot(&cp));
+    if d6 >= 0.0 && d5 <= d6 {
+        return (p - c).norm();
+    }
+    let vb = d5 * d2 - d1 * d6;
+    if vb <= 0.0 && d2 >= 0.0 && d6 <= 0.0 {
+        let w = d2 / (d2 - d6);
+        return (p - (a + ac * w)).norm();
+    }
+    let va = d3 * d6 - d5 * d4;
+    if va <= 0.0 && (d4 - d3) >= 0.0 && (d5 - d6) >= 0.0 {
+        let w = (d4 - d3) / ((d4 - d3) + (d5 - d6));
+        return (p - (b + (c - b) * w)).norm();
+    }
+    let denom = 1.0 / (va + vb + vc);
+    let (v, w) = (vb * denom, vc * denom);
+    (p - (a + ab * v + ac * w)).norm()
+}
+
+#[test]
+fn frames_from_the_simulator_lie_on_the_rendered_surface() {
+    let sim = start_sim(&[
+        "--frames", "400", "--seed", "1", "--flying", "0", "--hold", "20", "--fps", "60",
+    ]);
+    let mut src = SerialSource::open(
+        SerialConfig::from_url(&format!("serial://{}?id=front", sim.port)).unwrap(),
+    )
+    .unwrap();
+    let info = src.info().unwrap().clone();
+    assert_eq!((info.width, info.height), (320, 240));
+    let model = BodyModel::load(Path::new(DEFAULT_MODEL_PATH)).unwrap();
+    let noise_k = 0.0015;
+    let (mut checked, mut worst_ratio) = (0usize, 0.0f64);
+    for i in 0..110 {
+        let f = src.next_frame().unwrap().expect("a frame");
+        assert_eq!(f.sensor, "front");
+        assert!(
+            f.cloud.len() > 3000,
+            "frame {i}: only {} points",
+            f.cloud.len()
+        );
+        let truth: serde_json::Value =
+            serde_json::from_str(f.ground_truth.as_deref().expect("ground truth")).unwrap();
+        assert_eq!(truth["seq"].as_u64(), Some(f.seq));
+        if i % 10 != 0 {
+            continue;
+        }
+        let phen: [f64; 6] = serde_json::from_value(truth["phenotype"].clone()).unwrap();
+        let pose: PoseSpec = serde_json::from_value(truth["pose"].clone()).unwrap();
+        let cam: Vec<f64> = serde_json::from_value(truth["camera_from_world"].clone()).unwrap();
+        let cam = Matrix4::from_row_slice(&cam);
+        let out = model.forward(&phen, &pose.to_pose(&model).unwrap());
+        let tri: Vec<Vector3<f64>> = out
+            .vertices
+            .iter()
+            .map(|v| {
+                let p = cam * Vector4::new(v[0], v[1], v[2], 1.0);
+                Vector3::new(p.x, p.y, p.z)
+            })
+            .collect();
+        for p in f.cloud.points.iter().step_by(f.cloud.len() / 60) {
+            let p = Vector3::new(p[0] as f64, p[1] as f64, p[2] as f64);
+            let d = model
+                .faces()
+                .iter()
+                .map(|t| {
+                    point_triangle_distance(
+                        p,
+                        tri[t[0] as usize],
+                        tri[t[1] as usize],
+                        tri[t[2] as usize],
+                    )
+                })
+                .fold(f64::INFINITY, f64::min);
+            // Noise is along the ray, so the distance to the surface is at most
+            // |Δz|: 5σ(z) plus half a depth unit (0.25 mm) of quantisation.
+            let bound = 5.0 * noise_k * p.z * p.z + 0.00025 + 1e-6;
+            worst_ratio = worst_ratio.max(d / bound);
+            checked += 1;
+        }
+    }
+    println!("checked {checked} points; worst distance / bound = {worst_ratio:.3}");
+    assert!(
+        worst_ratio <= 1.0,
+        "a point is off the surface: {worst_ratio:.3} × the bound"
+    );
+    let s = src.stats();
+    assert_eq!(
+        (s.frames, s.bad_frames, s.missing_frames),
+        (110, 0, 0),
+        "{s:?}"
+    );
+}
+
+/// Reads `n` frames through a fault; returns the stats.
+fn survive(extra: &[&str], n: u64) -> scantag::sensor::SourceStats {
+    let dir = tempfile::tempdir().unwrap();
+    let link = dir.path().join("sensor");
+    let link_s = link.to_string_lossy().to_string();
+    let mut args = vec![
+        "--seed",
+        "2",
+        "--fps",
+        "60",
+        "--width",
+        "160",
+        "--height",
+        "120",
+        "--link",
+        link_s.as_str(),
+    ];
+    args.extend_from_slice(extra);
+    let sim = start_sim(&args);
+    let mut src = SerialSource::open(
+        SerialConfig::from_url(&format!("serial://{}?reconnect_s=10", sim.port)).unwrap(),
+    )
+    .unwrap();
+    for _ in 0..n {
+        let f = src.next_frame().unwrap().expect("frames keep coming");
+        assert!(f
+            .cloud
+            .points
+            .iter()
+            .all(|p| p.iter().all(|c| c.is_finite())));
+    }
+    src.stats()
+}
+
+#[test]
+fn byte_flips_are_counted_and_skipped() {
+    let s = survive(&["--flip-rate", "0.00002"], 120);
+    assert!(s.bad_frames > 0 && s.missing_frames > 0, "{s:?}");
+}
+
+#[test]
+fn byte_drops_are_counted_and_skipped() {
+    let s = survive(&["--drop-rate", "0.00002"], 120);
+    assert!(s.bad_frames > 0, "{s:?}");
+}
+
+#[test]
+fn truncated_frames_are_counted_and_skipped() {
+    let s = survive(&["--truncate-every", "7"], 100);
+    assert!(s.bad_frames >= 10 && s.missing_frames >= 10, "{s:?}");
+}
+
+#[test]
+fn stalls_are_survived_and_counted() {
+    let s = survive(&["--stall-every", "40", "--stall-ms", "1500"], 100);
+    assert!(s.stalls >= 1, "{s:?}");
+    assert_eq!(s.bad_frames, 0, "{s:?}");
+}
+
+#[test]
+fn disconnects_are_followed_by_reconnects() {
+    let s = survive(&["--disconnect-every", "30", "--down-ms", "400"], 100);
+    assert!(s.reconnects >= 2, "{s:?}");
+}
