@@ -10,6 +10,8 @@ step "cargo fmt --check"
 cargo fmt --all -- --check
 step "cargo clippy (all targets, warnings denied)"
 cargo clippy --workspace --all-targets -- -D warnings
+step "cargo build --workspace (firmware-sim is driven by the integration tests)"
+cargo build --workspace
 step "cargo test --workspace"
 cargo test --workspace
 step "cargo bench --no-run (benches compile)"
@@ -21,3 +23,5 @@ cargo build --bin scantag
 python3 tests/open3d/parity.py --bin target/debug/scantag
 step "LBO spectra vs libigl + scipy (tests/spectrum/libigl_check.py)"
 python3 tests/spectrum/libigl_check.py --bin target/debug/scantag
+step "recordings in the standard MCAP readers (tests/recording/check_mcap.py)"
+python3 tests/recording/check_mcap.py --bin=target/debug/scantag recordings/*.mcap

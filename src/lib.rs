@@ -22,6 +22,7 @@ pub mod body;
 pub mod cloud;
 pub mod error;
 pub mod preprocess;
+pub mod recording;
 pub mod sensor;
 pub mod train;
 

@@ -241,3 +241,46 @@ fn disconnects_are_followed_by_reconnects() {
     let s = survive(&["--disconnect-every", "30", "--down-ms", "400"], 100);
     assert!(s.reconnects >= 2, "{s:?}");
 }
+
+#[test]
+fn a_recorder_killed_mid_way_leaves_a_readable_file() {
+    use scantag::recording::{inspect, ReplaySource};
+    let sim = start_sim(&["--seed", "3", "--fps", "30"]);
+    let d = tempfile::tempdir().unwrap();
+    let out = d.path().join("killed.mcap");
+    let mut rec = Command::new(env!("CARGO_BIN_EXE_scantag"))
+        .args([
+            "record",
+            "--source",
+            &format!("serial://{}?id=front", sim.port),
+            "--out",
+        ])
+        .arg(&out)
+        .args(["--frames", "100000"])
+        .stdout(Stdio::null())
+        .stderr(Stdio::null())
+        .spawn()
+        .unwrap();
+    std::thread::sleep(std::time::Duration::from_millis(2500));
+    rec.kill().unwrap(); // SIGKILL: no destructor, no summary, no footer
+    rec.wait().unwrap();
+    let info = inspect(&out).unwrap();
+    let mut src = ReplaySource::open(&out, false).unwrap();
+    let mut seqs = Vec::new();
+    while let Ok(Some(f)) = src.next_frame() {
+        assert!(!f.cloud.is_empty());
+        seqs.push(f.seq);
+    }
+    println!(
+        "killed recorder: {} frames recovered; damage: {:?}",
+        seqs.len(),
+        info.damage
+    );
+    assert!(seqs.len() >= 20, "only {} frames recovered", seqs.len());
+    assert!(!info.finished && info.damage.is_some());
+    assert_eq!(
+        seqs,
+        (0..seqs.len() as u64).collect::<Vec<_>>(),
+        "a consecutive prefix"
+    );
+}

@@ -5,6 +5,7 @@
 mod body;
 mod data;
 mod preprocess;
+mod recording;
 
 use clap::{Parser, Subcommand};
 
@@ -36,6 +37,12 @@ pub enum Command {
     Spectrum(body::SpectrumArgs),
     /// Generate training datasets (bodies, digits) and contact sheets.
     Data(data::DataArgs),
+    /// Record a source (serial sensor) into an MCAP file.
+    Record(recording::RecordArgs),
+    /// Summarise an MCAP recording: sensors, channels, counts, rates, gaps, damage.
+    Inspect(recording::InspectArgs),
+    /// Replay a recording's frames (one JSON line per frame on stdout).
+    Replay(recording::ReplayArgs),
 }
 
 /// Runs a parsed command line.
@@ -49,6 +56,9 @@ pub fn run(cli: Cli) -> anyhow::Result<()> {
         Command::Body(a) => body::run_body(a),
         Command::Spectrum(a) => body::run_spectrum(a),
         Command::Data(a) => data::run_data(a),
+        Command::Record(a) => recording::run_record(a),
+        Command::Inspect(a) => recording::run_inspect(a),
+        Command::Replay(a) => recording::run_replay(a),
     }
 }
 

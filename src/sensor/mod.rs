@@ -8,3 +8,38 @@ pub mod serial;
 mod source;
 
 pub use source::{SensorFrame, Source, SourceStats};
+
+/// Opens a source from a URL: `serial:///dev/ttyX?...` or a recording
+/// (`replay://PATH`, or any path ending in `.mcap`; `?realtime=1` paces it).
+///
+/// # Errors
+/// An unknown scheme, bad options, or the source's own open error.
+pub fn open_source(url: &str) -> crate::Result<Box<dyn Source>> {
+    if url.starts_with("serial://") {
+        return Ok(Box::new(serial::SerialSource::open(
+            serial::SerialConfig::from_url(url)?,
+        )?));
+    }
+    let rest = url.strip_prefix("replay://").unwrap_or(url);
+    let (path, query) = rest.split_once('?').unwrap_or((rest, ""));
+    if url.starts_with("replay://") || path.ends_with(".mcap") {
+        let realtime = match query {
+            "" | "realtime=0" => false,
+            "realtime=1" => true,
+            other => {
+                return Err(crate::Error::invalid(
+                    "source",
+                    format!("unknown replay option `{other}`"),
+                ))
+            }
+        };
+        return Ok(Box::new(crate::recording::ReplaySource::open(
+            std::path::Path::new(path),
+            realtime,
+        )?));
+    }
+    Err(crate::Error::invalid(
+        "source",
+        format!("`{url}`: expected serial://DEVICE, replay://FILE.mcap or a .mcap path"),
+    ))
+}

@@ -296,7 +296,8 @@ impl Source for SerialSource {
                             }
                         }
                         self.last_seq = Some(img.seq);
-                        unproject_into(&img, &Intrinsics::from(info), &mut self.cloud);
+                        let intrinsics = Intrinsics::from(info);
+                        unproject_into(&img, &intrinsics, &mut self.cloud);
                         let truth = self
                             .ground_truth
                             .iter()
@@ -312,6 +313,8 @@ impl Source for SerialSource {
                             height: img.height,
                             cloud: std::mem::take(&mut self.cloud),
                             ground_truth: truth,
+                            depth: Some(std::sync::Arc::new(img)),
+                            intrinsics: Some(intrinsics),
                         }));
                     }
                     Frame::Error(c, m) => {

@@ -3,6 +3,10 @@
 
 use serde::Serialize;
 
+use std::sync::Arc;
+
+use super::depth::Intrinsics;
+use super::protocol::DepthImage;
 use crate::cloud::PointCloud;
 use crate::Result;
 
@@ -24,6 +28,11 @@ pub struct SensorFrame {
     pub cloud: PointCloud,
     /// Ground truth JSON, when the device knows it (simulators).
     pub ground_truth: Option<String>,
+    /// The depth image the cloud was unprojected from, when there was one
+    /// (recordings store it: smaller than the cloud, and lossless).
+    pub depth: Option<Arc<DepthImage>>,
+    /// Intrinsics of `depth`.
+    pub intrinsics: Option<Intrinsics>,
 }
 
 /// Counters every source keeps.

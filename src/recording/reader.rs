@@ -1,0 +1,428 @@
+//! Reading recordings: [`ReplaySource`] replays frames (as fast as possible
+//! or at recorded pace) through the [`Source`] trait, and [`inspect`]
+//! summarises a file. Both read damaged files up to the damage and say
+//! where they stopped.
+
+use std::collections::{BTreeMap, HashMap};
+use std::path::{Path, PathBuf};
+use std::sync::mpsc::{sync_channel, Receiver};
+use std::sync::Arc;
+use std::time::{Duration, Instant};
+
+use foxglove::messages::{PointCloud, RawImage};
+use serde::Serialize;
+
+use super::SensorMeta;
+use crate::sensor::depth::{unproject, Intrinsics};
+use crate::sensor::protocol::DepthImage;
+use crate::sensor::{SensorFrame, Source, SourceStats};
+use crate::{Error, Result};
+
+fn read_file(path: &Path) -> Result<Vec<u8>> {
+    std::fs::read(path).map_err(|e| Error::io(path, e))
+}
+
+/// Sensor metadata records of a file, read until the end or the damage.
+fn sensors_of(bytes: &[u8]) -> BTreeMap<String, SensorMeta> {
+    let mut out = BTreeMap::new();
+    let Ok(reader) = mcap::read::LinearReader::new_with_options(
+        bytes,
+        enumset::EnumSet::only(mcap::read::Options::IgnoreEndMagic),
+    ) else {
+        return out;
+    };
+    for rec in reader {
+        match rec {
+            Ok(mcap::records::Record::Metadata(m)) if m.name == "scantag.sensor" => {
+                if let Some(meta) = m
+                    .metadata
+                    .get("sensor")
+                    .and_then(|s| serde_json::from_str::<SensorMeta>(s).ok())
+                {
+                    out.insert(meta.id.clone(), meta);
+                }
+            }
+            Ok(_) => {}
+            Err(_) => break,
+        }
+    }
+    out
+}
+
+fn topic_parts(topic: &str) -> Option<(&str, &str)> {
+    let t = topic.strip_prefix('/')?;
+    t.rsplit_once('/')
+}
+
+type Item = std::result::Result<SensorFrame, String>;
+
+/// Decodes the file's messages into frames, in log-time order of writing.
+fn decode_loop(path: PathBuf, bytes: Vec<u8>, tx: std::sync::mpsc::SyncSender<Item>) {
+    let sensors = sensors_of(&bytes);
+    let stream = match mcap::MessageStream::new_with_options(
+        &bytes,
+        enumset::EnumSet::only(mcap::read::Options::IgnoreEndMagic),
+    ) {
+        Ok(s) => s,
+        Err(e) => {
+            let _ = tx.send(Err(format!(
+                "{}: not a readable MCAP file: {e}",
+                path.display()
+            )));
+            return;
+        }
+    };
+    let mut truth: HashMap<(String, u64), String> = HashMap::new();
+    let (mut frames, mut last_ns) = (0u64, 0u64);
+    for msg in stream {
+        let msg = match msg {
+            Ok(m) => m,
+            Err(e) => {
+                let _ = tx.send(Err(format!(
+                    "{}: recording damaged after {frames} frames (last good capture time {:.3} s): {e}",
+                    path.display(),
+                    last_ns as f64 * 1e-9
+                )));
+                return;
+            }
+        };
+        let Some((sensor, kind)) = topic_parts(&msg.channel.topic) else {
+            continue;
+        };
+        let seq = msg.sequence as u64;
+        let frame = match kind {
+            "truth" => {
+                truth.insert(
+                    (sensor.to_string(), seq),
+                    String::from_utf8_lossy(&msg.data).into_owned(),
+                );
+                if truth.len() > 256 {
+                    truth.clear();
+                }
+                continue;
+            }
+            "depth" => {
+                let img: RawImage = match prost::Message::decode(&msg.data[..]) {
+                    Ok(i) => i,
+                    Err(e) => {
+                        let _ = tx.send(Err(format!(
+                            "{}: bad RawImage on {}: {e}",
+                            path.display(),
+                            msg.channel.topic
+                        )));
+                        return;
+                    }
+                };
+                let Some(k) = sensors.get(sensor).and_then(|m| m.intrinsics) else {
+                    let _ = tx.send(Err(format!(
+                        "{}: no intrinsics recorded for sensor `{sensor}`",
+                        path.display()
+                    )));
+                    return;
+                };
+                if img.encoding != "16UC1"
+                    || img.data.len() != img.width as usize * img.height as usize * 2
+                {
+                    let _ = tx.send(Err(format!(
+                        "{}: depth image on {} is not 16UC1 {}×{}",
+                        path.display(),
+                        msg.channel.topic,
+                        img.width,
+                        img.height
+                    )));
+                    return;
+                }
+                let depth = DepthImage {
+                    seq: seq as u32,
+                    device_time_us: msg.log_time / 1000,
+                    width: img.width as u16,
+                    height: img.height as u16,
+                    depth: img
+                        .data
+                        .chunks_exact(2)
+                        .map(|c| u16::from_le_bytes([c[0], c[1]]))
+                        .collect(),
+                };
+                SensorFrame {
+                    sensor: sensor.to_string(),
+                    seq,
+                    stamp_ns: msg.log_time,
+                    width: depth.width,
+                    height: depth.height,
+                    cloud: unproject(&depth, &k),
+                    ground_truth: truth.remove(&(sensor.to_string(), seq)),
+                    depth: Some(Arc::new(depth)),
+                    intrinsics: Some(k),
+                }
+            }
+            "points" => {
+                let pc: PointCloud = match prost::Message::decode(&msg.data[..]) {
+                    Ok(p) => p,
+                    Err(e) => {
+                        let _ = tx.send(Err(format!(
+                            "{}: bad PointCloud on {}: {e}",
+                            path.display(),
+                            msg.channel.topic
+                        )));
+                        return;
+                    }
+                };
+                let offset = |n: &str| {
+                    pc.fields
+                        .iter()
+                        .find(|f| f.name == n)
+                        .map(|f| f.offset as usize)
+                };
+                let (Some(ox), Some(oy), Some(oz)) = (offset("x"), offset("y"), offset("z")) else {
+                    let _ = tx.send(Err(format!("{}: PointCloud without x/y/z", path.display())));
+                    return;
+                };
+                let stride = pc.point_stride as usize;
+                let f =
+                    |b: &[u8], o: usize| f32::from_le_bytes([b[o], b[o + 1], b[o + 2], b[o + 3]]);
+                let points = if stride >= 12 && ox.max(oy).max(oz) + 4 <= stride {
+                    pc.data
+                        .chunks_exact(stride)
+                        .map(|b| [f(b, ox), f(b, oy), f(b, oz)])
+                        .collect()
+                } else {
+                    Vec::new()
+                };
+                SensorFrame {
+                    sensor: sensor.to_string(),
+                    seq,
+                    stamp_ns: msg.log_time,
+                    width: 0,
+                    height: 0,
+                    cloud: crate::cloud::PointCloud::from_points(points),
+                    ground_truth: truth.remove(&(sensor.to_string(), seq)),
+                    depth: None,
+                    intrinsics: None,
+                }
+            }
+            _ => continue,
+        };
+        frames += 1;
+        last_ns = msg.log_time;
+        if tx.send(Ok(frame)).is_err() {
+            return;
+        }
+    }
+}
+
+/// Replays a recording. Frames are decoded on a helper thread into a small
+/// bounded queue (memory stays bounded; replay is lossless, with
+/// backpressure).
+pub struct ReplaySource {
+    rx: Receiver<Item>,
+    id: String,
+    realtime: bool,
+    start: Option<(Instant, u64)>,
+    stats: SourceStats,
+    sensors: BTreeMap<String, SensorMeta>,
+    done: bool,
+}
+
+impl ReplaySource {
+    /// Opens a recording; `realtime` paces frames by their recorded times.
+    ///
+    /// # Errors
+    /// [`Error::Io`] when the file cannot be read.
+    pub fn open(path: &Path, realtime: bool) -> Result<ReplaySource> {
+        let bytes = read_file(path)?;
+        let sensors = sensors_of(&bytes);
+        let (tx, rx) = sync_channel(4);
+        let p = path.to_path_buf();
+        std::thread::Builder::new()
+            .name("mcap-replay".into())
+            .spawn(move || decode_loop(p, bytes, tx))
+            .map_err(|e| Error::io(path, e))?;
+        Ok(ReplaySource {
+            rx,
+            id: path.display().to_string(),
+            realtime,
+            start: None,
+            stats: SourceStats::default(),
+            sensors,
+            done: false,
+        })
+    }
+
+    /// Sensors declared in the file.
+    pub fn sensors(&self) -> &BTreeMap<String, SensorMeta> {
+        &self.sensors
+    }
+}
+
+impl Source for ReplaySource {
+    fn next_frame(&mut self) -> Result<Option<SensorFrame>> {
+        if self.done {
+            return Ok(None);
+        }
+        match self.rx.recv() {
+            Ok(Ok(f)) => {
+                if self.realtime {
+                    let (t0, s0) = *self.start.get_or_insert((Instant::now(), f.stamp_ns));
+                    let due = t0 + Duration::from_nanos(f.stamp_ns.saturating_sub(s0));
+                    if let Some(wait) = due.checked_duration_since(Instant::now()) {
+                        std::thread::sleep(wait);
+                    }
+                }
+                self.stats.frames += 1;
+                Ok(Some(f))
+            }
+            Ok(Err(msg)) => {
+                self.done = true;
+                Err(Error::Unprocessable {
+                    operation: "replay",
+                    message: msg,
+                })
+            }
+            Err(_) => {
+                self.done = true;
+                Ok(None)
+            }
+        }
+    }
+
+    fn stats(&self) -> SourceStats {
+        self.stats
+    }
+
+    fn id(&self) -> &str {
+        &self.id
+    }
+}
+
+/// One channel of [`RecordingInfo`].
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct ChannelInfo {
+    /// Topic.
+    pub topic: String,
+    /// Schema name.
+    pub schema: String,
+    /// Messages.
+    pub count: u64,
+    /// Mean rate over the span, Hz.
+    pub rate_hz: f64,
+    /// Gaps longer than twice the median interval.
+    pub gaps: u64,
+    /// The longest interval, s.
+    pub max_gap_s: f64,
+}
+
+/// What [`inspect`] reports.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct RecordingInfo {
+    /// The file.
+    pub path: PathBuf,
+    /// Bytes.
+    pub bytes: u64,
+    /// Sensors declared.
+    pub sensors: Vec<SensorMeta>,
+    /// Channels with messages.
+    pub channels: Vec<ChannelInfo>,
+    /// First and last log time, s.
+    pub start_s: f64,
+    /// Last log time, s.
+    pub end_s: f64,
+    /// Whether the file ends with a footer (the recorder finished cleanly).
+    pub finished: bool,
+    /// `None` when the file reads to its end; else where and why it stopped.
+    pub damage: Option<String>,
+}
+
+/// Summarises a recording: channels, counts, rates, time span, gaps, damage.
+///
+/// # Errors
+/// [`Error::Io`] when the file cannot be read at all.
+pub fn inspect(path: &Path) -> Result<RecordingInfo> {
+    let bytes = read_file(path)?;
+    let sensors = sensors_of(&bytes).into_values().collect();
+    let mut per: BTreeMap<String, (String, Vec<u64>)> = BTreeMap::new();
+    let mut damage = None;
+    match mcap::MessageStream::new_with_options(
+        &bytes,
+        enumset::EnumSet::only(mcap::read::Options::IgnoreEndMagic),
+    ) {
+        Err(e) => damage = Some(format!("not a readable MCAP file: {e}")),
+        Ok(stream) => {
+            let mut n = 0u64;
+            for m in stream {
+                match m {
+                    Ok(m) => {
+                        n += 1;
+                        let schema = m
+                            .channel
+                            .schema
+                            .as_ref()
+                            .map(|s| s.name.clone())
+                            .unwrap_or_default();
+                        per.entry(m.channel.topic.clone())
+                            .or_insert_with(|| (schema, Vec::new()))
+                            .1
+                            .push(m.log_time);
+                    }
+                    Err(e) => {
+                        damage = Some(format!("stopped after {n} messages: {e}"));
+                        break;
+                    }
+                }
+            }
+        }
+    }
+    let (mut start, mut end) = (u64::MAX, 0u64);
+    let channels = per
+        .into_iter()
+        .map(|(topic, (schema, mut times))| {
+            times.sort_unstable();
+            start = start.min(times[0]);
+            end = end.max(times[times.len() - 1]);
+            let mut d: Vec<u64> = times.windows(2).map(|w| w[1] - w[0]).collect();
+            let max_gap = d.iter().copied().max().unwrap_or(0);
+            d.sort_unstable();
+            let median = d.get(d.len() / 2).copied().unwrap_or(0);
+            let gaps = d.iter().filter(|&&x| median > 0 && x > 2 * median).count() as u64;
+            let span = (times[times.len() - 1] - times[0]) as f64 * 1e-9;
+            ChannelInfo {
+                topic,
+                schema,
+                count: times.len() as u64,
+                rate_hz: if span > 0.0 {
+                    (times.len() - 1) as f64 / span
+                } else {
+                    0.0
+                },
+                gaps,
+                max_gap_s: max_gap as f64 * 1e-9,
+            }
+        })
+        .collect::<Vec<_>>();
+    let finished = bytes.ends_with(mcap::MAGIC);
+    if !finished && damage.is_none() {
+        damage =
+            Some("no footer: the recorder did not finish; every complete chunk was read".into());
+    }
+    Ok(RecordingInfo {
+        path: path.to_path_buf(),
+        bytes: bytes.len() as u64,
+        finished,
+        sensors,
+        channels,
+        start_s: if start == u64::MAX {
+            0.0
+        } else {
+            start as f64 * 1e-9
+        },
+        end_s: end as f64 * 1e-9,
+        damage,
+    })
+}
+
+/// Intrinsics recorded for a sensor, if any.
+pub fn intrinsics_of(info: &RecordingInfo, sensor: &str) -> Option<Intrinsics> {
+    info.sensors
+        .iter()
+        .find(|s| s.id == sensor)
+        .and_then(|s| s.intrinsics)
+}

@@ -1,0 +1,309 @@
+//! Writing recordings (see the parent module for the layout).
+
+use std::collections::{BTreeMap, HashMap};
+use std::fs::File;
+use std::io::BufWriter;
+use std::path::{Path, PathBuf};
+
+use foxglove::messages::{
+    packed_element_field::NumericType, CameraCalibration, PackedElementField, PointCloud, RawImage,
+    Timestamp,
+};
+use foxglove::Encode;
+
+use super::{SensorMeta, FLUSH_EVERY};
+use crate::sensor::SensorFrame;
+use crate::{Error, Result};
+
+/// JSON schema of the ground-truth channel.
+const TRUTH_SCHEMA: &[u8] = br#"{"title":"scantag.GroundTruth","type":"object","description":"What a simulator rendered for this frame: label, phenotype, pose, camera"}"#;
+/// JSON schema of the tag channel.
+pub(crate) const TAG_SCHEMA: &[u8] = br#"{"title":"scantag.Tag","type":"object","description":"A scantag tag: codes and gallery matches of one frame"}"#;
+
+#[derive(Default)]
+struct Channels {
+    depth: u16,
+    calibration: u16,
+    points: u16,
+    truth: u16,
+}
+
+/// An open recording.
+pub struct RecordingWriter {
+    path: PathBuf,
+    mcap: Option<mcap::Writer<BufWriter<File>>>,
+    schemas: HashMap<&'static str, u16>,
+    sensors: HashMap<String, (Channels, SensorMeta)>,
+    tags: Option<u16>,
+    frames: u64,
+    calibrated: HashMap<String, bool>,
+}
+
+fn mcap_err(path: &Path, e: mcap::McapError) -> Error {
+    Error::io(path, std::io::Error::other(e.to_string()))
+}
+
+fn stamp(ns: u64) -> Option<Timestamp> {
+    Some(Timestamp::new(
+        (ns / 1_000_000_000) as u32,
+        (ns % 1_000_000_000) as u32,
+    ))
+}
+
+impl RecordingWriter {
+    /// Creates (truncates) `path`. The file is written in place, chunk by
+    /// chunk, so an interrupted recording keeps what was flushed.
+    ///
+    /// # Errors
+    /// [`Error::Io`] naming the file.
+    pub fn create(path: &Path) -> Result<RecordingWriter> {
+        let file = File::create(path).map_err(|e| Error::io(path, e))?;
+        let mcap = mcap::WriteOptions::new()
+            .compression(Some(mcap::Compression::Zstd))
+            .profile("")
+            .library(format!("scantag {}", env!("CARGO_PKG_VERSION")))
+            .chunk_size(Some(4 << 20))
+            .create(BufWriter::new(file))
+            .map_err(|e| mcap_err(path, e))?;
+        Ok(RecordingWriter {
+            path: path.to_path_buf(),
+            mcap: Some(mcap),
+            schemas: HashMap::new(),
+            sensors: HashMap::new(),
+            tags: None,
+            frames: 0,
+            calibrated: HashMap::new(),
+        })
+    }
+
+    fn w(&mut self) -> Result<&mut mcap::Writer<BufWriter<File>>> {
+        let path = self.path.clone();
+        self.mcap
+            .as_mut()
+            .ok_or_else(|| Error::io(path, std::io::Error::other("recording already finished")))
+    }
+
+    fn schema(&mut self, name: &'static str, encoding: &str, data: &[u8]) -> Result<u16> {
+        if let Some(&id) = self.schemas.get(name) {
+            return Ok(id);
+        }
+        let path = self.path.clone();
+        let id = self
+            .w()?
+            .add_schema(name, encoding, data)
+            .map_err(|e| mcap_err(&path, e))?;
+        self.schemas.insert(name, id);
+        Ok(id)
+    }
+
+    fn proto_schema<T: Encode>(&mut self, name: &'static str) -> Result<u16> {
+        let s = T::get_schema()
+            .ok_or_else(|| Error::invalid("schema", format!("{name} has no schema")))?;
+        self.schema(name, &s.encoding, &s.data)
+    }
+
+    /// Declares a sensor: writes its metadata and channels.
+    ///
+    /// # Errors
+    /// [`Error::Io`]; a sensor declared twice is an [`Error::InvalidParameter`].
+    pub fn add_sensor(&mut self, meta: SensorMeta) -> Result<()> {
+        if self.sensors.contains_key(&meta.id) {
+            return Err(Error::invalid(
+                "sensor",
+                format!("sensor `{}` declared twice", meta.id),
+            ));
+        }
+        let path = self.path.clone();
+        let raw = self.proto_schema::<RawImage>("foxglove.RawImage")?;
+        let cal = self.proto_schema::<CameraCalibration>("foxglove.CameraCalibration")?;
+        let pc = self.proto_schema::<PointCloud>("foxglove.PointCloud")?;
+        let truth = self.schema("scantag.GroundTruth", "jsonschema", TRUTH_SCHEMA)?;
+        let none = BTreeMap::new();
+        let id = meta.id.clone();
+        let w = self.w()?;
+        let ch = Channels {
+            depth: w
+                .add_channel(raw, &format!("/{id}/depth"), "protobuf", &none)
+                .map_err(|e| mcap_err(&path, e))?,
+            calibration: w
+                .add_channel(cal, &format!("/{id}/calibration"), "protobuf", &none)
+                .map_err(|e| mcap_err(&path, e))?,
+            points: w
+                .add_channel(pc, &format!("/{id}/points"), "protobuf", &none)
+                .map_err(|e| mcap_err(&path, e))?,
+            truth: w
+                .add_channel(truth, &format!("/{id}/truth"), "json", &none)
+                .map_err(|e| mcap_err(&path, e))?,
+        };
+        let json =
+            serde_json::to_string(&meta).map_err(|e| Error::invalid("sensor", e.to_string()))?;
+        let mut md = BTreeMap::new();
+        md.insert("sensor".to_string(), json);
+        w.write_metadata(&mcap::records::Metadata {
+            name: "scantag.sensor".into(),
+            metadata: md,
+        })
+        .map_err(|e| mcap_err(&path, e))?;
+        self.sensors.insert(id, (ch, meta));
+        Ok(())
+    }
+
+    fn put(&mut self, channel: u16, seq: u64, time_ns: u64, data: &[u8]) -> Result<()> {
+        let path = self.path.clone();
+        self.w()?
+            .write_to_known_channel(
+                &mcap::records::MessageHeader {
+                    channel_id: channel,
+                    sequence: seq as u32,
+                    log_time: time_ns,
+                    publish_time: time_ns,
+                },
+                data,
+            )
+            .map_err(|e| mcap_err(&path, e))
+    }
+
+    /// Writes one frame (depth image when it has one, else its cloud; truth if known).
+    ///
+    /// # Errors
+    /// [`Error::InvalidParameter`] for an undeclared sensor; [`Error::Io`].
+    pub fn write_frame(&mut self, f: &SensorFrame) -> Result<()> {
+        let Some((ch, _)) = self.sensors.get(&f.sensor) else {
+            return Err(Error::invalid(
+                "sensor",
+                format!("frame from undeclared sensor `{}`", f.sensor),
+            ));
+        };
+        let (depth_ch, cal_ch, points_ch, truth_ch) =
+            (ch.depth, ch.calibration, ch.points, ch.truth);
+        let t = f.stamp_ns;
+        let frame_id = f.sensor.clone();
+        if let Some(gt) = &f.ground_truth {
+            self.put(truth_ch, f.seq, t, gt.as_bytes())?;
+        }
+        match (&f.depth, &f.intrinsics) {
+            (Some(img), Some(k)) => {
+                if !self.calibrated.get(&f.sensor).copied().unwrap_or(false) {
+                    let (fx, fy, cx, cy) = (k.fx as f64, k.fy as f64, k.cx as f64, k.cy as f64);
+                    let cal = CameraCalibration {
+                        timestamp: stamp(t),
+                        frame_id: frame_id.clone(),
+                        width: img.width as u32,
+                        height: img.height as u32,
+                        distortion_model: "plumb_bob".into(),
+                        d: vec![0.0; 5],
+                        k: vec![fx, 0.0, cx, 0.0, fy, cy, 0.0, 0.0, 1.0],
+                        r: vec![1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0],
+                        p: vec![fx, 0.0, cx, 0.0, 0.0, fy, cy, 0.0, 0.0, 0.0, 1.0, 0.0],
+                    };
+                    self.put(cal_ch, f.seq, t, &prost::Message::encode_to_vec(&cal))?;
+                    self.calibrated.insert(f.sensor.clone(), true);
+                }
+                let mut data = Vec::with_capacity(img.depth.len() * 2);
+                for v in &img.depth {
+                    data.extend_from_slice(&v.to_le_bytes());
+                }
+                let msg = RawImage {
+                    timestamp: stamp(t),
+                    frame_id,
+                    width: img.width as u32,
+                    height: img.height as u32,
+                    encoding: "16UC1".into(),
+                    step: img.width as u32 * 2,
+                    data: data.into(),
+                };
+                self.put(depth_ch, f.seq, t, &prost::Message::encode_to_vec(&msg))?;
+            }
+            _ => {
+                let mut data = Vec::with_capacity(f.cloud.len() * 12);
+                for p in &f.cloud.points {
+                    for c in p {
+                        data.extend_from_slice(&c.to_le_bytes());
+                    }
+                }
+                let field = |name: &str, offset: u32| PackedElementField {
+                    name: name.into(),
+                    offset,
+                    r#type: NumericType::Float32 as i32,
+                };
+                let msg = PointCloud {
+                    timestamp: stamp(t),
+                    frame_id,
+                    pose: None,
+                    point_stride: 12,
+                    fields: vec![field("x", 0), field("y", 4), field("z", 8)],
+                    data: data.into(),
+                };
+                self.put(points_ch, f.seq, t, &prost::Message::encode_to_vec(&msg))?;
+            }
+        }
+        self.frames += 1;
+        if self.frames.is_multiple_of(FLUSH_EVERY) {
+            self.flush()?;
+        }
+        Ok(())
+    }
+
+    /// Writes a tag (JSON) on `/tags`.
+    ///
+    /// # Errors
+    /// [`Error::Io`].
+    pub fn write_tag(&mut self, seq: u64, time_ns: u64, json: &str) -> Result<()> {
+        let ch = match self.tags {
+            Some(c) => c,
+            None => {
+                let s = self.schema("scantag.Tag", "jsonschema", TAG_SCHEMA)?;
+                let path = self.path.clone();
+                let c = self
+                    .w()?
+                    .add_channel(s, "/tags", "json", &BTreeMap::new())
+                    .map_err(|e| mcap_err(&path, e))?;
+                self.tags = Some(c);
+                c
+            }
+        };
+        self.put(ch, seq, time_ns, json.as_bytes())
+    }
+
+    /// Ends the current chunk and pushes it to disk.
+    ///
+    /// # Errors
+    /// [`Error::Io`].
+    pub fn flush(&mut self) -> Result<()> {
+        let path = self.path.clone();
+        let w = self.w()?;
+        w.flush().map_err(|e| mcap_err(&path, e))?;
+        // Calibration is repeated after each flush so any chunk-aligned
+        // prefix of the file is self-describing.
+        self.calibrated.clear();
+        Ok(())
+    }
+
+    /// Writes the summary and footer and closes the file.
+    ///
+    /// # Errors
+    /// [`Error::Io`].
+    pub fn finish(mut self) -> Result<u64> {
+        let path = self.path.clone();
+        let mut w = self
+            .mcap
+            .take()
+            .ok_or_else(|| Error::io(&path, std::io::Error::other("already finished")))?;
+        w.finish().map_err(|e| mcap_err(&path, e))?;
+        let buf = w.into_inner();
+        let file = buf
+            .into_inner()
+            .map_err(|e| Error::io(&path, e.into_error()))?;
+        file.sync_all().map_err(|e| Error::io(&path, e))?;
+        Ok(self.frames)
+    }
+}
+
+impl Drop for RecordingWriter {
+    fn drop(&mut self) {
+        // Dropped without finish(): leave a readable file (summary included).
+        if let Some(mut w) = self.mcap.take() {
+            let _ = w.finish();
+        }
+    }
+}

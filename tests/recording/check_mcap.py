@@ -1,0 +1,74 @@
+#!/usr/bin/env python3
+"""Our recordings open in the standard MCAP readers with the standard schemas
+(issue #5): the `mcap` Python reader with `mcap-protobuf-support` decodes
+every message with the schema stored in the file, and the values agree with
+what scantag's own reader reports (counts, sizes, encodings).
+
+    python3 tests/recording/check_mcap.py recordings/*.mcap
+"""
+import json
+import subprocess
+import sys
+
+try:
+    from mcap.reader import make_reader
+    from mcap_protobuf.decoder import DecoderFactory
+except ImportError as e:
+    print(f"FAIL: pip install mcap mcap-protobuf-support ({e})", file=sys.stderr)
+    sys.exit(1)
+
+
+class JsonDecoderFactory:
+    """The `json` message encoding of the MCAP registry (the stock
+    packages ship only protobuf/ROS decoders)."""
+
+    def decoder_for(self, message_encoding, schema):
+        if message_encoding == "json":
+            return lambda data: json.loads(data)
+        return None
+
+
+def check(path, scantag):
+    counts = {}
+    with open(path, "rb") as f:
+        reader = make_reader(f, decoder_factories=[DecoderFactory(), JsonDecoderFactory()])
+        summary = reader.get_summary()
+        assert summary is not None, "no summary: file not finished"
+        for schema, channel, message, decoded in reader.iter_decoded_messages(log_time_order=True):
+            counts[channel.topic] = counts.get(channel.topic, 0) + 1
+            if schema.name == "foxglove.RawImage":
+                assert decoded.encoding == "16UC1", decoded.encoding
+                assert len(decoded.data) == decoded.width * decoded.height * 2
+                assert decoded.step == decoded.width * 2
+            elif schema.name == "foxglove.CameraCalibration":
+                assert len(decoded.K) == 9 and decoded.K[8] == 1.0
+            elif schema.name == "foxglove.PointCloud":
+                assert {f.name for f in decoded.fields} >= {"x", "y", "z"}
+            elif channel.message_encoding == "json":
+                assert isinstance(decoded, dict) and decoded.get("seq") == message.sequence, decoded
+        meta = [m for m in reader.iter_metadata() if m.name == "scantag.sensor"]
+        assert meta, "no scantag.sensor metadata"
+    ours = json.loads(subprocess.run([scantag, "inspect", path], check=True, capture_output=True, text=True).stdout)
+    for ch in ours["channels"]:
+        assert counts.get(ch["topic"]) == ch["count"], (ch["topic"], counts.get(ch["topic"]), ch["count"])
+    print(f"{path}: {sum(counts.values())} messages decoded by the mcap reader; counts match scantag inspect: ok")
+
+
+def main():
+    args = sys.argv[1:]
+    scantag = "target/debug/scantag"
+    if args and args[0].startswith("--bin="):
+        scantag = args.pop(0).split("=", 1)[1]
+    failures = 0
+    for p in args:
+        try:
+            check(p, scantag)
+        except Exception as e:  # noqa: BLE001 - report and count every failure
+            failures += 1
+            print(f"{p}: FAIL {e!r}")
+    print(f"mcap readers: {len(args) - failures} passed, {failures} failed")
+    sys.exit(1 if failures or not args else 0)
+
+
+if __name__ == "__main__":
+    main()
