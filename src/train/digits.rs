@@ -55,7 +55,7 @@ pub fn load_mnist(dir: &Path) -> Result<Vec<Digit>> {
         }
         let f: File = serde_json::from_str(&text)
             .map_err(|e| Error::parse(&path, Location::Line(e.line()), e.to_string()))?;
-        if f.data.len() % (SIDE * SIDE) != 0 {
+        if !f.data.len().is_multiple_of(SIDE * SIDE) {
             return Err(Error::parse(
                 &path,
                 Location::Header,
