@@ -25,7 +25,7 @@ fn depth_frame(sensor: &str, seq: u64) -> SensorFrame {
     let (w, h) = (64u16, 48u16);
     let depth: Vec<u16> = (0..w as u32 * h as u32)
         .map(|i| {
-            if (i + seq as u32) % 7 == 0 {
+            if (i + seq as u32).is_multiple_of(7) {
                 0
             } else {
                 (3000 + (i * 13 + seq as u32 * 101) % 2000) as u16
