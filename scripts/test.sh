@@ -16,6 +16,8 @@ step "cargo test --workspace"
 cargo test --workspace
 step "cargo bench --no-run (benches compile)"
 cargo bench --workspace --no-run
+step "DepthAI source type-checks (bindings only, no DepthAI-Core)"
+cargo check --features depthai-no-native
 step "cargo doc (warnings denied)"
 RUSTDOCFLAGS="-D warnings" cargo doc --workspace --no-deps
 step "Open3D parity (tests/open3d/parity.py)"

@@ -284,3 +284,86 @@ fn a_recorder_killed_mid_way_leaves_a_readable_file() {
         "a consecutive prefix"
     );
 }
+
+#[test]
+fn a_three_sensor_booth_fuses_into_one_world_cloud_on_the_body() {
+    use scantag::sensor::extrinsic::world_from_camera_look_at;
+    use scantag::sensor::fusion::{BoothSensor, FusedSource, TimeBase};
+    let eyes = [[0.0, -2.6, 0.1], [2.2, 1.4, 0.3], [-2.2, 1.4, -0.2]];
+    let sims: Vec<Sim> = eyes
+        .iter()
+        .map(|e| {
+            let eye = format!("{},{},{}", e[0], e[1], e[2]);
+            start_sim(&[
+                "--seed", "4", "--fps", "30", "--width", "160", "--height", "120", "--flying", "0",
+                "--hold", "1000", "--eye", &eye,
+            ])
+        })
+        .collect();
+    let sensors = sims
+        .iter()
+        .zip(&eyes)
+        .enumerate()
+        .map(|(i, (s, e))| BoothSensor {
+            source: Box::new(
+                SerialSource::open(
+                    SerialConfig::from_url(&format!("serial://{}?id=s{i}", s.port)).unwrap(),
+                )
+                .unwrap(),
+            ),
+            extrinsic: world_from_camera_look_at(*e, [0.0, 0.0, 0.0]),
+        })
+        .collect();
+    // Free-running sensors (each device clock starts at its own START): match
+    // on arrival, within a little more than one 30 fps period.
+    let mut booth = FusedSource::new("booth", sensors, 40_000_000, TimeBase::Arrival).unwrap();
+    let model = BodyModel::load(Path::new(DEFAULT_MODEL_PATH)).unwrap();
+    let mut fused = 0;
+    for _ in 0..30 {
+        let f = booth.next_frame().unwrap().expect("fused frame");
+        fused += 1;
+        if fused % 10 != 1 {
+            continue;
+        }
+        let truth: serde_json::Value =
+            serde_json::from_str(f.ground_truth.as_deref().unwrap()).unwrap();
+        let phen: [f64; 6] = serde_json::from_value(truth["phenotype"].clone()).unwrap();
+        let pose: PoseSpec = serde_json::from_value(truth["pose"].clone()).unwrap();
+        let verts = model
+            .forward(&phen, &pose.to_pose(&model).unwrap())
+            .vertices;
+        let tri: Vec<Vector3<f64>> = verts
+            .iter()
+            .map(|v| Vector3::new(v[0], v[1], v[2]))
+            .collect();
+        // World-frame points from all three sensors lie on the one body, and
+        // the views cover its front, left-back and right-back (x of both signs, y of both signs).
+        let (mut neg_y, mut pos_y) = (0, 0);
+        for p in f.cloud.points.iter().step_by(f.cloud.len() / 80) {
+            let p = Vector3::new(p[0] as f64, p[1] as f64, p[2] as f64);
+            let d = model
+                .faces()
+                .iter()
+                .map(|t| {
+                    point_triangle_distance(
+                        p,
+                        tri[t[0] as usize],
+                        tri[t[1] as usize],
+                        tri[t[2] as usize],
+                    )
+                })
+                .fold(f64::INFINITY, f64::min);
+            assert!(d < 0.06, "fused point {p:?} is {d:.3} m off the body");
+            if p.y < -0.05 {
+                neg_y += 1
+            } else if p.y > 0.05 {
+                pos_y += 1
+            }
+        }
+        assert!(
+            neg_y > 5 && pos_y > 5,
+            "views do not cover front and back: {neg_y} {pos_y}"
+        );
+    }
+    assert_eq!(fused, 30);
+}

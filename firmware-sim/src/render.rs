@@ -12,7 +12,7 @@
 //!   or 10 cm farther) is, with probability `flying_p`, pushed to a random
 //!   depth between the surface and up to 0.5 m behind it, as mixed returns do.
 
-use nalgebra::{Matrix3, Matrix4, Vector3};
+use nalgebra::{Matrix4, Vector3};
 use rand::Rng;
 use rand_chacha::ChaCha8Rng;
 
@@ -40,18 +40,7 @@ impl Camera {
         eye: [f64; 3],
         target: [f64; 3],
     ) -> Camera {
-        let f = (Vector3::from(target) - Vector3::from(eye)).normalize();
-        let mut r = f.cross(&Vector3::z());
-        if r.norm() < 1e-9 {
-            r = Vector3::x();
-        }
-        let r = r.normalize();
-        let d = f.cross(&r);
-        let rot = Matrix3::from_rows(&[r.transpose(), d.transpose(), f.transpose()]);
-        let mut m = Matrix4::identity();
-        m.fixed_view_mut::<3, 3>(0, 0).copy_from(&rot);
-        m.fixed_view_mut::<3, 1>(0, 3)
-            .copy_from(&(-rot * Vector3::from(eye)));
+        let m = scantag::sensor::extrinsic::camera_from_world_look_at(eye, target);
         let fx = width as f64 / 2.0 / (hfov_deg.to_radians() / 2.0).tan();
         Camera {
             width,

@@ -3,6 +3,10 @@
 //! (replay and DepthAI land with the rest of issue #5).
 
 pub mod depth;
+#[cfg(any(feature = "depthai", feature = "depthai-no-native"))]
+pub mod depthai;
+pub mod extrinsic;
+pub mod fusion;
 pub mod protocol;
 pub mod serial;
 mod source;
@@ -15,6 +19,12 @@ pub use source::{SensorFrame, Source, SourceStats};
 /// # Errors
 /// An unknown scheme, bad options, or the source's own open error.
 pub fn open_source(url: &str) -> crate::Result<Box<dyn Source>> {
+    #[cfg(any(feature = "depthai", feature = "depthai-no-native"))]
+    if url.starts_with("depthai://") {
+        return Ok(Box::new(depthai::DepthAiSource::open(
+            depthai::DepthAiConfig::from_url(url)?,
+        )?));
+    }
     if url.starts_with("serial://") {
         return Ok(Box::new(serial::SerialSource::open(
             serial::SerialConfig::from_url(url)?,
