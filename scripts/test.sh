@@ -25,5 +25,7 @@ cargo build --bin scantag
 python3 tests/open3d/parity.py --bin target/debug/scantag
 step "LBO spectra vs libigl + scipy (tests/spectrum/libigl_check.py)"
 python3 tests/spectrum/libigl_check.py --bin target/debug/scantag
+step "encoder.onnx: onnx.checker + onnxruntime vs tract (tests/model/onnx_check.py)"
+python3 tests/model/onnx_check.py --bin target/debug/scantag
 step "recordings in the standard MCAP readers (tests/recording/check_mcap.py)"
 python3 tests/recording/check_mcap.py --bin=target/debug/scantag recordings/*.mcap

@@ -75,6 +75,15 @@ pub enum Error {
         /// Why it is invalid.
         message: String,
     },
+    /// A model folder is missing a file, or its ONNX graphs disagree with
+    /// its `model.json`, or inference failed.
+    #[error("model {}: {message}", path.display())]
+    Model {
+        /// The model folder or file.
+        path: PathBuf,
+        /// What is wrong.
+        message: String,
+    },
     /// The input is valid but the operation cannot be applied to it.
     #[error("{operation}: {message}")]
     Unprocessable {

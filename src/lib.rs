@@ -21,6 +21,8 @@
 pub mod body;
 pub mod cloud;
 pub mod error;
+pub mod gallery;
+pub mod model;
 pub mod preprocess;
 pub mod recording;
 pub mod sensor;

@@ -4,6 +4,7 @@
 
 mod body;
 mod data;
+mod model;
 mod preprocess;
 mod recording;
 
@@ -43,6 +44,10 @@ pub enum Command {
     Inspect(recording::InspectArgs),
     /// Replay a recording's frames (one JSON line per frame on stdout).
     Replay(recording::ReplayArgs),
+    /// Model folders (`model init`: an untrained folder that exercises every path).
+    Model(model::ModelArgs),
+    /// Print the codes (R, X, z_R, z_E, z_I) of a cloud or mesh after the model's preprocessing.
+    Encode(model::EncodeArgs),
 }
 
 /// Runs a parsed command line.
@@ -59,6 +64,8 @@ pub fn run(cli: Cli) -> anyhow::Result<()> {
         Command::Record(a) => recording::run_record(a),
         Command::Inspect(a) => recording::run_inspect(a),
         Command::Replay(a) => recording::run_replay(a),
+        Command::Model(a) => model::run_model(a),
+        Command::Encode(a) => model::run_encode(a),
     }
 }
 

@@ -1,0 +1,249 @@
+//! The encoder at run time: `encoder.onnx` loaded with tract (symbolic batch
+//! and point counts, one optimised plan shared across threads), checked
+//! against `model.json` before use, turning clouds into [`Codes`].
+
+use std::path::{Path, PathBuf};
+use std::sync::Arc;
+
+use serde::{Deserialize, Serialize};
+use tract_onnx::prelude::*;
+
+use super::spec::{ModelCard, ENCODER_OUTPUTS};
+use super::weights::EncoderWeights;
+use crate::{Error, Result};
+
+/// The codes of one cloud: the AE's (R, X) and the GDVAE's posterior means
+/// and log-variances per group. `z_*` are the means (what retrieval uses).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct Codes {
+    /// Unit quaternion (w, x, y, z).
+    pub r: [f32; 4],
+    /// AE shape code X.
+    pub x: Vec<f32>,
+    /// z_R mean.
+    pub z_r: Vec<f32>,
+    /// z_E mean (extrinsic pose).
+    pub z_e: Vec<f32>,
+    /// z_I mean (intrinsic shape).
+    pub z_i: Vec<f32>,
+    /// log σ² of z_R, z_E, z_I.
+    pub logvar_r: Vec<f32>,
+    /// log σ² of z_E.
+    pub logvar_e: Vec<f32>,
+    /// log σ² of z_I.
+    pub logvar_i: Vec<f32>,
+}
+
+impl Codes {
+    /// The full code z = (z_R, z_E, z_I).
+    pub fn z(&self) -> Vec<f32> {
+        [self.z_r.as_slice(), &self.z_e, &self.z_i].concat()
+    }
+}
+
+/// A loaded encoder.
+#[derive(Clone)]
+pub struct Encoder {
+    plan: Arc<TypedRunnableModel>,
+    /// The model card.
+    pub card: ModelCard,
+    /// The folder.
+    pub dir: PathBuf,
+}
+
+fn model_err(path: &Path, message: impl Into<String>) -> Error {
+    Error::Model {
+        path: path.to_path_buf(),
+        message: message.into(),
+    }
+}
+
+/// Reads and validates `model.json`.
+///
+/// # Errors
+/// [`Error::Model`] for a missing or malformed card or an invalid architecture.
+pub fn read_card(dir: &Path) -> Result<ModelCard> {
+    let p = dir.join("model.json");
+    let text =
+        std::fs::read_to_string(&p).map_err(|e| model_err(&p, format!("cannot read: {e}")))?;
+    let card: ModelCard = serde_json::from_str(&text)
+        .map_err(|e| model_err(&p, format!("line {}: {e}", e.line())))?;
+    if card.format != "scantag-model" || card.version != 1 {
+        return Err(model_err(
+            &p,
+            format!(
+                "format {} v{} (this build reads scantag-model v1)",
+                card.format, card.version
+            ),
+        ));
+    }
+    card.arch
+        .validate()
+        .map_err(|e| model_err(&p, e.to_string()))?;
+    Ok(card)
+}
+
+impl Encoder {
+    /// Loads `DIR/encoder.onnx` and checks it against `DIR/model.json`:
+    /// input `points [B, N, 3]`, the eight outputs by name, and their widths.
+    ///
+    /// # Errors
+    /// [`Error::Model`] naming the file and the mismatch.
+    pub fn load(dir: &Path) -> Result<Encoder> {
+        let card = read_card(dir)?;
+        let path = dir.join("encoder.onnx");
+        if !path.exists() {
+            return Err(model_err(&path, "missing"));
+        }
+        let model = tract_onnx::onnx()
+            .model_for_path(&path)
+            .map_err(|e| model_err(&path, format!("not a loadable ONNX model: {e}")))?;
+        let inputs: Vec<String> = model
+            .input_outlets()
+            .map_err(|e| model_err(&path, e.to_string()))?
+            .iter()
+            .map(|o| model.node(o.node).name.clone())
+            .collect();
+        if inputs != ["points"] {
+            return Err(model_err(
+                &path,
+                format!("inputs {inputs:?}, expected [\"points\"]"),
+            ));
+        }
+        let outputs: Vec<String> = model
+            .output_outlets()
+            .map_err(|e| model_err(&path, e.to_string()))?
+            .iter()
+            .map(|o| {
+                model
+                    .outlet_label(*o)
+                    .map(str::to_string)
+                    .unwrap_or_else(|| model.node(o.node).name.clone())
+            })
+            .collect();
+        if outputs != ENCODER_OUTPUTS {
+            return Err(model_err(
+                &path,
+                format!("outputs {outputs:?}, expected {ENCODER_OUTPUTS:?}"),
+            ));
+        }
+        let plan = model
+            .into_optimized()
+            .and_then(|m| m.into_runnable())
+            .map_err(|e| model_err(&path, format!("cannot optimise: {e}")))?;
+        let enc = Encoder {
+            plan,
+            card,
+            dir: dir.to_path_buf(),
+        };
+        // Widths are checked on a dry run: symbolic shapes say little.
+        let probe = enc.encode(&[[0.1, 0.2, 0.3], [-0.2, 0.0, 0.5], [0.3, -0.4, 0.1]])?;
+        let a = &enc.card.arch;
+        for (name, got, want) in [
+            ("X", probe.x.len(), a.latent),
+            ("mu_r", probe.z_r.len(), a.z_r),
+            ("mu_e", probe.z_e.len(), a.z_e),
+            ("mu_i", probe.z_i.len(), a.z_i),
+        ] {
+            if got != want {
+                return Err(model_err(
+                    &path,
+                    format!("output `{name}` has width {got} but model.json says {want}"),
+                ));
+            }
+        }
+        Ok(enc)
+    }
+
+    /// Encodes clouds that all have the same point count, as one batch.
+    ///
+    /// # Errors
+    /// [`Error::InvalidParameter`] for an empty batch, an empty cloud or
+    /// unequal point counts; [`Error::Model`] if inference fails.
+    pub fn encode_batch(&self, clouds: &[&[[f32; 3]]]) -> Result<Vec<Codes>> {
+        let b = clouds.len();
+        let n = clouds.first().map(|c| c.len()).unwrap_or(0);
+        if b == 0 || n == 0 {
+            return Err(Error::invalid(
+                "points",
+                "nothing to encode (empty batch or cloud)",
+            ));
+        }
+        if let Some(c) = clouds.iter().find(|c| c.len() != n) {
+            return Err(Error::invalid(
+                "points",
+                format!(
+                    "batch mixes {n}-point and {}-point clouds; resample first",
+                    c.len()
+                ),
+            ));
+        }
+        let mut flat = Vec::with_capacity(b * n * 3);
+        for c in clouds {
+            for p in c.iter() {
+                if !p.iter().all(|v| v.is_finite()) {
+                    return Err(Error::invalid(
+                        "points",
+                        "non-finite point; run remove_non_finite first",
+                    ));
+                }
+                flat.extend_from_slice(p);
+            }
+        }
+        let input = Tensor::from_shape(&[b, n, 3], &flat)
+            .map_err(|e| model_err(&self.dir, e.to_string()))?;
+        let out = self
+            .plan
+            .run(tvec!(input.into_tvalue()))
+            .map_err(|e| model_err(&self.dir, format!("inference failed: {e}")))?;
+        let col = |i: usize| -> Result<(usize, Vec<f32>)> {
+            let v = out[i]
+                .to_plain_array_view::<f32>()
+                .map_err(|e| model_err(&self.dir, e.to_string()))?;
+            let w = v.shape().last().copied().unwrap_or(0);
+            Ok((w, v.iter().copied().collect()))
+        };
+        let cols: Vec<(usize, Vec<f32>)> = (0..8).map(col).collect::<Result<_>>()?;
+        Ok((0..b)
+            .map(|k| {
+                let g = |i: usize| {
+                    let (w, ref d) = cols[i];
+                    d[k * w..(k + 1) * w].to_vec()
+                };
+                let r = g(0);
+                Codes {
+                    r: [r[0], r[1], r[2], r[3]],
+                    x: g(1),
+                    z_r: g(2),
+                    logvar_r: g(3),
+                    z_e: g(4),
+                    logvar_e: g(5),
+                    z_i: g(6),
+                    logvar_i: g(7),
+                }
+            })
+            .collect())
+    }
+
+    /// Encodes one cloud (latency path).
+    ///
+    /// # Errors
+    /// As [`Encoder::encode_batch`].
+    pub fn encode(&self, cloud: &[[f32; 3]]) -> Result<Codes> {
+        let mut v = self.encode_batch(&[cloud])?;
+        v.pop().ok_or_else(|| model_err(&self.dir, "no output"))
+    }
+}
+
+/// Writes a model folder (encoder.onnx, model.json) atomically, file by file.
+///
+/// # Errors
+/// [`Error::Io`] naming the file.
+pub fn write_folder(dir: &Path, card: &ModelCard, weights: &EncoderWeights) -> Result<()> {
+    std::fs::create_dir_all(dir).map_err(|e| Error::io(dir, e))?;
+    let bytes = super::onnx::to_bytes(&super::onnx::encoder_model(weights, &card.arch));
+    crate::cloud::write_atomically(&dir.join("encoder.onnx"), |w| w.write_all(&bytes))?;
+    let json =
+        serde_json::to_vec_pretty(card).map_err(|e| Error::invalid("model.json", e.to_string()))?;
+    crate::cloud::write_atomically(&dir.join("model.json"), |w| w.write_all(&json))
+}
