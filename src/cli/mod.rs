@@ -4,6 +4,7 @@
 
 mod body;
 mod data;
+mod gallery;
 mod model;
 mod preprocess;
 mod recording;
@@ -48,6 +49,8 @@ pub enum Command {
     Model(model::ModelArgs),
     /// Print the codes (R, X, z_R, z_E, z_I) of a cloud or mesh after the model's preprocessing.
     Encode(model::EncodeArgs),
+    /// Build, change and query galleries of known shapes.
+    Gallery(gallery::GalleryArgs),
 }
 
 /// Runs a parsed command line.
@@ -66,6 +69,7 @@ pub fn run(cli: Cli) -> anyhow::Result<()> {
         Command::Replay(a) => recording::run_replay(a),
         Command::Model(a) => model::run_model(a),
         Command::Encode(a) => model::run_encode(a),
+        Command::Gallery(a) => gallery::run_gallery(a),
     }
 }
 

@@ -7,7 +7,7 @@ use clap::{Args, Subcommand};
 
 use scantag::cloud;
 use scantag::model::{write_folder, ArchSpec, Encoder, EncoderWeights, ModelCard};
-use scantag::preprocess::{Centering, Resampling, Steps};
+use scantag::preprocess::Centering;
 
 /// `scantag model ...`
 #[derive(Debug, Args)]
@@ -87,17 +87,9 @@ pub fn run_encode(a: EncodeArgs) -> anyhow::Result<()> {
         Some(n) => cloud::sample_surface(&cloud::read_mesh(&a.input)?, n, a.seed)?,
         None => cloud::read_cloud(&a.input)?,
     };
-    // The model's own preprocessing: finite points, its point count, its normalisation.
-    let steps = Steps {
-        points: Some((enc.card.input_points, Resampling::Random)),
-        normalize: Some(enc.card.normalization),
-        seed: a.seed,
-        ..Default::default()
-    };
-    let (c, report) = steps
-        .run(&input)
-        .with_context(|| format!("preprocessing {}", a.input.display()))?;
-    let codes = enc.encode(&c.points)?;
+    let (codes, report) = enc
+        .encode_cloud(&input, a.seed)
+        .with_context(|| format!("encoding {}", a.input.display()))?;
     if a.json {
         println!(
             "{}",

@@ -225,6 +225,29 @@ impl Encoder {
             .collect())
     }
 
+    /// The model's own preprocessing (finite points, its point count by a
+    /// seeded random subset, its normalisation), then [`Encoder::encode`].
+    ///
+    /// # Errors
+    /// When nothing is left to encode, or inference fails.
+    pub fn encode_cloud(
+        &self,
+        cloud: &crate::cloud::PointCloud,
+        seed: u64,
+    ) -> Result<(Codes, crate::preprocess::StepsReport)> {
+        let steps = crate::preprocess::Steps {
+            points: Some((
+                self.card.input_points,
+                crate::preprocess::Resampling::Random,
+            )),
+            normalize: Some(self.card.normalization),
+            seed,
+            ..Default::default()
+        };
+        let (c, report) = steps.run(cloud)?;
+        Ok((self.encode(&c.points)?, report))
+    }
+
     /// Encodes one cloud (latency path).
     ///
     /// # Errors

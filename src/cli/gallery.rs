@@ -1,0 +1,324 @@
+//! `scantag gallery build|add|remove|query|stats`.
+
+use std::path::{Path, PathBuf};
+
+use anyhow::{bail, Context};
+use clap::{Args, Subcommand};
+
+use scantag::cloud::{self, CloudFormat, PointCloud};
+use scantag::gallery::{store, Dims, Entry, Gallery, Space};
+use scantag::model::Encoder;
+use scantag::recording::ReplaySource;
+use scantag::sensor::Source;
+use scantag::train::dataset::{Dataset, ShapeSource, Split};
+
+/// `scantag gallery ...`
+#[derive(Debug, Args)]
+pub struct GalleryArgs {
+    /// What to do.
+    #[command(subcommand)]
+    pub command: GalleryCommand,
+}
+
+/// Gallery subcommands.
+#[derive(Debug, Subcommand)]
+pub enum GalleryCommand {
+    /// Build a gallery from a folder of cloud/mesh files, a dataset folder, or a recording.
+    Build(BuildArgs),
+    /// Add one cloud or mesh file.
+    Add(AddArgs),
+    /// Remove an entry by id.
+    Remove(RemoveArgs),
+    /// The k nearest entries to a file's codes in one space (JSON).
+    Query(QueryArgs),
+    /// Entry count, dimensions, labels and index kinds (JSON).
+    Stats(StatsArgs),
+}
+
+/// `gallery build`.
+#[derive(Debug, Args)]
+pub struct BuildArgs {
+    /// Model folder.
+    #[arg(long)]
+    pub model: PathBuf,
+    /// A folder of .ply/.pcd/.obj/.off files, a dataset folder (manifest.json), or a .mcap recording.
+    #[arg(long)]
+    pub from: PathBuf,
+    /// Output gallery file.
+    #[arg(long)]
+    pub out: PathBuf,
+    /// Dataset only: which split (default: all).
+    #[arg(long, value_parser = ["train", "test"])]
+    pub split: Option<String>,
+    /// At most this many entries.
+    #[arg(long)]
+    pub limit: Option<usize>,
+    /// Surface samples drawn from meshes before the model's preprocessing.
+    #[arg(long, default_value_t = 4096)]
+    pub mesh_points: usize,
+}
+
+/// `gallery add`.
+#[derive(Debug, Args)]
+pub struct AddArgs {
+    /// Gallery file.
+    pub gallery: PathBuf,
+    /// Cloud or mesh file.
+    pub input: PathBuf,
+    /// Model folder.
+    #[arg(long)]
+    pub model: PathBuf,
+    /// Entry id (default: the file stem).
+    #[arg(long)]
+    pub id: Option<String>,
+    /// Label (default: the id).
+    #[arg(long)]
+    pub label: Option<String>,
+}
+
+/// `gallery remove`.
+#[derive(Debug, Args)]
+pub struct RemoveArgs {
+    /// Gallery file.
+    pub gallery: PathBuf,
+    /// Entry id.
+    pub id: String,
+}
+
+/// `gallery query`.
+#[derive(Debug, Args)]
+pub struct QueryArgs {
+    /// Gallery file.
+    pub gallery: PathBuf,
+    /// Cloud or mesh file to query with.
+    pub input: PathBuf,
+    /// Model folder.
+    #[arg(long)]
+    pub model: PathBuf,
+    /// pose (z_E), shape (z_I), full (z) or ae (X).
+    #[arg(long, default_value = "shape")]
+    pub space: String,
+    /// Neighbours.
+    #[arg(short, long, default_value_t = 3)]
+    pub k: usize,
+}
+
+/// `gallery stats`.
+#[derive(Debug, Args)]
+pub struct StatsArgs {
+    /// Gallery file.
+    pub gallery: PathBuf,
+}
+
+fn dims_of(enc: &Encoder) -> Dims {
+    let a = &enc.card.arch;
+    Dims {
+        x: a.latent,
+        z_r: a.z_r,
+        z_e: a.z_e,
+        z_i: a.z_i,
+    }
+}
+
+fn read_any(path: &Path, mesh_points: usize) -> anyhow::Result<PointCloud> {
+    let is_mesh = matches!(
+        CloudFormat::from_path(path)?,
+        CloudFormat::Obj | CloudFormat::Off
+    );
+    Ok(if is_mesh {
+        cloud::sample_surface(&cloud::read_mesh(path)?, mesh_points, 0)?
+    } else {
+        cloud::read_cloud(path)?
+    })
+}
+
+fn entry(
+    enc: &Encoder,
+    id: String,
+    label: String,
+    source: String,
+    metadata: serde_json::Value,
+    c: &PointCloud,
+) -> anyhow::Result<Entry> {
+    let (codes, _) = enc
+        .encode_cloud(c, 0)
+        .with_context(|| format!("encoding {source}"))?;
+    Ok(Entry {
+        id,
+        label,
+        metadata,
+        source,
+        codes,
+    })
+}
+
+fn build(a: BuildArgs) -> anyhow::Result<()> {
+    let enc = Encoder::load(&a.model)?;
+    let mut g = Gallery::new(dims_of(&enc));
+    let limit = a.limit.unwrap_or(usize::MAX);
+    let bar = indicatif::ProgressBar::new_spinner();
+    if a.from.join("manifest.json").exists() {
+        let ds = Dataset::open(&a.from)?;
+        let src = ShapeSource::open(&ds.manifest, None)?;
+        let want = a.split.as_deref().map(|s| {
+            if s == "test" {
+                Split::Test
+            } else {
+                Split::Train
+            }
+        });
+        for rec in ds
+            .shapes
+            .iter()
+            .filter(|r| r.skipped.is_none() && want.is_none_or(|w| r.split == w))
+            .take(limit)
+        {
+            let c = src.surface_points(rec, ds.manifest.params.surface_points)?;
+            let meta = serde_json::json!({"split": rec.split, "phenotype": rec.phenotype, "digit": rec.digit});
+            g.add(entry(
+                &enc,
+                format!("shape-{:06}", rec.id),
+                rec.label.clone(),
+                format!("{}#{}", a.from.display(), rec.id),
+                meta,
+                &c,
+            )?)?;
+            bar.inc(1);
+        }
+    } else if a.from.extension().is_some_and(|e| e == "mcap") {
+        let mut src = ReplaySource::open(&a.from, false)?;
+        while let Some(f) = src.next_frame()? {
+            if g.len() >= limit {
+                break;
+            }
+            let truth: serde_json::Value = f
+                .ground_truth
+                .as_deref()
+                .and_then(|t| serde_json::from_str(t).ok())
+                .unwrap_or_default();
+            let label = truth
+                .get("label")
+                .and_then(|l| l.as_str())
+                .unwrap_or(&f.sensor)
+                .to_string();
+            g.add(entry(
+                &enc,
+                format!("{}-{}", f.sensor, f.seq),
+                label,
+                format!("{}#{}", a.from.display(), f.seq),
+                truth,
+                &f.cloud,
+            )?)?;
+            bar.inc(1);
+        }
+    } else if a.from.is_dir() {
+        let mut files: Vec<PathBuf> = std::fs::read_dir(&a.from)
+            .with_context(|| format!("listing {}", a.from.display()))?
+            .filter_map(|e| e.ok().map(|e| e.path()))
+            .filter(|p| CloudFormat::from_path(p).is_ok())
+            .collect();
+        files.sort();
+        for p in files.into_iter().take(limit) {
+            let stem = p
+                .file_stem()
+                .map(|s| s.to_string_lossy().into_owned())
+                .unwrap_or_default();
+            let c = read_any(&p, a.mesh_points)?;
+            g.add(entry(
+                &enc,
+                stem.clone(),
+                stem,
+                p.display().to_string(),
+                serde_json::Value::Null,
+                &c,
+            )?)?;
+            bar.inc(1);
+        }
+    } else {
+        bail!(
+            "{}: expected a folder of cloud files, a dataset folder or a .mcap recording",
+            a.from.display()
+        );
+    }
+    bar.finish_and_clear();
+    store::save(&g, &a.out)?;
+    println!("{}", serde_json::json!({"out": a.out, "entries": g.len()}));
+    Ok(())
+}
+
+pub fn run_gallery(a: GalleryArgs) -> anyhow::Result<()> {
+    match a.command {
+        GalleryCommand::Build(b) => build(b),
+        GalleryCommand::Add(a) => {
+            let enc = Encoder::load(&a.model)?;
+            let mut g = store::load(&a.gallery)?;
+            let id = a.id.unwrap_or_else(|| {
+                a.input
+                    .file_stem()
+                    .map(|s| s.to_string_lossy().into_owned())
+                    .unwrap_or_default()
+            });
+            let label = a.label.unwrap_or_else(|| id.clone());
+            let c = read_any(&a.input, 4096)?;
+            g.add(entry(
+                &enc,
+                id.clone(),
+                label,
+                a.input.display().to_string(),
+                serde_json::Value::Null,
+                &c,
+            )?)?;
+            store::save(&g, &a.gallery)?;
+            println!("{}", serde_json::json!({"added": id, "entries": g.len()}));
+            Ok(())
+        }
+        GalleryCommand::Remove(r) => {
+            let mut g = store::load(&r.gallery)?;
+            if g.remove(&r.id).is_none() {
+                bail!("{}: no entry `{}`", r.gallery.display(), r.id);
+            }
+            store::save(&g, &r.gallery)?;
+            println!(
+                "{}",
+                serde_json::json!({"removed": r.id, "entries": g.len()})
+            );
+            Ok(())
+        }
+        GalleryCommand::Query(q) => {
+            let enc = Encoder::load(&q.model)?;
+            let mut g = store::load(&q.gallery)?;
+            if g.dims() != dims_of(&enc) {
+                bail!(
+                    "{} was built with codes {:?}; the model gives {:?}",
+                    q.gallery.display(),
+                    g.dims(),
+                    dims_of(&enc)
+                );
+            }
+            let space = Space::parse(&q.space)?;
+            let (codes, _) = enc.encode_cloud(&read_any(&q.input, 4096)?, 0)?;
+            let matches = g.query(space, &space.vector(&codes), q.k)?;
+            println!(
+                "{}",
+                serde_json::json!({"space": space, "matches": matches})
+            );
+            Ok(())
+        }
+        GalleryCommand::Stats(s) => {
+            let mut g = store::load(&s.gallery)?;
+            let mut labels: Vec<&str> = g.entries().iter().map(|e| e.label.as_str()).collect();
+            labels.sort_unstable();
+            labels.dedup();
+            let n_labels = labels.len();
+            let kd: Vec<_> = Space::ALL
+                .iter()
+                .map(|&sp| (sp, g.uses_kd_tree(sp)))
+                .collect();
+            println!(
+                "{}",
+                serde_json::json!({"entries": g.len(), "dims": g.dims(), "labels": n_labels, "kd_tree": kd})
+            );
+            Ok(())
+        }
+    }
+}
