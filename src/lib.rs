@@ -23,6 +23,7 @@ pub mod cloud;
 pub mod error;
 pub mod gallery;
 pub mod model;
+pub mod pipeline;
 pub mod preprocess;
 pub mod recording;
 pub mod sensor;

@@ -8,6 +8,7 @@ mod gallery;
 mod model;
 mod preprocess;
 mod recording;
+mod run;
 
 use clap::{Parser, Subcommand};
 
@@ -51,6 +52,8 @@ pub enum Command {
     Encode(model::EncodeArgs),
     /// Build, change and query galleries of known shapes.
     Gallery(gallery::GalleryArgs),
+    /// Run a pipeline file: sources → preprocess → encode → retrieve → sinks (tags as JSON lines).
+    Run(run::RunArgs),
 }
 
 /// Runs a parsed command line.
@@ -70,6 +73,7 @@ pub fn run(cli: Cli) -> anyhow::Result<()> {
         Command::Model(a) => model::run_model(a),
         Command::Encode(a) => model::run_encode(a),
         Command::Gallery(a) => gallery::run_gallery(a),
+        Command::Run(a) => run::run_pipeline(a),
     }
 }
 

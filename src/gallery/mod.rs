@@ -146,7 +146,8 @@ pub struct Match {
     pub label: String,
     /// Euclidean distance in the queried space.
     pub distance: f32,
-    /// Entry metadata.
+    /// Entry metadata (left out when null).
+    #[serde(skip_serializing_if = "serde_json::Value::is_null")]
     pub metadata: serde_json::Value,
 }
 

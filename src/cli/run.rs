@@ -1,0 +1,52 @@
+//! `scantag run PIPELINE.toml`: run a pipeline file until its sources end
+//! or Ctrl-C, then print the summary.
+
+use std::path::PathBuf;
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::Arc;
+
+use anyhow::Context;
+use clap::Args;
+use std::io::IsTerminal;
+
+use scantag::pipeline::{run, PipelineConfig};
+
+/// `scantag run`.
+#[derive(Debug, Args)]
+pub struct RunArgs {
+    /// Pipeline file (pipelines/*.toml).
+    pub pipeline: PathBuf,
+    /// Live status line on stderr (default: when stderr is a terminal).
+    #[arg(long)]
+    pub status: bool,
+    /// Stop after this many tags (overrides the file's pipeline.max_frames).
+    #[arg(long)]
+    pub frames: Option<u64>,
+}
+
+pub fn run_pipeline(a: RunArgs) -> anyhow::Result<()> {
+    let mut cfg = PipelineConfig::load(&a.pipeline)
+        .with_context(|| format!("reading {}", a.pipeline.display()))?;
+    if a.frames.is_some() {
+        cfg.max_frames = a.frames;
+    }
+    let stop = Arc::new(AtomicBool::new(false));
+    let s2 = stop.clone();
+    // Ctrl-C / SIGTERM: stop the source; the stages drain and the sinks flush.
+    let _ = ctrlc::set_handler(move || s2.store(true, Ordering::Relaxed));
+    let status = a.status || std::io::stderr().is_terminal();
+    let summary = run(&cfg, stop, status)?;
+    eprintln!(
+        "{} frames in, {} tags, {:.1} fps, latency p50 {:.1} ms p99 {:.1} ms, dropped {:?}, failed {:?}{}",
+        summary.frames_in,
+        summary.tags,
+        summary.fps,
+        summary.latency_p50_ms,
+        summary.latency_p99_ms,
+        summary.dropped,
+        summary.failed,
+        summary.source_error.as_deref().map(|e| format!(", source error: {e}")).unwrap_or_default()
+    );
+    eprintln!("summary: {}", serde_json::to_string(&summary)?);
+    Ok(())
+}

@@ -1,0 +1,121 @@
+//! The actor pipeline (issue #7): every shipped pipeline file parses; bad
+//! files name the line; a replay of the shipped recording through the
+//! shipped model and gallery gives identical tags on two runs, one per
+//! frame, in order; and live mode accounts for every frame when the encoder
+//! is slowed on purpose (tags + drops + failures = frames in).
+
+#![allow(clippy::unwrap_used, clippy::expect_used)] // test code: a panic is the failure report
+
+use std::path::Path;
+use std::sync::atomic::AtomicBool;
+use std::sync::Arc;
+
+use scantag::pipeline::{run, Mode, PipelineConfig, SinkConfig};
+
+const ROOT: &str = env!("CARGO_MANIFEST_DIR");
+
+#[test]
+fn every_shipped_pipeline_parses() {
+    let mut n = 0;
+    for e in std::fs::read_dir(Path::new(ROOT).join("pipelines")).unwrap() {
+        let p = e.unwrap().path();
+        if p.extension().is_some_and(|x| x == "toml") {
+            PipelineConfig::load(&p).unwrap_or_else(|e| panic!("{}: {e}", p.display()));
+            n += 1;
+        }
+    }
+    assert!(n >= 3);
+}
+
+#[test]
+fn bad_pipeline_files_name_the_line() {
+    let p = Path::new("bad.toml");
+    let base = "[[source]]\nurl = \"x.mcap\"\n[model]\npath = \"m\"\n";
+    for (text, needle) in [
+        (format!("{base}[preprocess]\nvoxle = 0.01\n"), "line 6"),
+        (format!("{base}[pipeline]\nmode = \"fast\"\n"), "line 6"),
+        (
+            format!("{base}[gallery]\npath = \"g\"\nspaces = [\"colour\"]\n"),
+            "colour",
+        ),
+        (format!("{base}[preprocess]\nvoxel = -1.0\n"), "voxel"),
+        ("[model]\npath = \"m\"\n".to_string(), "source"),
+    ] {
+        let e = PipelineConfig::parse(p, &text, Path::new("."))
+            .err()
+            .unwrap_or_else(|| panic!("accepted: {text}"))
+            .to_string();
+        assert!(
+            e.contains(needle) && e.contains("bad.toml"),
+            "{needle}: {e}"
+        );
+    }
+}
+
+fn replay_config(out: &Path) -> PipelineConfig {
+    let mut cfg = PipelineConfig::load(&Path::new(ROOT).join("pipelines/replay.toml")).unwrap();
+    // Paths in the file are relative to the repository root.
+    cfg.sources[0].url = format!("{ROOT}/recordings/front-3people.mcap");
+    cfg.model = Path::new(ROOT).join("models/untrained-small");
+    if let Some(g) = cfg.gallery.as_mut() {
+        g.path = Path::new(ROOT).join("recordings/front-3people.gallery");
+    }
+    cfg.sinks = vec![SinkConfig::Jsonl {
+        path: out.to_path_buf(),
+        no_timing: true,
+    }];
+    cfg
+}
+
+#[test]
+fn replay_is_deterministic_and_lossless() {
+    let d = tempfile::tempdir().unwrap();
+    let (a, b) = (d.path().join("a.jsonl"), d.path().join("b.jsonl"));
+    let sa = run(&replay_config(&a), Arc::new(AtomicBool::new(false)), false).unwrap();
+    let sb = run(&replay_config(&b), Arc::new(AtomicBool::new(false)), false).unwrap();
+    assert_eq!((sa.frames_in, sa.tags), (180, 180), "{sa:?}");
+    assert_eq!(sb.tags, 180);
+    let (ta, tb) = (
+        std::fs::read_to_string(&a).unwrap(),
+        std::fs::read_to_string(&b).unwrap(),
+    );
+    assert_eq!(ta, tb, "two replays must give identical tags");
+    let tags: Vec<serde_json::Value> = ta
+        .lines()
+        .map(|l| serde_json::from_str(l).unwrap())
+        .collect();
+    for (i, t) in tags.iter().enumerate() {
+        assert_eq!(t["seq"].as_u64(), Some(i as u64), "in order, none lost");
+        assert_eq!(t["z_i"].as_array().unwrap().len(), 5);
+        assert_eq!(t["matches"]["shape"].as_array().unwrap().len(), 3);
+        assert!(t["truth_label"].as_str().unwrap().starts_with("person-"));
+        assert!(t.get("timing").is_none());
+    }
+}
+
+#[test]
+fn live_mode_accounts_for_every_frame_when_the_encoder_is_slow() {
+    let d = tempfile::tempdir().unwrap();
+    let mut cfg = replay_config(&d.path().join("t.jsonl"));
+    cfg.mode = Mode::Live;
+    cfg.queue = 1;
+    cfg.encoder_delay_ms = 40;
+    let s = run(&cfg, Arc::new(AtomicBool::new(false)), false).unwrap();
+    let dropped: u64 = s.dropped.values().sum();
+    let failed: u64 = s.failed.values().sum();
+    assert_eq!(s.frames_in, 180);
+    assert!(
+        dropped > 50,
+        "a 40 ms encoder behind a free-running replay must drop: {s:?}"
+    );
+    assert_eq!(
+        s.tags + dropped + failed,
+        s.frames_in,
+        "every frame is a tag, a drop or a failure: {s:?}"
+    );
+    let lines = std::fs::read_to_string(d.path().join("t.jsonl"))
+        .unwrap()
+        .lines()
+        .count() as u64;
+    assert_eq!(lines, s.tags);
+}
