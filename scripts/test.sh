@@ -24,7 +24,12 @@ step "Open3D parity (tests/open3d/parity.py)"
 cargo build --bin scantag
 python3 tests/open3d/parity.py --bin target/debug/scantag
 step "LBO spectra vs libigl + scipy (tests/spectrum/libigl_check.py)"
-python3 tests/spectrum/libigl_check.py --bin target/debug/scantag
+digits=$(mktemp -d)
+mnist=$(bash scripts/fetch-mnist.sh)
+target/debug/scantag data digits --mnist "$mnist" --n 2000 --out "$digits/ds" --quiet >/dev/null
+for id in 3 700 1500 1999; do target/debug/scantag data mesh "$digits/ds" --id "$id" --out "$digits/digit-$id.obj" >/dev/null; done
+python3 tests/spectrum/libigl_check.py --bin target/debug/scantag --digits "$digits"
+rm -rf "$digits"
 step "encoder.onnx: onnx.checker + onnxruntime vs tract (tests/model/onnx_check.py)"
 python3 tests/model/onnx_check.py --bin target/debug/scantag
 step "recordings in the standard MCAP readers (tests/recording/check_mcap.py)"

@@ -27,6 +27,21 @@ pub enum DataCommand {
     Digits(DigitsArgs),
     /// A PNG contact sheet of a dataset's first shapes of each split.
     Sheet(SheetArgs),
+    /// Write one dataset shape's mesh (regenerated from its record) to a file.
+    Mesh(MeshArgs),
+}
+
+/// `scantag data mesh`.
+#[derive(Debug, Args)]
+pub struct MeshArgs {
+    /// A dataset folder.
+    pub dataset: PathBuf,
+    /// Shape id.
+    #[arg(long)]
+    pub id: usize,
+    /// Output mesh (.obj, .ply, .off).
+    #[arg(long)]
+    pub out: PathBuf,
 }
 
 /// Options shared by the generators.
@@ -144,6 +159,27 @@ pub fn run_data(a: DataArgs) -> anyhow::Result<()> {
             d.common.quiet,
         ),
         DataCommand::Sheet(s) => return run_sheet(s),
+        DataCommand::Mesh(m) => {
+            let ds = Dataset::open(&m.dataset)?;
+            let rec = ds
+                .shapes
+                .get(m.id)
+                .with_context(|| format!("{} has no shape {}", m.dataset.display(), m.id))?;
+            if let Some(why) = &rec.skipped {
+                bail!("shape {} was skipped: {why}", m.id);
+            }
+            let mesh = ShapeSource::open(&ds.manifest, None)?.mesh(rec)?;
+            scantag::cloud::write_mesh(
+                &m.out,
+                &mesh,
+                scantag::cloud::CloudFormat::from_path(&m.out)?,
+            )?;
+            println!(
+                "{}",
+                serde_json::json!({"out": m.out, "vertices": mesh.vertices.len(), "label": rec.label})
+            );
+            return Ok(());
+        }
     };
     if params.count == 0 || params.surface_points == 0 || params.spectrum_len == 0 {
         bail!("--n, --points and --spectrum must be positive");

@@ -72,7 +72,11 @@ def main():
             subprocess.run(cmd, check=True, capture_output=True)
             meshes.append((f"body{i} β={phen} pose={seed}", p))
         if args.digits:
-            for p in sorted(glob.glob(os.path.join(args.digits, "*.obj")))[:4]:
+            found = sorted(glob.glob(os.path.join(args.digits, "*.obj")))[:4]
+            if not found:
+                print(f"FAIL: --digits {args.digits} holds no .obj meshes", file=sys.stderr)
+                sys.exit(1)
+            for p in found:
                 meshes.append((os.path.basename(p), p))
         for name, p in meshes:
             r = subprocess.run([args.bin, "spectrum", p, "--n", str(N)], check=True, capture_output=True, text=True)
