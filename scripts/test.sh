@@ -26,8 +26,8 @@ python3 tests/open3d/parity.py --bin target/debug/scantag
 step "LBO spectra vs libigl + scipy (tests/spectrum/libigl_check.py)"
 digits=$(mktemp -d)
 mnist=$(bash scripts/fetch-mnist.sh)
-target/debug/scantag data digits --mnist "$mnist" --n 2000 --out "$digits/ds" --quiet >/dev/null
-for id in 3 700 1500 1999; do target/debug/scantag data mesh "$digits/ds" --id "$id" --out "$digits/digit-$id.obj" >/dev/null; done
+target/debug/scantag data digits --mnist "$mnist" --n 1100 --out "$digits/ds" --quiet >/dev/null
+for id in 3 700 1050 1099; do target/debug/scantag data mesh "$digits/ds" --id "$id" --out "$digits/digit-$id.obj" >/dev/null; done
 python3 tests/spectrum/libigl_check.py --bin target/debug/scantag --digits "$digits"
 rm -rf "$digits"
 step "encoder.onnx: onnx.checker + onnxruntime vs tract (tests/model/onnx_check.py)"
