@@ -32,19 +32,10 @@ fn builtin_sequence(
         let phenotype = sample_phenotype(&mut rng, 18.0);
         for _ in 0..keyframes {
             let (_, angles) = sample_pose(model, &mut rng, 0.5);
-            let bones = angles
-                .iter()
-                .enumerate()
-                .filter(|(_, a)| a.iter().any(|&x| x != 0.0))
-                .map(|(j, a)| (model.bone_labels()[j].clone(), *a))
-                .collect();
             out.push(BodyFrame {
                 label: format!("person-{p}"),
                 phenotype,
-                pose: PoseSpec {
-                    bones,
-                    ..Default::default()
-                },
+                pose: PoseSpec::from_angles(model, &angles),
             });
         }
     }

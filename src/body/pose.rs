@@ -86,6 +86,21 @@ pub struct PoseSpec {
 }
 
 impl PoseSpec {
+    /// The spec of per-bone bone-local angles (as [`sample_pose`] returns
+    /// them): the bones that move, by label; root at identity.
+    pub fn from_angles(model: &BodyModel, angles: &[[f64; 3]]) -> PoseSpec {
+        let bones = angles
+            .iter()
+            .enumerate()
+            .filter(|(_, a)| a.iter().any(|&x| x != 0.0))
+            .filter_map(|(j, a)| Some((model.bone_labels().get(j)?.clone(), *a)))
+            .collect();
+        PoseSpec {
+            bones,
+            ..Default::default()
+        }
+    }
+
     /// Builds the model's deltas.
     ///
     /// # Errors

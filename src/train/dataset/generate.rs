@@ -45,16 +45,7 @@ fn body_record(model: &BodyModel, p: &Params, id: usize) -> ShapeRecord {
     let mut rng = shape_rng(p.seed, id, 1);
     let phenotype = sample_phenotype(&mut rng, p.min_age_years);
     let (pose, angles) = sample_pose(model, &mut rng, p.pose_amplitude);
-    let bones = angles
-        .iter()
-        .enumerate()
-        .filter(|(_, a)| a.iter().any(|&x| x != 0.0))
-        .map(|(j, a)| (model.bone_labels()[j].clone(), *a))
-        .collect();
-    let spec = PoseSpec {
-        bones,
-        ..Default::default()
-    };
+    let spec = PoseSpec::from_angles(model, &angles);
     let test_from = p.count - (p.count as f64 * p.test_fraction).round() as usize;
     let mut rec = ShapeRecord {
         id,
