@@ -102,6 +102,21 @@ fn point_triangle_distance(
     (p - (a + ab * v + ac * w)).norm()
 }
 
+/// Distance from `p` to the nearest triangle of a mesh (brute force).
+fn distance_to_mesh(p: Vector3<f64>, verts: &[Vector3<f64>], faces: &[[u32; 3]]) -> f64 {
+    faces
+        .iter()
+        .map(|t| {
+            point_triangle_distance(
+                p,
+                verts[t[0] as usize],
+                verts[t[1] as usize],
+                verts[t[2] as usize],
+            )
+        })
+        .fold(f64::INFINITY, f64::min)
+}
+
 #[test]
 fn frames_from_the_simulator_lie_on_the_rendered_surface() {
     let sim = start_sim(&[
@@ -145,18 +160,7 @@ fn frames_from_the_simulator_lie_on_the_rendered_surface() {
             .collect();
         for p in f.cloud.points.iter().step_by(f.cloud.len() / 60) {
             let p = Vector3::new(p[0] as f64, p[1] as f64, p[2] as f64);
-            let d = model
-                .faces()
-                .iter()
-                .map(|t| {
-                    point_triangle_distance(
-                        p,
-                        tri[t[0] as usize],
-                        tri[t[1] as usize],
-                        tri[t[2] as usize],
-                    )
-                })
-                .fold(f64::INFINITY, f64::min);
+            let d = distance_to_mesh(p, &tri, model.faces());
             // Noise is along the ray, so the distance to the surface is at most
             // |Δz|: 5σ(z) plus half a depth unit (0.25 mm) of quantisation.
             let bound = 5.0 * noise_k * p.z * p.z + 0.00025 + 1e-6;
@@ -341,18 +345,7 @@ fn a_three_sensor_booth_fuses_into_one_world_cloud_on_the_body() {
         let (mut neg_y, mut pos_y) = (0, 0);
         for p in f.cloud.points.iter().step_by(f.cloud.len() / 80) {
             let p = Vector3::new(p[0] as f64, p[1] as f64, p[2] as f64);
-            let d = model
-                .faces()
-                .iter()
-                .map(|t| {
-                    point_triangle_distance(
-                        p,
-                        tri[t[0] as usize],
-                        tri[t[1] as usize],
-                        tri[t[2] as usize],
-                    )
-                })
-                .fold(f64::INFINITY, f64::min);
+            let d = distance_to_mesh(p, &tri, model.faces());
             assert!(d < 0.06, "fused point {p:?} is {d:.3} m off the body");
             if p.y < -0.05 {
                 neg_y += 1

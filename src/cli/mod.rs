@@ -135,7 +135,7 @@ mod tests {
             };
             assert!(!ok, "{bad:?} should be refused");
         }
-        // Last occurrence wins for repeated scalar flags.
+        // A repeated scalar flag is refused rather than silently resolved.
         let cli = Cli::try_parse_from([
             "scantag",
             "preprocess",
@@ -146,9 +146,6 @@ mod tests {
             "--seed",
             "2",
         ]);
-        assert!(
-            cli.is_err()
-                || matches!(cli, Ok(Cli { command: Command::Preprocess(ref a), .. }) if a.seed == 2)
-        );
+        assert!(cli.is_err(), "--seed given twice must be an error");
     }
 }

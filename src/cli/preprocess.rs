@@ -182,12 +182,16 @@ pub fn run_info(a: InfoArgs) -> anyhow::Result<()> {
         CloudFormat::from_path(&a.input)?,
         CloudFormat::Obj | CloudFormat::Off
     );
-    let faces = if ext_is_mesh {
-        Some(cloud::read_mesh(&a.input)?.faces.len())
+    // Meshes are read once: their vertices are the cloud.
+    let (faces, c) = if ext_is_mesh {
+        let m = cloud::read_mesh(&a.input)?;
+        (
+            Some(m.faces.len()),
+            cloud::PointCloud::from_points(m.vertices),
+        )
     } else {
-        None
+        (None, cloud::read_cloud(&a.input)?)
     };
-    let c = cloud::read_cloud(&a.input)?;
     let finite = c
         .points
         .iter()

@@ -57,8 +57,12 @@ fn topic_parts(topic: &str) -> Option<(&str, &str)> {
 type Item = std::result::Result<SensorFrame, String>;
 
 /// Decodes the file's messages into frames, in log-time order of writing.
-fn decode_loop(path: PathBuf, bytes: Vec<u8>, tx: std::sync::mpsc::SyncSender<Item>) {
-    let sensors = sensors_of(&bytes);
+fn decode_loop(
+    path: PathBuf,
+    bytes: Vec<u8>,
+    sensors: BTreeMap<String, SensorMeta>,
+    tx: std::sync::mpsc::SyncSender<Item>,
+) {
     let stream = match mcap::MessageStream::new_with_options(
         &bytes,
         enumset::EnumSet::only(mcap::read::Options::IgnoreEndMagic),
@@ -233,9 +237,10 @@ impl ReplaySource {
         let sensors = sensors_of(&bytes);
         let (tx, rx) = sync_channel(4);
         let p = path.to_path_buf();
+        let metas = sensors.clone();
         std::thread::Builder::new()
             .name("mcap-replay".into())
-            .spawn(move || decode_loop(p, bytes, tx))
+            .spawn(move || decode_loop(p, bytes, metas, tx))
             .map_err(|e| Error::io(path, e))?;
         Ok(ReplaySource {
             rx,
