@@ -7,7 +7,7 @@
 #![allow(clippy::unwrap_used, clippy::expect_used)] // test code: a panic is the failure report
 
 use rand::{Rng, SeedableRng};
-use scantag::model::{write_folder, ArchSpec, Encoder, EncoderWeights, ModelCard};
+use scantag::model::{write_folder, ArchSpec, DecoderWeights, Encoder, EncoderWeights, ModelCard};
 use scantag::preprocess::Centering;
 
 fn card(arch: ArchSpec) -> ModelCard {
@@ -51,7 +51,13 @@ fn tract_matches_the_reference_forward_pass() {
     for (ai, arch) in arches.into_iter().enumerate() {
         let d = tempfile::tempdir().unwrap();
         let w = EncoderWeights::random(&arch, 10 + ai as u64);
-        write_folder(d.path(), &card(arch.clone()), &w).unwrap();
+        write_folder(
+            d.path(),
+            &card(arch.clone()),
+            &w,
+            &DecoderWeights::random(&arch, 1),
+        )
+        .unwrap();
         let enc = Encoder::load(d.path()).unwrap();
         let mut worst = 0f32;
         for n in [16usize, 100, 1024] {
@@ -102,7 +108,13 @@ fn mismatched_or_broken_model_folders_are_refused() {
     let d = tempfile::tempdir().unwrap();
     let arch = ArchSpec::small();
     let w = EncoderWeights::random(&arch, 3);
-    write_folder(d.path(), &card(arch.clone()), &w).unwrap();
+    write_folder(
+        d.path(),
+        &card(arch.clone()),
+        &w,
+        &DecoderWeights::random(&arch, 1),
+    )
+    .unwrap();
     // model.json disagrees with the graph.
     let mut lying = card(arch.clone());
     lying.arch.z_e = 9;
@@ -143,7 +155,13 @@ fn mismatched_or_broken_model_folders_are_refused() {
         .to_string()
         .contains("model.json"));
     // Bad input to a good model.
-    write_folder(d.path(), &card(arch), &w).unwrap();
+    write_folder(
+        d.path(),
+        &card(arch.clone()),
+        &w,
+        &DecoderWeights::random(&arch, 1),
+    )
+    .unwrap();
     let enc = Encoder::load(d.path()).unwrap();
     assert!(enc.encode(&[]).is_err());
     assert!(enc.encode(&[[f32::NAN, 0.0, 0.0]]).is_err());

@@ -18,7 +18,9 @@ use nalgebra::Matrix3;
 
 pub use forward::{BodyOutput, RestState};
 pub use phenotype::sample_phenotype;
-pub use pose::{sample_pose, BodyFrame, BodySequence, Pose, PoseSpec, POSE_SAMPLER_VERSION};
+pub use pose::{
+    euler_xyz_deg, sample_pose, BodyFrame, BodySequence, Pose, PoseSpec, POSE_SAMPLER_VERSION,
+};
 
 use crate::cloud::TriangleMesh;
 use crate::error::Location;

@@ -38,7 +38,7 @@ pub struct Pose {
 }
 
 /// E = Rx(x) Ry(y) Rz(z), degrees.
-pub(crate) fn euler_xyz_deg(e: [f64; 3]) -> Matrix3<f64> {
+pub fn euler_xyz_deg(e: [f64; 3]) -> Matrix3<f64> {
     let r = |axis: Vector3<f64>, deg: f64| {
         *Rotation3::from_axis_angle(&nalgebra::Unit::new_normalize(axis), deg.to_radians()).matrix()
     };

@@ -9,6 +9,8 @@ mod model;
 mod preprocess;
 mod recording;
 mod run;
+#[cfg(feature = "train")]
+mod train;
 
 use clap::{Parser, Subcommand};
 
@@ -54,6 +56,12 @@ pub enum Command {
     Gallery(gallery::GalleryArgs),
     /// Run a pipeline file: sources → preprocess → encode → retrieve → sinks (tags as JSON lines).
     Run(run::RunArgs),
+    /// Train the AE or the GDVAE (feature `train`).
+    #[cfg(feature = "train")]
+    Train(train::TrainArgs),
+    /// Evaluate a model folder: retrieval (bodies) or classification (digits).
+    #[cfg(feature = "train")]
+    Eval(train::EvalArgs),
 }
 
 /// Runs a parsed command line.
@@ -74,6 +82,10 @@ pub fn run(cli: Cli) -> anyhow::Result<()> {
         Command::Encode(a) => model::run_encode(a),
         Command::Gallery(a) => gallery::run_gallery(a),
         Command::Run(a) => run::run_pipeline(a),
+        #[cfg(feature = "train")]
+        Command::Train(a) => train::run_train(a),
+        #[cfg(feature = "train")]
+        Command::Eval(a) => train::run_eval(a),
     }
 }
 

@@ -6,7 +6,7 @@ use anyhow::Context;
 use clap::{Args, Subcommand};
 
 use scantag::cloud;
-use scantag::model::{write_folder, ArchSpec, Encoder, EncoderWeights, ModelCard};
+use scantag::model::{write_folder, ArchSpec, DecoderWeights, Encoder, EncoderWeights, ModelCard};
 use scantag::preprocess::Centering;
 
 /// `scantag model ...`
@@ -54,7 +54,12 @@ pub fn run_model(a: ModelArgs) -> anyhow::Result<()> {
                 metrics: serde_json::Value::Null,
                 producer: format!("scantag {}", env!("CARGO_PKG_VERSION")),
             };
-            write_folder(&i.out, &card, &EncoderWeights::random(&arch, i.seed))?;
+            write_folder(
+                &i.out,
+                &card,
+                &EncoderWeights::random(&arch, i.seed),
+                &DecoderWeights::random(&arch, i.seed),
+            )?;
             Encoder::load(&i.out).context("re-loading the folder just written")?;
             println!("{}", serde_json::json!({"out": i.out, "trained": false}));
             Ok(())

@@ -2,7 +2,7 @@
 //! and the encoder graph built from [`EncoderWeights`]. Written here because
 //! burn's exporter lacks ReduceMax and LayerNorm (DEPENDENCIES.md); the ops
 //! used — MatMul, Add, Relu, ReduceMax, ReduceSum, Mul, Sqrt, Div, Reshape,
-//! Slice — are the plain core of ONNX that tract and onnxruntime run.
+//! Slice, Concat, Transpose, Sub — are the plain core of ONNX that tract and onnxruntime run.
 
 use prost::Message;
 use tract_onnx::pb;
@@ -37,7 +37,7 @@ fn attr_ints(name: &str, v: &[i64]) -> pb::AttributeProto {
 }
 
 /// A float tensor value-info with symbolic or fixed dims.
-fn value_info(name: &str, dims: &[Dim]) -> pb::ValueInfoProto {
+pub fn value_info(name: &str, dims: &[Dim]) -> pb::ValueInfoProto {
     use pb::tensor_shape_proto::{dimension::Value, Dimension};
     pb::ValueInfoProto {
         name: name.into(),
@@ -168,6 +168,42 @@ impl GraphBuilder {
         self.node("Slice", &[x, &s, &e, &a], Some(output), vec![])
     }
 
+    /// `x[start..end]` along `axis`.
+    pub fn slice_axis(&mut self, x: &str, start: i64, end: i64, axis: i64) -> String {
+        let (s, e, a) = (
+            self.ints("starts", &[start]),
+            self.ints("ends", &[end]),
+            self.ints("axes", &[axis]),
+        );
+        self.node("Slice", &[x, &s, &e, &a], None, vec![])
+    }
+
+    /// Concatenation along `axis`.
+    pub fn concat(&mut self, xs: &[&str], axis: i64) -> String {
+        self.node("Concat", xs, None, vec![attr_int("axis", axis)])
+    }
+
+    /// Axis permutation.
+    pub fn transpose(&mut self, x: &str, perm: &[i64]) -> String {
+        self.node("Transpose", &[x], None, vec![attr_ints("perm", perm)])
+    }
+
+    /// Rows of `[B, K]` divided by `sqrt(Σ x² + eps)`, named `output`.
+    pub fn unit_rows(&mut self, q: &str, eps: f32, output: &str) -> String {
+        let sq = self.node("Mul", &[q, q], None, vec![]);
+        let axes = self.ints("axes", &[1]);
+        let ss = self.node(
+            "ReduceSum",
+            &[&sq, &axes],
+            None,
+            vec![attr_int("keepdims", 1)],
+        );
+        let eps = self.floats("eps", &[1], &[eps]);
+        let sse = self.node("Add", &[&ss, &eps], None, vec![]);
+        let norm = self.node("Sqrt", &[&sse], None, vec![]);
+        self.node("Div", &[q, &norm], Some(output), vec![])
+    }
+
     /// The model with these inputs and outputs.
     pub fn finish(
         self,
@@ -229,18 +265,7 @@ pub fn encoder_model(w: &EncoderWeights, spec: &ArchSpec) -> pb::ModelProto {
     }
     let x = g.linear(&f, &w.x_head, false, Some("X"));
     let q = g.linear(&f, &w.r_head, false, None);
-    let sq = g.node("Mul", &[&q, &q], None, vec![]);
-    let axes = g.ints("axes", &[1]);
-    let ss = g.node(
-        "ReduceSum",
-        &[&sq, &axes],
-        None,
-        vec![attr_int("keepdims", 1)],
-    );
-    let eps = g.floats("eps", &[1], &[QUAT_EPS]);
-    let sse = g.node("Add", &[&ss, &eps], None, vec![]);
-    let norm = g.node("Sqrt", &[&sse], None, vec![]);
-    let r = g.node("Div", &[&q, &norm], Some("R"), vec![]);
+    let r = g.unit_rows(&q, QUAT_EPS, "R");
     let mut hr = r.clone();
     for l in &w.rot_shared {
         hr = g.linear(&hr, l, true, None);

@@ -258,14 +258,23 @@ impl Encoder {
     }
 }
 
-/// Writes a model folder (encoder.onnx, model.json) atomically, file by file.
+/// Writes a model folder (encoder.onnx, decoder.onnx, model.json)
+/// atomically, file by file; model.json last, so a folder with a card is
+/// complete.
 ///
 /// # Errors
 /// [`Error::Io`] naming the file.
-pub fn write_folder(dir: &Path, card: &ModelCard, weights: &EncoderWeights) -> Result<()> {
+pub fn write_folder(
+    dir: &Path,
+    card: &ModelCard,
+    weights: &EncoderWeights,
+    decoder: &super::decoder::DecoderWeights,
+) -> Result<()> {
     std::fs::create_dir_all(dir).map_err(|e| Error::io(dir, e))?;
     let bytes = super::onnx::to_bytes(&super::onnx::encoder_model(weights, &card.arch));
     crate::cloud::write_atomically(&dir.join("encoder.onnx"), |w| w.write_all(&bytes))?;
+    let bytes = super::onnx::to_bytes(&super::decoder::decoder_model(decoder, &card.arch));
+    crate::cloud::write_atomically(&dir.join("decoder.onnx"), |w| w.write_all(&bytes))?;
     let json =
         serde_json::to_vec_pretty(card).map_err(|e| Error::invalid("model.json", e.to_string()))?;
     crate::cloud::write_atomically(&dir.join("model.json"), |w| w.write_all(&json))

@@ -1,7 +1,33 @@
 //! Offline work that builds models: training data (Anny bodies, MNIST
-//! height fields), Laplace–Beltrami spectra, datasets. The networks, losses
-//! and export land here with issue #4, behind the `train` feature.
+//! height fields), Laplace–Beltrami spectra, datasets, and — behind the
+//! `train` feature — the networks, losses, training loops, export and the
+//! paper's evaluations.
 
 pub mod dataset;
 pub mod digits;
 pub mod spectrum;
+
+#[cfg(feature = "train")]
+pub mod ae;
+#[cfg(feature = "train")]
+pub mod checkpoint;
+#[cfg(feature = "train")]
+pub mod config;
+#[cfg(feature = "train")]
+pub mod eval;
+#[cfg(feature = "train")]
+pub mod export;
+#[cfg(feature = "train")]
+pub mod losses;
+#[cfg(feature = "train")]
+pub mod metrics;
+#[cfg(feature = "train")]
+pub mod nets;
+#[cfg(feature = "train")]
+pub mod plot;
+#[cfg(feature = "train")]
+pub mod progress;
+#[cfg(feature = "train")]
+pub mod samples;
+#[cfg(feature = "train")]
+pub mod vae;

@@ -1,0 +1,276 @@
+//! `scantag train ae|vae`: the two training levels (feature `train`).
+
+use std::io::IsTerminal;
+use std::path::PathBuf;
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::Arc;
+
+use anyhow::Context;
+use clap::{Args, Subcommand};
+
+use scantag::train::config::{Ablation, TrainConfig};
+
+/// `scantag train`.
+#[derive(Debug, Args)]
+pub struct TrainArgs {
+    #[command(subcommand)]
+    pub level: TrainLevel,
+}
+
+/// Which level to train.
+#[derive(Debug, Subcommand)]
+pub enum TrainLevel {
+    /// Level one: the PointNet autoencoder (Chamfer + Hausdorff loss).
+    Ae(AeArgs),
+    /// Level two: the GDVAE on a trained AE's latent space; writes the model folder.
+    Vae(VaeArgs),
+}
+
+/// Flags shared by both levels.
+#[derive(Debug, Args)]
+pub struct Common {
+    /// Training config (configs/*.toml).
+    #[arg(long)]
+    pub config: PathBuf,
+    /// Dataset folder (from `scantag data bodies|digits`).
+    #[arg(long)]
+    pub data: PathBuf,
+    /// Output folder: checkpoints, metrics.csv/json/png.
+    #[arg(long)]
+    pub out: PathBuf,
+    /// Continue from the checkpoint in --out (same config required).
+    #[arg(long)]
+    pub resume: bool,
+    /// Override the config's seed.
+    #[arg(long)]
+    pub seed: Option<u64>,
+    /// Override the number of epochs.
+    #[arg(long)]
+    pub epochs: Option<usize>,
+    /// Progress bars (default: when stderr is a terminal).
+    #[arg(long)]
+    pub progress: bool,
+}
+
+/// `scantag train ae`.
+#[derive(Debug, Args)]
+pub struct AeArgs {
+    #[command(flatten)]
+    pub common: Common,
+}
+
+/// `scantag train vae`.
+#[derive(Debug, Args)]
+pub struct VaeArgs {
+    #[command(flatten)]
+    pub common: Common,
+    /// Folder of the trained AE (`scantag train ae --out`).
+    #[arg(long)]
+    pub ae: PathBuf,
+    /// Ablation: no Jacobian penalty.
+    #[arg(long)]
+    pub no_jacobian: bool,
+    /// Ablation: no covariance penalty.
+    #[arg(long)]
+    pub no_covariance: bool,
+}
+
+fn load_config(
+    c: &Common,
+    epochs_of: impl Fn(&mut TrainConfig) -> &mut usize,
+) -> anyhow::Result<(TrainConfig, String)> {
+    let mut cfg =
+        TrainConfig::load(&c.config).with_context(|| format!("reading {}", c.config.display()))?;
+    if let Some(s) = c.seed {
+        cfg.seed = s;
+    }
+    if let Some(e) = c.epochs {
+        *epochs_of(&mut cfg) = e;
+    }
+    // The effective config is what checkpoints record and compare.
+    let text = toml::to_string(&cfg).context("serialising the config")?;
+    Ok((cfg, text))
+}
+
+fn stop_flag() -> Arc<AtomicBool> {
+    let stop = Arc::new(AtomicBool::new(false));
+    let s2 = stop.clone();
+    // Ctrl-C: finish the step, keep the last epoch checkpoint, exit cleanly.
+    let _ = ctrlc::set_handler(move || s2.store(true, Ordering::Relaxed));
+    stop
+}
+
+pub fn run_train(a: TrainArgs) -> anyhow::Result<()> {
+    match a.level {
+        TrainLevel::Ae(a) => {
+            let (config, config_text) = load_config(&a.common, |c| &mut c.ae.epochs)?;
+            let run = scantag::train::ae::AeRun {
+                config,
+                config_text,
+                data: a.common.data.clone(),
+                out: a.common.out.clone(),
+                resume: a.common.resume,
+                progress: a.common.progress || std::io::stderr().is_terminal(),
+                stop: stop_flag(),
+            };
+            let s = scantag::train::ae::train_ae(&run)?;
+            eprintln!(
+                "ae: {} epochs{} on {} shapes, {:.1} shapes/s, loss {:.5}, held-out chamfer {:.5}; checkpoint in {}",
+                s.epochs_done,
+                if s.stopped { " (stopped)" } else { "" },
+                s.shapes,
+                s.shapes_per_s,
+                s.train_loss,
+                s.test_chamfer,
+                a.common.out.display()
+            );
+            println!("{}", serde_json::to_string(&s)?);
+            Ok(())
+        }
+        TrainLevel::Vae(a) => {
+            let (config, config_text) = load_config(&a.common, |c| &mut c.vae.epochs)?;
+            let run = scantag::train::vae::VaeRun {
+                config,
+                config_text,
+                data: a.common.data.clone(),
+                ae: a.ae.clone(),
+                out: a.common.out.clone(),
+                resume: a.common.resume,
+                progress: a.common.progress || std::io::stderr().is_terminal(),
+                stop: stop_flag(),
+                ablation: Ablation {
+                    no_jacobian: a.no_jacobian,
+                    no_covariance: a.no_covariance,
+                },
+            };
+            let s = scantag::train::vae::train_vae(&run)?;
+            eprintln!(
+                "vae: {} epochs{} on {} codes, {:.1} shapes/s, loss {:.5}; model folder {}",
+                s.epochs_done,
+                if s.stopped { " (stopped)" } else { "" },
+                s.codes,
+                s.shapes_per_s,
+                s.loss,
+                a.common.out.display()
+            );
+            println!("{}", serde_json::to_string(&s)?);
+            Ok(())
+        }
+    }
+}
+
+/// `scantag eval`.
+#[derive(Debug, Args)]
+pub struct EvalArgs {
+    #[command(subcommand)]
+    pub task: EvalTask,
+}
+
+/// Which evaluation.
+#[derive(Debug, Subcommand)]
+pub enum EvalTask {
+    /// Pose-aware retrieval on held-out bodies (paper §5.3, Table 2).
+    Retrieval(RetrievalArgs),
+    /// Linear classification of digits from latent segments (paper Table 1).
+    Classify(ClassifyArgs),
+}
+
+/// `scantag eval retrieval`.
+#[derive(Debug, Args)]
+pub struct RetrievalArgs {
+    /// Model folder.
+    #[arg(long)]
+    pub model: PathBuf,
+    /// Bodies dataset (its test split is used).
+    #[arg(long)]
+    pub data: PathBuf,
+    /// Held-out shapes to use (at most).
+    #[arg(long, default_value_t = 1000)]
+    pub n: usize,
+    /// Neighbours per query (paper: 3).
+    #[arg(long, default_value_t = 3)]
+    pub k: usize,
+    /// Independent encodings (point subsets) to average (paper: 3).
+    #[arg(long, default_value_t = 3)]
+    pub repeats: usize,
+    /// Print the table as JSON on stdout (default: a Markdown table).
+    #[arg(long)]
+    pub json: bool,
+}
+
+/// `scantag eval classify`.
+#[derive(Debug, Args)]
+pub struct ClassifyArgs {
+    /// Model folder (trained on digits).
+    #[arg(long)]
+    pub model: PathBuf,
+    /// Digits dataset.
+    #[arg(long)]
+    pub data: PathBuf,
+    /// Training digits for the classifier (at most).
+    #[arg(long, default_value_t = 5000)]
+    pub train: usize,
+    /// Test digits (at most).
+    #[arg(long, default_value_t = 1000)]
+    pub test: usize,
+    /// JSON on stdout.
+    #[arg(long)]
+    pub json: bool,
+}
+
+pub fn run_eval(a: EvalArgs) -> anyhow::Result<()> {
+    let progress = std::io::stderr().is_terminal();
+    match a.task {
+        EvalTask::Retrieval(r) => {
+            let enc = scantag::model::Encoder::load(&r.model)?;
+            let data = scantag::train::dataset::Dataset::open(&r.data)?;
+            let t = scantag::train::eval::retrieval(&enc, &data, r.n, r.k, r.repeats, progress)?;
+            if r.json {
+                println!("{}", serde_json::to_string_pretty(&t)?);
+            } else {
+                println!("|  | X | z | z_E | z_I |\n|---|---|---|---|---|");
+                let row = |f: &dyn Fn(&scantag::train::eval::RetrievalRow) -> String| {
+                    t.rows.iter().map(f).collect::<Vec<_>>().join(" | ")
+                };
+                println!(
+                    "| E_β | {} |",
+                    row(&|x| format!("{:.3} ± {:.3}", x.e_beta, x.e_beta_se))
+                );
+                println!(
+                    "| E_θ | {} |",
+                    row(&|x| format!("{:.3} ± {:.3}", x.e_theta, x.e_theta_se))
+                );
+                eprintln!(
+                    "{} held-out shapes, top-{}, {} encodings each; errors divided by the all-pairs mean",
+                    t.shapes, t.k, t.repeats
+                );
+            }
+            Ok(())
+        }
+        EvalTask::Classify(c) => {
+            let enc = scantag::model::Encoder::load(&c.model)?;
+            let data = scantag::train::dataset::Dataset::open(&c.data)?;
+            let t = scantag::train::eval::classify(&enc, &data, c.train, c.test, progress)?;
+            if c.json {
+                println!("{}", serde_json::to_string_pretty(&t)?);
+            } else {
+                let names: Vec<&str> = t.rows.iter().map(|r| r.0.as_str()).collect();
+                println!("| | {} |", names.join(" | "));
+                println!("|---|{}", "---|".repeat(names.len()));
+                println!(
+                    "| scantag | {} |",
+                    t.rows
+                        .iter()
+                        .map(|r| format!("{:.2}", r.1))
+                        .collect::<Vec<_>>()
+                        .join(" | ")
+                );
+                println!(
+                    "| paper (Table 1) | 0.32 | 0.47 | 0.60 | 0.64 | 0.68 | 0.88 | 0.88 | 0.98 |"
+                );
+                eprintln!("{} training and {} test digits", t.train, t.test);
+            }
+            Ok(())
+        }
+    }
+}

@@ -1,0 +1,312 @@
+//! Level one: training the PointNet autoencoder with the max-average
+//! Chamfer + Hausdorff loss `L_R = r_C L_C + r_H L_H` (paper §3), random
+//! height-axis rotations and random N_S-point subsets as augmentation.
+
+use std::path::{Path, PathBuf};
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::Arc;
+use std::time::Instant;
+
+use burn::module::Module;
+use burn::optim::{AdamConfig, GradientsParams};
+use burn::tensor::{Device, Tensor, TensorData};
+use rand::seq::SliceRandom;
+use rand::SeedableRng;
+use rand_chacha::ChaCha8Rng;
+
+use crate::error::{Error, Result};
+use crate::preprocess::Centering;
+use crate::train::checkpoint::{self, CheckpointState};
+use crate::train::config::TrainConfig;
+use crate::train::dataset::{Dataset, Split};
+use crate::train::losses::chamfer_hausdorff;
+use crate::train::metrics::MetricsLog;
+use crate::train::nets::Autoencoder;
+use crate::train::samples::{augmented_input, flatten, load_samples, Sample};
+
+/// The normalisation every model trained here uses (recorded in model.json).
+pub const CENTERING: Centering = Centering::Centroid;
+
+/// Options of one `scantag train ae` run.
+#[derive(Debug, Clone)]
+pub struct AeRun {
+    /// Configuration (and its text, kept in checkpoints).
+    pub config: TrainConfig,
+    /// The config file's text.
+    pub config_text: String,
+    /// Dataset folder.
+    pub data: PathBuf,
+    /// Output folder (checkpoints, metrics).
+    pub out: PathBuf,
+    /// Continue from the checkpoint in `out`.
+    pub resume: bool,
+    /// Show progress bars.
+    pub progress: bool,
+    /// Set to stop after the current step (the last epoch checkpoint stays).
+    pub stop: Arc<AtomicBool>,
+}
+
+/// What a finished (or stopped) AE run did.
+#[derive(Debug, Clone, serde::Serialize)]
+pub struct AeSummary {
+    /// Epochs completed in total.
+    pub epochs_done: usize,
+    /// Whether it stopped early on request.
+    pub stopped: bool,
+    /// Training shapes.
+    pub shapes: usize,
+    /// Shapes per second over this run's steps.
+    pub shapes_per_s: f64,
+    /// Last epoch's training loss.
+    pub train_loss: f64,
+    /// Last epoch's held-out Chamfer term.
+    pub test_chamfer: f64,
+}
+
+/// Metric columns of the AE log.
+pub const AE_COLUMNS: [&str; 7] = [
+    "loss",
+    "chamfer",
+    "hausdorff",
+    "test_chamfer",
+    "test_hausdorff",
+    "shapes_per_s",
+    "lr",
+];
+
+/// Builds a `[B, N, 3]` tensor of augmented inputs.
+pub(crate) fn batch_tensor(
+    samples: &[&Sample],
+    n_s: usize,
+    max_deg: f64,
+    rng: &mut ChaCha8Rng,
+    device: &Device,
+) -> Result<Tensor<3>> {
+    let clouds = samples
+        .iter()
+        .map(|s| augmented_input(s, n_s, max_deg, CENTERING, rng))
+        .collect::<Result<Vec<_>>>()?;
+    let n = clouds.first().map(|c| c.len()).unwrap_or(0);
+    Ok(Tensor::from_data(
+        TensorData::new(flatten(&clouds), [clouds.len(), n, 3]),
+        device,
+    ))
+}
+
+/// Reads a float tensor back.
+pub(crate) fn floats<const D: usize>(t: Tensor<D>) -> Result<Vec<f32>> {
+    t.into_data()
+        .try_to_vec::<f32>()
+        .map_err(|e| Error::invalid("tensor", format!("{e:?}")))
+}
+
+/// Held-out reconstruction terms (means over the test shapes, one pass).
+pub(crate) fn evaluate(
+    model: &Autoencoder,
+    test: &[Sample],
+    cfg: &TrainConfig,
+    device: &Device,
+) -> Result<(f64, f64)> {
+    if test.is_empty() {
+        return Ok((f64::NAN, f64::NAN));
+    }
+    let plain = device.clone().inner();
+    let valid = model.valid();
+    let mut rng = ChaCha8Rng::seed_from_u64(cfg.seed ^ 0x7e57);
+    let (mut c, mut h) = (0.0, 0.0);
+    for chunk in test.chunks(cfg.ae.batch) {
+        let refs: Vec<&Sample> = chunk.iter().collect();
+        let x = batch_tensor(&refs, cfg.ae.input_points, 0.0, &mut rng, &plain)?;
+        let (r, code) = valid.encoder.forward(x.clone());
+        let y = valid.decoder.forward(r, code);
+        let (lc, lh) = chamfer_hausdorff(x, y, cfg.ae.alpha_c, cfg.ae.alpha_h);
+        c += floats(lc.sum())?[0] as f64;
+        h += floats(lh.sum())?[0] as f64;
+    }
+    Ok((c / test.len() as f64, h / test.len() as f64))
+}
+
+/// Trains the AE; checkpoints and metrics land in `run.out`.
+///
+/// # Errors
+/// Bad data, a mismatched checkpoint, or an I/O failure.
+pub fn train_ae(run: &AeRun) -> Result<AeSummary> {
+    let cfg = &run.config;
+    std::fs::create_dir_all(&run.out).map_err(|e| Error::io(&run.out, e))?;
+    let data = Dataset::open(&run.data)?;
+    tracing::info!(dataset = %run.data.display(), shapes = data.shapes.len(), "loading training shapes");
+    let train = load_samples(
+        &data,
+        Split::Train,
+        cfg.ae.surface_points,
+        cfg.ae.max_shapes,
+        run.progress,
+    )?;
+    let test = load_samples(
+        &data,
+        Split::Test,
+        cfg.ae.surface_points,
+        Some(cfg.ae.batch * 4),
+        false,
+    )?;
+    if train.len() < cfg.ae.batch {
+        return Err(Error::invalid(
+            "data",
+            format!(
+                "{} training shapes, fewer than one batch of {}",
+                train.len(),
+                cfg.ae.batch
+            ),
+        ));
+    }
+    let device = Device::flex().autodiff();
+    device.seed(cfg.seed);
+    let mut model = Autoencoder::new(&cfg.arch, cfg.ae.batch_norm, &device);
+    let mut optim = AdamConfig::new().init();
+    let mut log = MetricsLog::new(&AE_COLUMNS);
+    let mut done = 0usize;
+    let mut steps = 0u64;
+    if run.resume {
+        if let Some((m, o, s)) = checkpoint::load(&run.out, "ae", &run.config_text, model, optim)? {
+            (model, optim, done, steps) = (m, o, s.epochs_done, s.steps);
+            log = MetricsLog::load(&run.out, &AE_COLUMNS, done)?;
+            tracing::info!(epochs_done = done, "resumed");
+        } else {
+            return Err(Error::invalid(
+                "--resume",
+                format!("no AE checkpoint in {}", run.out.display()),
+            ));
+        }
+    } else if run.out.join("ae.state.json").exists() {
+        return Err(Error::invalid(
+            "--out",
+            format!(
+                "{} already holds an AE checkpoint; pass --resume or choose another folder",
+                run.out.display()
+            ),
+        ));
+    }
+    let (mut shapes_run, t_run) = (0usize, Instant::now());
+    let mut stopped = false;
+    let mut last_loss = f64::NAN;
+    let mut last_test = f64::NAN;
+    for epoch in done..cfg.ae.epochs {
+        let mut rng = ChaCha8Rng::seed_from_u64(cfg.seed.wrapping_add(epoch as u64 * 7919));
+        let mut order: Vec<usize> = (0..train.len()).collect();
+        order.shuffle(&mut rng);
+        let batches = order.len() / cfg.ae.batch;
+        let bar = crate::train::progress::bar(
+            batches as u64,
+            &format!("ae epoch {}/{}", epoch + 1, cfg.ae.epochs),
+            run.progress,
+        );
+        let (mut sl, mut sc, mut sh) = (0.0, 0.0, 0.0);
+        let t0 = Instant::now();
+        for bi in 0..batches {
+            if run.stop.load(Ordering::Relaxed) {
+                stopped = true;
+                break;
+            }
+            let refs: Vec<&Sample> = order[bi * cfg.ae.batch..(bi + 1) * cfg.ae.batch]
+                .iter()
+                .map(|&i| &train[i])
+                .collect();
+            let x = batch_tensor(
+                &refs,
+                cfg.ae.input_points,
+                cfg.ae.rotation_deg,
+                &mut rng,
+                &device,
+            )?;
+            let (r, code) = model.encoder.forward(x.clone());
+            let y = model.decoder.forward(r, code);
+            let (lc, lh) = chamfer_hausdorff(x, y, cfg.ae.alpha_c, cfg.ae.alpha_h);
+            let (lc, lh) = (lc.mean(), lh.mean());
+            let loss = lc.clone().mul_scalar(cfg.ae.r_c) + lh.clone().mul_scalar(cfg.ae.r_h);
+            let lv = floats(loss.clone().detach())?[0] as f64;
+            if !lv.is_finite() {
+                return Err(Error::invalid(
+                    "training",
+                    format!(
+                        "AE loss became {lv} at epoch {} step {bi}; lower ae.lr",
+                        epoch + 1
+                    ),
+                ));
+            }
+            sl += lv;
+            sc += floats(lc.detach())?[0] as f64;
+            sh += floats(lh.detach())?[0] as f64;
+            let grads = GradientsParams::from_grads(loss.backward(), &model);
+            model = optim.step(cfg.ae.lr, model, grads);
+            steps += 1;
+            shapes_run += cfg.ae.batch;
+            bar.inc(1);
+            bar.set_message(format!(
+                "ae epoch {}/{} loss {:.4}",
+                epoch + 1,
+                cfg.ae.epochs,
+                sl / (bi + 1) as f64
+            ));
+        }
+        bar.finish_and_clear();
+        if stopped {
+            tracing::warn!(
+                epoch = epoch + 1,
+                "stopped; the last epoch checkpoint is kept"
+            );
+            break;
+        }
+        let nb = batches.max(1) as f64;
+        let (tc, th) = evaluate(&model, &test, cfg, &device)?;
+        let rate = (batches * cfg.ae.batch) as f64 / t0.elapsed().as_secs_f64();
+        log.push(
+            epoch + 1,
+            vec![sl / nb, sc / nb, sh / nb, tc, th, rate, cfg.ae.lr],
+        );
+        last_loss = sl / nb;
+        last_test = tc;
+        tracing::info!(
+            epoch = epoch + 1,
+            loss = last_loss,
+            chamfer = sc / nb,
+            hausdorff = sh / nb,
+            test_chamfer = tc,
+            shapes_per_s = rate,
+            "ae epoch"
+        );
+        done = epoch + 1;
+        checkpoint::save(
+            &run.out,
+            &model,
+            &optim,
+            &CheckpointState {
+                level: "ae".into(),
+                epochs_done: done,
+                config: run.config_text.clone(),
+                steps,
+            },
+        )?;
+        log.write(&run.out)?;
+    }
+    Ok(AeSummary {
+        epochs_done: done,
+        stopped,
+        shapes: train.len(),
+        shapes_per_s: shapes_run as f64 / t_run.elapsed().as_secs_f64().max(1e-9),
+        train_loss: last_loss.max(log.last("loss").unwrap_or(f64::NAN)),
+        test_chamfer: if last_test.is_nan() {
+            log.last("test_chamfer").unwrap_or(f64::NAN)
+        } else {
+            last_test
+        },
+    })
+}
+
+/// Loads a trained AE from a training output folder.
+///
+/// # Errors
+/// When the folder lacks `ae.weights.bpk` or it does not fit `cfg`.
+pub fn load_ae(dir: &Path, cfg: &TrainConfig, device: &Device) -> Result<Autoencoder> {
+    let model = Autoencoder::new(&cfg.arch, cfg.ae.batch_norm, device);
+    checkpoint::load_weights(dir, "ae", model)
+}

@@ -1,0 +1,192 @@
+//! Training configuration files (TOML): the architecture, the AE level and
+//! the GDVAE level, with the paper's hyper-parameters (appendix C) as the
+//! shipped per-dataset files in `configs/` and `small` for a 2-core CPU.
+
+use std::path::Path;
+
+use serde::{Deserialize, Serialize};
+
+use crate::error::{Error, Location, Result};
+use crate::model::spec::ArchSpec;
+
+/// A whole training configuration.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct TrainConfig {
+    /// Name recorded in the model card.
+    pub name: String,
+    /// Seed for initialisation, shuffling, subsets and augmentation.
+    #[serde(default)]
+    pub seed: u64,
+    /// Layer sizes.
+    pub arch: ArchSpec,
+    /// AE level.
+    pub ae: AeConfig,
+    /// GDVAE level.
+    pub vae: VaeConfig,
+}
+
+/// The point-cloud autoencoder's settings (appendix C.1).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct AeConfig {
+    /// BatchNorm in the encoder's hidden layers (folded on export).
+    #[serde(default = "yes")]
+    pub batch_norm: bool,
+    /// N_T: surface points kept per training shape.
+    pub surface_points: usize,
+    /// N_S: random subset fed to the network per step.
+    pub input_points: usize,
+    /// S_B.
+    pub batch: usize,
+    /// N_EP.
+    pub epochs: usize,
+    /// η_AE,LR (Adam).
+    pub lr: f64,
+    /// r_C.
+    pub r_c: f64,
+    /// r_H.
+    pub r_h: f64,
+    /// α_C.
+    #[serde(default = "alpha_c")]
+    pub alpha_c: f64,
+    /// α_H.
+    #[serde(default = "alpha_h")]
+    pub alpha_h: f64,
+    /// Random rotation about the height axis, ± degrees.
+    pub rotation_deg: f64,
+    /// Use at most this many training shapes (all when absent).
+    #[serde(default)]
+    pub max_shapes: Option<usize>,
+}
+
+/// The GDVAE's settings (appendix C.2 and §4.3).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct VaeConfig {
+    /// S_V,B.
+    pub batch: usize,
+    /// N_V,EP.
+    pub epochs: usize,
+    /// Adam learning rate (paper: 1e-4).
+    pub lr: f64,
+    /// L2 weight decay (paper: 5e-6 on MNIST and Dyna).
+    #[serde(default)]
+    pub weight_decay: f64,
+    /// S_λ: spectral predictor hidden widths.
+    pub spectral_widths: Vec<usize>,
+    /// N_λ: eigenvalues predicted (≤ the dataset's).
+    pub spectrum_len: usize,
+    /// β₁…β₄ (intra-group TC, dimension-wise KL, I[x;z], inter-group TC).
+    pub beta: [f64; 4],
+    /// γ_I (covariance penalty).
+    pub gamma_i: f64,
+    /// w_J (Jacobian penalty).
+    pub w_j: f64,
+    /// w_Q (quaternion term of L_V).
+    pub w_q: f64,
+    /// η (weight of L_V).
+    pub eta: f64,
+    /// ζ (spectral loss weight).
+    pub zeta: f64,
+    /// Random rotation about the height axis, ± degrees.
+    pub rotation_deg: f64,
+    /// Augmented AE encodings per training shape (rotations × subsets).
+    pub augment_copies: usize,
+    /// Fixed output scale of the spectral predictor, `λ̂ = c · f_S(z_I)`:
+    /// area-scaled eigenvalues reach the hundreds, far from where a freshly
+    /// initialised MLP's outputs start; the loss itself is unchanged.
+    #[serde(default = "one")]
+    pub spectrum_scale: f64,
+    /// Central finite-difference step of the Jacobian penalty.
+    #[serde(default = "fd_step")]
+    pub jacobian_step: f64,
+}
+
+fn yes() -> bool {
+    true
+}
+fn alpha_c() -> f64 {
+    0.75
+}
+fn alpha_h() -> f64 {
+    0.5
+}
+fn one() -> f64 {
+    1.0
+}
+fn fd_step() -> f64 {
+    5e-3
+}
+
+impl TrainConfig {
+    /// Parses a config file.
+    ///
+    /// # Errors
+    /// [`Error::Parse`] with the line of a bad or unknown key.
+    pub fn load(path: &Path) -> Result<TrainConfig> {
+        let text = std::fs::read_to_string(path).map_err(|e| Error::io(path, e))?;
+        let cfg: TrainConfig = toml::from_str(&text).map_err(|e| {
+            let line = e
+                .span()
+                .map(|s| text[..s.start.min(text.len())].lines().count().max(1))
+                .unwrap_or(0);
+            Error::parse(path, Location::Line(line), e.message().to_string())
+        })?;
+        cfg.validate()
+            .map_err(|e| Error::parse(path, Location::Header, e.to_string()))?;
+        Ok(cfg)
+    }
+
+    /// Checks the values make sense.
+    ///
+    /// # Errors
+    /// [`Error::InvalidParameter`] naming the field.
+    pub fn validate(&self) -> Result<()> {
+        self.arch.validate()?;
+        let pos = |name: &'static str, v: usize| {
+            if v == 0 {
+                Err(Error::invalid(name, "must be positive"))
+            } else {
+                Ok(())
+            }
+        };
+        pos("ae.batch", self.ae.batch)?;
+        pos("ae.input_points", self.ae.input_points)?;
+        pos("ae.surface_points", self.ae.surface_points)?;
+        pos("vae.batch", self.vae.batch)?;
+        pos("vae.spectrum_len", self.vae.spectrum_len)?;
+        pos("vae.augment_copies", self.vae.augment_copies)?;
+        if self.ae.input_points > self.ae.surface_points {
+            return Err(Error::invalid(
+                "ae.input_points",
+                "must not exceed ae.surface_points",
+            ));
+        }
+        for (n, v) in [
+            ("ae.lr", self.ae.lr),
+            ("vae.lr", self.vae.lr),
+            ("vae.jacobian_step", self.vae.jacobian_step),
+        ] {
+            if !(v.is_finite() && v > 0.0) {
+                return Err(Error::invalid(n, "must be a positive number"));
+            }
+        }
+        if self.ae.batch < 2 || self.vae.batch < 2 {
+            return Err(Error::invalid(
+                "batch",
+                "BatchNorm and the minibatch estimators need batches of at least 2",
+            ));
+        }
+        Ok(())
+    }
+}
+
+/// Disentanglement ablations (paper §5.4): switch penalties off.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Serialize, Deserialize)]
+pub struct Ablation {
+    /// Drop the Jacobian penalty (w_J = 0).
+    pub no_jacobian: bool,
+    /// Drop the covariance penalty (γ_I = 0).
+    pub no_covariance: bool,
+}

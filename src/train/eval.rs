@@ -1,0 +1,363 @@
+//! The paper's evaluations of a trained model folder, run through the
+//! shipped runtime (tract) exactly as tagging would:
+//!
+//! - retrieval (§5.3): encode held-out bodies, retrieve the top-3 nearest
+//!   neighbours by L2 in X, z, z_E and z_I; E_β = MSE of the shape
+//!   parameters, E_θ = mean over joints of L_Q between joint quaternions;
+//!   both divided by their mean over all pairs (1.0 = random retrieval);
+//! - classification (Table 1): a linear classifier (multinomial logistic
+//!   regression on standardised features) per latent segment on digits.
+
+use std::collections::BTreeSet;
+
+use nalgebra::{Rotation3, UnitQuaternion};
+use serde::Serialize;
+
+use crate::cloud::PointCloud;
+use crate::error::{Error, Result};
+use crate::model::{Codes, Encoder};
+use crate::train::dataset::{Dataset, Split};
+use crate::train::samples::{load_samples, Sample};
+
+/// Encodes every sample `repeats` times (fresh point subsets each time).
+///
+/// # Errors
+/// When a cloud cannot be encoded.
+pub fn encode_samples(enc: &Encoder, samples: &[Sample], seed: u64) -> Result<Vec<Codes>> {
+    samples
+        .iter()
+        .enumerate()
+        .map(|(i, s)| {
+            let c = PointCloud::from_points(s.points.clone());
+            Ok(enc
+                .encode_cloud(&c, seed.wrapping_mul(1_000_003).wrapping_add(i as u64))?
+                .0)
+        })
+        .collect()
+}
+
+/// A latent space of a code.
+pub fn space(c: &Codes, name: &str) -> Vec<f32> {
+    match name {
+        "X" => c.x.clone(),
+        "z" => c.z(),
+        "z_R" => c.z_r.clone(),
+        "z_E" => c.z_e.clone(),
+        "z_I" => c.z_i.clone(),
+        "z_RE" => [c.z_r.as_slice(), &c.z_e].concat(),
+        "z_RI" => [c.z_r.as_slice(), &c.z_i].concat(),
+        "z_EI" => [c.z_e.as_slice(), &c.z_i].concat(),
+        _ => [c.r.as_slice(), &c.x].concat(), // "S" = (R, X)
+    }
+}
+
+/// One row of the retrieval table.
+#[derive(Debug, Clone, Serialize)]
+pub struct RetrievalRow {
+    /// Space name.
+    pub space: String,
+    /// Normalised E_β (1 = random).
+    pub e_beta: f64,
+    /// Normalised E_θ.
+    pub e_theta: f64,
+    /// Standard error of E_β over repeats (0 with one repeat).
+    pub e_beta_se: f64,
+    /// Standard error of E_θ.
+    pub e_theta_se: f64,
+}
+
+/// The retrieval table.
+#[derive(Debug, Clone, Serialize)]
+pub struct RetrievalTable {
+    /// Held-out shapes used.
+    pub shapes: usize,
+    /// Neighbours per query.
+    pub k: usize,
+    /// Independent encodings (point subsets) averaged.
+    pub repeats: usize,
+    /// Rows for X, z, z_E, z_I.
+    pub rows: Vec<RetrievalRow>,
+}
+
+fn joint_quaternions(s: &Sample, bones: &[String]) -> Result<Vec<UnitQuaternion<f64>>> {
+    let pose = s
+        .record
+        .pose
+        .as_ref()
+        .ok_or_else(|| Error::invalid("data", format!("shape {} has no pose", s.record.id)))?;
+    Ok(bones
+        .iter()
+        .map(|b| {
+            let e = pose.bones.get(b).copied().unwrap_or([0.0; 3]);
+            UnitQuaternion::from_rotation_matrix(&Rotation3::from_matrix_unchecked(
+                crate::body::euler_xyz_deg(e),
+            ))
+        })
+        .collect())
+}
+
+fn e_beta(a: &[f64; 6], b: &[f64; 6]) -> f64 {
+    a.iter().zip(b).map(|(x, y)| (x - y).powi(2)).sum::<f64>() / 6.0
+}
+
+fn e_theta(a: &[UnitQuaternion<f64>], b: &[UnitQuaternion<f64>]) -> f64 {
+    if a.is_empty() {
+        return 0.0;
+    }
+    a.iter()
+        .zip(b)
+        .map(|(p, q)| 1.0 - p.coords.dot(&q.coords).abs())
+        .sum::<f64>()
+        / a.len() as f64
+}
+
+fn top_k(codes: &[Vec<f32>], q: usize, k: usize) -> Vec<usize> {
+    let mut d: Vec<(f32, usize)> = codes
+        .iter()
+        .enumerate()
+        .filter(|(i, _)| *i != q)
+        .map(|(i, c)| {
+            (
+                c.iter()
+                    .zip(&codes[q])
+                    .map(|(a, b)| (a - b) * (a - b))
+                    .sum::<f32>(),
+                i,
+            )
+        })
+        .collect();
+    d.sort_by(|a, b| a.0.total_cmp(&b.0).then(a.1.cmp(&b.1)));
+    d.into_iter().take(k).map(|(_, i)| i).collect()
+}
+
+/// Runs the retrieval protocol on up to `n` held-out bodies of `data`.
+///
+/// # Errors
+/// When the dataset is not bodies, or encoding fails.
+pub fn retrieval(
+    enc: &Encoder,
+    data: &Dataset,
+    n: usize,
+    k: usize,
+    repeats: usize,
+    progress: bool,
+) -> Result<RetrievalTable> {
+    let samples = load_samples(
+        data,
+        Split::Test,
+        8000.min(data.manifest.params.surface_points),
+        Some(n),
+        progress,
+    )?;
+    if samples.len() <= k {
+        return Err(Error::invalid(
+            "data",
+            format!("{} held-out shapes; need more than k = {k}", samples.len()),
+        ));
+    }
+    let betas: Vec<[f64; 6]> = samples
+        .iter()
+        .map(|s| {
+            s.record
+                .phenotype
+                .ok_or_else(|| Error::invalid("data", "retrieval needs bodies (phenotype β)"))
+        })
+        .collect::<Result<_>>()?;
+    let bones: Vec<String> = samples
+        .iter()
+        .filter_map(|s| s.record.pose.as_ref())
+        .flat_map(|p| p.bones.keys().cloned())
+        .collect::<BTreeSet<_>>()
+        .into_iter()
+        .collect();
+    let quats: Vec<Vec<UnitQuaternion<f64>>> = samples
+        .iter()
+        .map(|s| joint_quaternions(s, &bones))
+        .collect::<Result<_>>()?;
+    let m = samples.len();
+    let (mut all_b, mut all_t) = (0.0, 0.0);
+    for i in 0..m {
+        for j in 0..m {
+            if i != j {
+                all_b += e_beta(&betas[i], &betas[j]);
+                all_t += e_theta(&quats[i], &quats[j]);
+            }
+        }
+    }
+    let pairs = (m * (m - 1)) as f64;
+    let (all_b, all_t) = (all_b / pairs, all_t / pairs);
+    let spaces = ["X", "z", "z_E", "z_I"];
+    let mut per: Vec<Vec<(f64, f64)>> = vec![Vec::new(); spaces.len()];
+    for rep in 0..repeats.max(1) {
+        let codes = encode_samples(enc, &samples, 1 + rep as u64)?;
+        for (si, sp) in spaces.iter().enumerate() {
+            let vecs: Vec<Vec<f32>> = codes.iter().map(|c| space(c, sp)).collect();
+            let (mut eb, mut et) = (0.0, 0.0);
+            for q in 0..m {
+                let nn = top_k(&vecs, q, k);
+                eb += nn
+                    .iter()
+                    .map(|&r| e_beta(&betas[q], &betas[r]))
+                    .sum::<f64>()
+                    / k as f64;
+                et += nn
+                    .iter()
+                    .map(|&r| e_theta(&quats[q], &quats[r]))
+                    .sum::<f64>()
+                    / k as f64;
+            }
+            per[si].push((eb / m as f64 / all_b, et / m as f64 / all_t));
+        }
+    }
+    let stats = |v: &[f64]| {
+        let n = v.len() as f64;
+        let mean = v.iter().sum::<f64>() / n;
+        let se = if v.len() > 1 {
+            (v.iter().map(|x| (x - mean).powi(2)).sum::<f64>() / (n - 1.0)).sqrt() / n.sqrt()
+        } else {
+            0.0
+        };
+        (mean, se)
+    };
+    let rows = spaces
+        .iter()
+        .zip(&per)
+        .map(|(sp, v)| {
+            let (b, bse) = stats(&v.iter().map(|x| x.0).collect::<Vec<_>>());
+            let (t, tse) = stats(&v.iter().map(|x| x.1).collect::<Vec<_>>());
+            RetrievalRow {
+                space: sp.to_string(),
+                e_beta: b,
+                e_theta: t,
+                e_beta_se: bse,
+                e_theta_se: tse,
+            }
+        })
+        .collect();
+    Ok(RetrievalTable {
+        shapes: m,
+        k,
+        repeats: repeats.max(1),
+        rows,
+    })
+}
+
+/// Accuracy of a linear classifier per segment.
+#[derive(Debug, Clone, Serialize)]
+pub struct ClassifyTable {
+    /// Training shapes.
+    pub train: usize,
+    /// Test shapes.
+    pub test: usize,
+    /// (segment, test accuracy).
+    pub rows: Vec<(String, f64)>,
+}
+
+/// Multinomial logistic regression on standardised features, full-batch
+/// gradient descent with L2 (λ = 1e-3); returns test accuracy. Written here
+/// (60 lines) rather than pulling a machine-learning crate for one linear model.
+pub fn linear_classifier(
+    train: &[Vec<f32>],
+    train_y: &[usize],
+    test: &[Vec<f32>],
+    test_y: &[usize],
+    classes: usize,
+) -> f64 {
+    let d = train.first().map(|v| v.len()).unwrap_or(0);
+    let n = train.len().max(1);
+    let mut mean = vec![0f64; d];
+    let mut sd = vec![0f64; d];
+    for v in train {
+        for k in 0..d {
+            mean[k] += v[k] as f64 / n as f64;
+        }
+    }
+    for v in train {
+        for k in 0..d {
+            sd[k] += (v[k] as f64 - mean[k]).powi(2) / n as f64;
+        }
+    }
+    let sd: Vec<f64> = sd.iter().map(|s| s.sqrt().max(1e-9)).collect();
+    let norm =
+        |v: &[f32]| -> Vec<f64> { (0..d).map(|k| (v[k] as f64 - mean[k]) / sd[k]).collect() };
+    let xs: Vec<Vec<f64>> = train.iter().map(|v| norm(v)).collect();
+    let mut w = vec![0f64; (d + 1) * classes];
+    let (lr, l2) = (0.5, 1e-3);
+    let mut grad = vec![0f64; w.len()];
+    let logits = |w: &[f64], x: &[f64]| -> Vec<f64> {
+        (0..classes)
+            .map(|c| w[c * (d + 1) + d] + (0..d).map(|k| w[c * (d + 1) + k] * x[k]).sum::<f64>())
+            .collect()
+    };
+    for _ in 0..400 {
+        grad.iter_mut().for_each(|g| *g = 0.0);
+        for (x, &y) in xs.iter().zip(train_y) {
+            let z = logits(&w, x);
+            let m = z.iter().copied().fold(f64::NEG_INFINITY, f64::max);
+            let e: Vec<f64> = z.iter().map(|v| (v - m).exp()).collect();
+            let s: f64 = e.iter().sum();
+            for c in 0..classes {
+                let p = e[c] / s - if c == y { 1.0 } else { 0.0 };
+                for k in 0..d {
+                    grad[c * (d + 1) + k] += p * x[k] / n as f64;
+                }
+                grad[c * (d + 1) + d] += p / n as f64;
+            }
+        }
+        for (wi, gi) in w.iter_mut().zip(&grad) {
+            *wi -= lr * (gi + l2 * *wi);
+        }
+    }
+    let correct = test
+        .iter()
+        .zip(test_y)
+        .filter(|(v, &y)| {
+            let z = logits(&w, &norm(v));
+            let best = (0..classes)
+                .max_by(|&a, &b| z[a].total_cmp(&z[b]))
+                .unwrap_or(0);
+            best == y
+        })
+        .count();
+    correct as f64 / test.len().max(1) as f64
+}
+
+/// Table 1 on a digits dataset: classifiers trained on up to `n_train`
+/// training digits' codes, tested on up to `n_test` held-out digits.
+///
+/// # Errors
+/// When the dataset is not digits, or encoding fails.
+pub fn classify(
+    enc: &Encoder,
+    data: &Dataset,
+    n_train: usize,
+    n_test: usize,
+    progress: bool,
+) -> Result<ClassifyTable> {
+    let n_t = data.manifest.params.surface_points;
+    let train = load_samples(data, Split::Train, n_t, Some(n_train), progress)?;
+    let test = load_samples(data, Split::Test, n_t, Some(n_test), progress)?;
+    let label = |s: &Sample| {
+        s.record
+            .digit
+            .map(|d| d as usize)
+            .ok_or_else(|| Error::invalid("data", "classification needs digits"))
+    };
+    let ty: Vec<usize> = train.iter().map(label).collect::<Result<_>>()?;
+    let sy: Vec<usize> = test.iter().map(label).collect::<Result<_>>()?;
+    let tc = encode_samples(enc, &train, 1)?;
+    let sc = encode_samples(enc, &test, 2)?;
+    let rows = ["z_R", "z_E", "z_I", "z_RE", "z_RI", "z_EI", "z", "S"]
+        .iter()
+        .map(|sp| {
+            let a: Vec<Vec<f32>> = tc.iter().map(|c| space(c, sp)).collect();
+            let b: Vec<Vec<f32>> = sc.iter().map(|c| space(c, sp)).collect();
+            (sp.to_string(), linear_classifier(&a, &ty, &b, &sy, 10))
+        })
+        .collect();
+    Ok(ClassifyTable {
+        train: train.len(),
+        test: test.len(),
+        rows,
+    })
+}

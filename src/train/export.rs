@@ -1,0 +1,188 @@
+//! Export of trained burn modules into the plain weights the ONNX writer
+//! takes (BatchNorm folded into the preceding affine map with its running
+//! statistics), and the model folder: encoder.onnx, decoder.onnx, model.json.
+
+use std::path::Path;
+
+use burn::module::Module;
+use burn::nn::Linear as BurnLinear;
+
+use crate::error::{Error, Result};
+use crate::model::decoder::{DecoderWeights, Head};
+use crate::model::spec::ModelCard;
+use crate::model::weights::{EncoderWeights, Linear, TNet};
+use crate::train::ae::{floats, CENTERING};
+use crate::train::config::TrainConfig;
+use crate::train::nets::{Autoencoder, Dense, Gdvae, Mlp, PointNetEncoder};
+
+/// A burn linear layer as plain weights (`[inputs, outputs]` row-major in both).
+///
+/// # Errors
+/// When a tensor cannot be read back.
+pub fn linear(l: &BurnLinear) -> Result<Linear> {
+    let [inputs, outputs] = l.weight.val().dims();
+    let w = floats(l.weight.val())?;
+    let b = match &l.bias {
+        Some(b) => floats(b.val())?,
+        None => vec![0.0; outputs],
+    };
+    Ok(Linear {
+        inputs,
+        outputs,
+        w,
+        b,
+    })
+}
+
+/// A [`Dense`] layer with its BatchNorm (eval mode) folded in:
+/// `γ (xW + b − μ)/√(σ² + ε) + β = x (W s) + ((b − μ) s + β)`, `s = γ/√(σ² + ε)`.
+///
+/// # Errors
+/// When a tensor cannot be read back.
+pub fn dense(d: &Dense) -> Result<Linear> {
+    let mut l = linear(&d.linear)?;
+    if let Some(bn) = &d.norm {
+        let gamma = floats(bn.gamma.val())?;
+        let beta = floats(bn.beta.val())?;
+        let mean = floats(bn.running_mean.value())?;
+        let var = floats(bn.running_var.value())?;
+        for o in 0..l.outputs {
+            let s = gamma[o] / (var[o] + bn.epsilon as f32).sqrt();
+            for i in 0..l.inputs {
+                l.w[i * l.outputs + o] *= s;
+            }
+            l.b[o] = (l.b[o] - mean[o]) * s + beta[o];
+        }
+    }
+    Ok(l)
+}
+
+fn denses(ds: &[Dense]) -> Result<Vec<Linear>> {
+    ds.iter().map(dense).collect()
+}
+
+fn head(m: &Mlp) -> Result<Head> {
+    Ok(Head {
+        hidden: denses(&m.hidden)?,
+        out: linear(&m.out)?,
+    })
+}
+
+fn pointnet(e: &PointNetEncoder) -> Result<(Vec<Linear>, Vec<(usize, TNet)>, Vec<Linear>)> {
+    let conv = denses(&e.conv)?;
+    let mut tnets = Vec::new();
+    for (t, &after) in e.tnets.iter().zip(&e.tnet_after) {
+        let k = conv
+            .get(after)
+            .map(|l| l.outputs)
+            .ok_or_else(|| Error::invalid("tnet_after", format!("no layer {after}")))?;
+        tnets.push((
+            after,
+            TNet {
+                k,
+                conv: denses(&t.conv)?,
+                fc: dense(&t.fc)?,
+                out: linear(&t.out)?,
+            },
+        ));
+    }
+    Ok((conv, tnets, denses(&e.fc)?))
+}
+
+/// The encoder weights of a trained AE + GDVAE pair.
+///
+/// # Errors
+/// When a tensor cannot be read back.
+pub fn encoder_weights(ae: &Autoencoder, vae: &Gdvae) -> Result<EncoderWeights> {
+    let (conv, tnets, fc) = pointnet(&ae.encoder)?;
+    let mu = head(&vae.encoder.shape_mu)?;
+    let lv = head(&vae.encoder.shape_logvar)?;
+    let single = |h: Head, what: &str| -> Result<(Linear, Linear)> {
+        let mut hidden = h.hidden;
+        match (hidden.pop(), hidden.is_empty()) {
+            (Some(l), true) => Ok((l, h.out)),
+            _ => Err(Error::invalid(
+                "vae_head_hidden",
+                format!("the {what} head must have exactly one hidden layer"),
+            )),
+        }
+    };
+    Ok(EncoderWeights {
+        conv,
+        tnets,
+        fc,
+        x_head: linear(&ae.encoder.x_head)?,
+        r_head: linear(&ae.encoder.r_head)?,
+        rot_shared: denses(&vae.encoder.rot_shared)?,
+        rot_mu: linear(&vae.encoder.rot_mu)?,
+        rot_logvar: linear(&vae.encoder.rot_logvar)?,
+        shape_shared: denses(&vae.encoder.shape_shared)?,
+        shape_mu: single(mu, "μ")?,
+        shape_logvar: single(lv, "log σ²")?,
+    })
+}
+
+/// The decoder weights of a trained AE + GDVAE pair.
+///
+/// # Errors
+/// When a tensor cannot be read back.
+pub fn decoder_weights(ae: &Autoencoder, vae: &Gdvae) -> Result<DecoderWeights> {
+    Ok(DecoderWeights {
+        rot: head(&vae.rot_decoder)?,
+        shape: head(&vae.shape_decoder)?,
+        points: Head {
+            hidden: denses(&ae.decoder.hidden)?,
+            out: linear(&ae.decoder.out)?,
+        },
+    })
+}
+
+/// The last row of a `metrics.json` as a JSON object (Null when absent).
+pub fn last_row(path: &Path) -> serde_json::Value {
+    let Ok(text) = std::fs::read_to_string(path) else {
+        return serde_json::Value::Null;
+    };
+    let Ok(log) = serde_json::from_str::<crate::train::metrics::MetricsLog>(&text) else {
+        return serde_json::Value::Null;
+    };
+    let Some((e, v)) = log.rows.last() else {
+        return serde_json::Value::Null;
+    };
+    let mut m = serde_json::Map::new();
+    m.insert("epoch".into(), (*e).into());
+    for (c, x) in log.columns.iter().zip(v) {
+        m.insert(c.clone(), serde_json::json!(x));
+    }
+    serde_json::Value::Object(m)
+}
+
+/// Writes the model folder into `dir` and re-loads it with tract as a check.
+///
+/// # Errors
+/// When a file cannot be written or tract refuses the result.
+pub fn write_model_folder(
+    dir: &Path,
+    ae: &Autoencoder,
+    vae: &Gdvae,
+    cfg: &TrainConfig,
+    training_data: String,
+    metrics: serde_json::Value,
+) -> Result<()> {
+    let (ae, vae) = (ae.valid(), vae.valid());
+    let enc = encoder_weights(&ae, &vae)?;
+    let dec = decoder_weights(&ae, &vae)?;
+    let card = ModelCard {
+        format: "scantag-model".into(),
+        version: 1,
+        arch: cfg.arch.clone(),
+        input_points: cfg.ae.input_points,
+        normalization: CENTERING,
+        trained: true,
+        training_data,
+        metrics,
+        producer: format!("scantag {}", env!("CARGO_PKG_VERSION")),
+    };
+    crate::model::write_folder(dir, &card, &enc, &dec)?;
+    crate::model::Encoder::load(dir)?;
+    Ok(())
+}

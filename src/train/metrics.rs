@@ -1,0 +1,100 @@
+//! Per-epoch training metrics: every loss term, written after each epoch
+//! as `metrics.csv` and `metrics.json` (atomically) and plotted to
+//! `metrics.png`, one panel per column.
+
+use std::path::Path;
+
+use serde::{Deserialize, Serialize};
+
+use crate::cloud::write_atomically;
+use crate::error::{Error, Result};
+
+/// A table of per-epoch values.
+#[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
+pub struct MetricsLog {
+    /// Column names (after `epoch`).
+    pub columns: Vec<String>,
+    /// Rows: epoch (1-based) and one value per column.
+    pub rows: Vec<(usize, Vec<f64>)>,
+}
+
+impl MetricsLog {
+    /// An empty log with these columns.
+    pub fn new(columns: &[&str]) -> MetricsLog {
+        MetricsLog {
+            columns: columns.iter().map(|s| s.to_string()).collect(),
+            rows: Vec::new(),
+        }
+    }
+
+    /// Reads `metrics.json` from `dir`, keeping rows up to `epochs`.
+    ///
+    /// # Errors
+    /// When the file is unreadable or its columns differ from `columns`.
+    pub fn load(dir: &Path, columns: &[&str], epochs: usize) -> Result<MetricsLog> {
+        let path = dir.join("metrics.json");
+        let text = std::fs::read_to_string(&path).map_err(|e| Error::io(&path, e))?;
+        let mut log: MetricsLog = serde_json::from_str(&text).map_err(|e| {
+            Error::parse(&path, crate::error::Location::Line(e.line()), e.to_string())
+        })?;
+        if log.columns != columns {
+            return Err(Error::parse(
+                &path,
+                crate::error::Location::Header,
+                "metric columns differ from this training run's",
+            ));
+        }
+        log.rows.retain(|(e, _)| *e <= epochs);
+        Ok(log)
+    }
+
+    /// Appends a row.
+    pub fn push(&mut self, epoch: usize, values: Vec<f64>) {
+        self.rows.push((epoch, values));
+    }
+
+    /// The last row's value of `column`.
+    pub fn last(&self, column: &str) -> Option<f64> {
+        let i = self.columns.iter().position(|c| c == column)?;
+        self.rows.last().and_then(|(_, v)| v.get(i).copied())
+    }
+
+    /// Writes `metrics.csv`, `metrics.json` and `metrics.png` into `dir`.
+    ///
+    /// # Errors
+    /// [`Error::Io`] when a file cannot be written.
+    pub fn write(&self, dir: &Path) -> Result<()> {
+        let mut csv = String::from("epoch");
+        for c in &self.columns {
+            csv.push(',');
+            csv.push_str(c);
+        }
+        csv.push('\n');
+        for (e, v) in &self.rows {
+            csv.push_str(&e.to_string());
+            for x in v {
+                csv.push_str(&format!(",{x:.6e}"));
+            }
+            csv.push('\n');
+        }
+        write_atomically(&dir.join("metrics.csv"), |w| w.write_all(csv.as_bytes()))?;
+        let json = serde_json::to_vec_pretty(self)
+            .map_err(|e| Error::invalid("metrics", e.to_string()))?;
+        write_atomically(&dir.join("metrics.json"), |w| w.write_all(&json))?;
+        let series: Vec<(&str, Vec<f64>)> = self
+            .columns
+            .iter()
+            .enumerate()
+            .map(|(i, c)| {
+                (
+                    c.as_str(),
+                    self.rows
+                        .iter()
+                        .map(|(_, v)| v.get(i).copied().unwrap_or(f64::NAN))
+                        .collect(),
+                )
+            })
+            .collect();
+        crate::train::plot::panels(&series).write_png(&dir.join("metrics.png"))
+    }
+}

@@ -1,0 +1,452 @@
+//! Level two: the GDVAE on the trained AE's latent space (paper §4):
+//! `𝔏 = η L_V + L_HF + L_COV + w_J L_J + ζ L_S`, then export of the model
+//! folder (encoder.onnx, decoder.onnx, model.json).
+
+use std::path::PathBuf;
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::Arc;
+use std::time::Instant;
+
+use burn::module::Module;
+use burn::optim::decay::WeightDecayConfig;
+use burn::optim::{AdamConfig, GradientsParams};
+use burn::tensor::{Device, Distribution, Tensor, TensorData};
+use rand::seq::SliceRandom;
+use rand::SeedableRng;
+use rand_chacha::ChaCha8Rng;
+
+use crate::error::{Error, Result};
+use crate::train::ae::{batch_tensor, floats, load_ae};
+use crate::train::checkpoint::{self, CheckpointState};
+use crate::train::config::{Ablation, TrainConfig};
+use crate::train::dataset::{Dataset, Split};
+use crate::train::losses::{
+    covariance_penalty, hfvae_terms, jacobian_penalty, quaternion_loss, spectral_loss,
+    vae_reconstruction,
+};
+use crate::train::metrics::MetricsLog;
+use crate::train::nets::{Autoencoder, Gdvae};
+use crate::train::samples::{load_samples, Sample};
+
+/// Options of one `scantag train vae` run.
+#[derive(Debug, Clone)]
+pub struct VaeRun {
+    /// Configuration.
+    pub config: TrainConfig,
+    /// Its text (kept in checkpoints).
+    pub config_text: String,
+    /// Dataset folder.
+    pub data: PathBuf,
+    /// Trained AE folder.
+    pub ae: PathBuf,
+    /// Output: checkpoints, metrics and the exported model folder.
+    pub out: PathBuf,
+    /// Continue from the checkpoint in `out`.
+    pub resume: bool,
+    /// Progress bars.
+    pub progress: bool,
+    /// Stop request.
+    pub stop: Arc<AtomicBool>,
+    /// Penalties switched off.
+    pub ablation: Ablation,
+}
+
+/// What a VAE run did.
+#[derive(Debug, Clone, serde::Serialize)]
+pub struct VaeSummary {
+    /// Epochs completed.
+    pub epochs_done: usize,
+    /// Stopped early on request.
+    pub stopped: bool,
+    /// Training codes (shapes × augment copies).
+    pub codes: usize,
+    /// Codes per second.
+    pub shapes_per_s: f64,
+    /// Last epoch's total loss.
+    pub loss: f64,
+    /// Whether the model folder was written.
+    pub exported: bool,
+}
+
+/// Metric columns of the VAE log.
+pub const VAE_COLUMNS: [&str; 15] = [
+    "loss",
+    "l_v",
+    "l_q",
+    "tc_intra",
+    "kl_dim",
+    "mutual_info",
+    "tc_inter",
+    "covariance",
+    "jacobian",
+    "jac_e_wrt_i",
+    "jac_i_wrt_e",
+    "spectral",
+    "test_l_v",
+    "test_spectral",
+    "shapes_per_s",
+];
+
+/// AE codes of shapes with their spectral targets.
+#[derive(Debug, Clone, Default)]
+pub struct CodeSet {
+    /// Quaternions, 4 per code.
+    pub r: Vec<f32>,
+    /// X, `latent` per code.
+    pub x: Vec<f32>,
+    /// λ·A targets, `spectrum_len` per code.
+    pub spectrum: Vec<f32>,
+    /// Codes.
+    pub len: usize,
+}
+
+/// Encodes `samples` `copies` times each with the AE (augmented), keeping
+/// the first `n_lambda` area-scaled eigenvalues as targets.
+///
+/// # Errors
+/// When a shape has fewer eigenvalues than asked, or cannot be normalised.
+pub fn encode_codes(
+    ae: &Autoencoder,
+    samples: &[Sample],
+    cfg: &TrainConfig,
+    copies: usize,
+    max_deg: f64,
+    seed: u64,
+    device: &Device,
+) -> Result<CodeSet> {
+    let plain = device.clone().inner();
+    let valid = ae.valid();
+    let mut rng = ChaCha8Rng::seed_from_u64(seed);
+    let n_l = cfg.vae.spectrum_len;
+    let mut set = CodeSet::default();
+    for _ in 0..copies {
+        for chunk in samples.chunks(64) {
+            let refs: Vec<&Sample> = chunk.iter().collect();
+            let x = batch_tensor(&refs, cfg.ae.input_points, max_deg, &mut rng, &plain)?;
+            let (r, code) = valid.encoder.forward(x);
+            set.r.extend(floats(r)?);
+            set.x.extend(floats(code)?);
+            for s in chunk {
+                if s.record.spectrum.len() < n_l {
+                    return Err(Error::invalid(
+                        "vae.spectrum_len",
+                        format!(
+                            "shape {} has {} eigenvalues, the config asks for {n_l}",
+                            s.record.id,
+                            s.record.spectrum.len()
+                        ),
+                    ));
+                }
+                set.spectrum.extend(
+                    s.record.spectrum[..n_l]
+                        .iter()
+                        .map(|l| (l * s.record.area) as f32),
+                );
+            }
+            set.len += chunk.len();
+        }
+    }
+    Ok(set)
+}
+
+struct Terms {
+    total: Tensor<1>,
+    parts: Vec<Tensor<1>>,
+}
+
+/// The GDVAE objective on one batch; `parts` in `VAE_COLUMNS[1..12]` order.
+fn objective(
+    vae: &Gdvae,
+    r: Tensor<2>,
+    x: Tensor<2>,
+    lambda: Tensor<2>,
+    cfg: &TrainConfig,
+    ablation: Ablation,
+    dataset_size: usize,
+) -> Terms {
+    let a = &cfg.arch;
+    let v = &cfg.vae;
+    let post = vae.encoder.forward(r.clone(), x.clone());
+    let (mu, logvar) = (post.mu(), post.logvar());
+    let eps = mu.random_like(Distribution::Normal(0.0, 1.0));
+    let z = mu.clone() + (logvar.clone().mul_scalar(0.5)).exp() * eps;
+    let zx = a.z_e + a.z_i;
+    let z_r = z.clone().narrow(1, 0, a.z_r);
+    let z_x = z.clone().narrow(1, a.z_r, zx);
+    let z_i = z.clone().narrow(1, a.z_r + a.z_e, a.z_i);
+    let (r_hat, x_hat) = vae.decode(z_r, z_x);
+    let l_q = quaternion_loss(r.clone(), r_hat.clone()).mean();
+    let l_v = vae_reconstruction(x, x_hat, r, r_hat, v.w_q).mean();
+    let groups = [a.z_r, a.z_e, a.z_i];
+    let hf = hfvae_terms(z, mu.clone(), logvar, &groups, dataset_size);
+    let cov = covariance_penalty(mu.clone(), &groups);
+    let mu_x = post.mu_x.clone();
+    let f = |m: Tensor<2>| vae.encoder.shape_mu(vae.shape_decoder.forward(m));
+    let (jac, blocks) = jacobian_penalty(f, mu_x, &[a.z_e, a.z_i], v.jacobian_step);
+    let spec = spectral_loss(
+        lambda,
+        vae.spectrum.forward(z_i).mul_scalar(v.spectrum_scale),
+    )
+    .mean();
+    let gamma = if ablation.no_covariance {
+        0.0
+    } else {
+        v.gamma_i
+    };
+    let w_j = if ablation.no_jacobian { 0.0 } else { v.w_j };
+    let total = l_v.clone().mul_scalar(v.eta)
+        + hf.weighted(v.beta)
+        + cov.clone().mul_scalar(gamma)
+        + jac.clone().mul_scalar(w_j)
+        + spec.clone().mul_scalar(v.zeta);
+    Terms {
+        total,
+        parts: vec![
+            l_v,
+            l_q,
+            hf.tc_intra,
+            hf.kl_dim,
+            hf.mutual_info,
+            hf.tc_inter,
+            cov,
+            jac,
+            blocks[1].clone(),
+            blocks[2].clone(),
+            spec,
+        ],
+    }
+}
+
+fn rows(set: &CodeSet, idx: &[usize], width: usize, data: &[f32], device: &Device) -> Tensor<2> {
+    let mut v = Vec::with_capacity(idx.len() * width);
+    for &i in idx {
+        v.extend_from_slice(&data[i * width..(i + 1) * width]);
+    }
+    let _ = set;
+    Tensor::from_data(TensorData::new(v, [idx.len(), width]), device)
+}
+
+fn batch(set: &CodeSet, idx: &[usize], cfg: &TrainConfig, d: &Device) -> [Tensor<2>; 3] {
+    [
+        rows(set, idx, 4, &set.r, d),
+        rows(set, idx, cfg.arch.latent, &set.x, d),
+        rows(set, idx, cfg.vae.spectrum_len, &set.spectrum, d),
+    ]
+}
+
+/// Trains the GDVAE on the AE's codes and exports the model folder.
+///
+/// # Errors
+/// Bad data or AE folder, a mismatched checkpoint, or an I/O failure.
+pub fn train_vae(run: &VaeRun) -> Result<VaeSummary> {
+    let cfg = &run.config;
+    std::fs::create_dir_all(&run.out).map_err(|e| Error::io(&run.out, e))?;
+    let device = Device::flex().autodiff();
+    device.seed(cfg.seed);
+    let ae = load_ae(&run.ae, cfg, &device)?;
+    let data = Dataset::open(&run.data)?;
+    let train = load_samples(
+        &data,
+        Split::Train,
+        cfg.ae.surface_points,
+        cfg.ae.max_shapes,
+        run.progress,
+    )?;
+    let test = load_samples(&data, Split::Test, cfg.ae.surface_points, Some(256), false)?;
+    tracing::info!(
+        shapes = train.len(),
+        copies = cfg.vae.augment_copies,
+        "encoding AE codes"
+    );
+    let codes = encode_codes(
+        &ae,
+        &train,
+        cfg,
+        cfg.vae.augment_copies,
+        cfg.vae.rotation_deg,
+        cfg.seed ^ 0xc0de,
+        &device,
+    )?;
+    let test_codes = encode_codes(&ae, &test, cfg, 1, 0.0, cfg.seed ^ 0x7e57, &device)?;
+    if codes.len < cfg.vae.batch {
+        return Err(Error::invalid(
+            "data",
+            format!(
+                "{} codes, fewer than one batch of {}",
+                codes.len, cfg.vae.batch
+            ),
+        ));
+    }
+    let mut vae = Gdvae::new(
+        &cfg.arch,
+        &cfg.vae.spectral_widths,
+        cfg.vae.spectrum_len,
+        &device,
+    );
+    let adam = AdamConfig::new().with_weight_decay(
+        (cfg.vae.weight_decay > 0.0).then(|| WeightDecayConfig::new(cfg.vae.weight_decay as f32)),
+    );
+    let mut optim = adam.init();
+    let mut log = MetricsLog::new(&VAE_COLUMNS);
+    let (mut done, mut steps) = (0usize, 0u64);
+    if run.resume {
+        let Some((m, o, s)) = checkpoint::load(&run.out, "vae", &run.config_text, vae, optim)?
+        else {
+            return Err(Error::invalid(
+                "--resume",
+                format!("no VAE checkpoint in {}", run.out.display()),
+            ));
+        };
+        (vae, optim, done, steps) = (m, o, s.epochs_done, s.steps);
+        log = MetricsLog::load(&run.out, &VAE_COLUMNS, done)?;
+    } else if run.out.join("vae.state.json").exists() {
+        return Err(Error::invalid(
+            "--out",
+            format!(
+                "{} already holds a VAE checkpoint; pass --resume or choose another folder",
+                run.out.display()
+            ),
+        ));
+    }
+    let (mut seen, t_run) = (0usize, Instant::now());
+    let mut stopped = false;
+    let bsz = cfg.vae.batch;
+    for epoch in done..cfg.vae.epochs {
+        let mut rng = ChaCha8Rng::seed_from_u64(cfg.seed.wrapping_add(977 * epoch as u64 + 5));
+        let mut order: Vec<usize> = (0..codes.len).collect();
+        order.shuffle(&mut rng);
+        let nb = order.len() / bsz;
+        let bar = crate::train::progress::bar(
+            nb as u64,
+            &format!("vae epoch {}/{}", epoch + 1, cfg.vae.epochs),
+            run.progress,
+        );
+        let mut sums = vec![0f64; 12];
+        let t0 = Instant::now();
+        for bi in 0..nb {
+            if run.stop.load(Ordering::Relaxed) {
+                stopped = true;
+                break;
+            }
+            let [r, x, l] = batch(&codes, &order[bi * bsz..(bi + 1) * bsz], cfg, &device);
+            let t = objective(&vae, r, x, l, cfg, run.ablation, codes.len);
+            let total = floats(t.total.clone().detach())?[0] as f64;
+            if !total.is_finite() {
+                return Err(Error::invalid(
+                    "training",
+                    format!(
+                        "VAE loss became {total} at epoch {} step {bi}; lower vae.lr",
+                        epoch + 1
+                    ),
+                ));
+            }
+            sums[0] += total;
+            for (k, p) in t.parts.iter().enumerate() {
+                sums[k + 1] += floats(p.clone().detach())?[0] as f64;
+            }
+            let grads = GradientsParams::from_grads(t.total.backward(), &vae);
+            vae = optim.step(cfg.vae.lr, vae, grads);
+            steps += 1;
+            seen += bsz;
+            bar.inc(1);
+        }
+        bar.finish_and_clear();
+        if stopped {
+            tracing::warn!(
+                epoch = epoch + 1,
+                "stopped; the last epoch checkpoint is kept"
+            );
+            break;
+        }
+        let (tl, ts) = evaluate(&vae, &test_codes, cfg, &device)?;
+        let rate = (nb * bsz) as f64 / t0.elapsed().as_secs_f64();
+        let mut row: Vec<f64> = sums.iter().map(|s| s / nb.max(1) as f64).collect();
+        row.extend([tl, ts, rate]);
+        tracing::info!(
+            epoch = epoch + 1,
+            loss = row[0],
+            l_v = row[1],
+            spectral = row[11],
+            test_l_v = tl,
+            "vae epoch"
+        );
+        log.push(epoch + 1, row);
+        done = epoch + 1;
+        checkpoint::save(
+            &run.out,
+            &vae,
+            &optim,
+            &CheckpointState {
+                level: "vae".into(),
+                epochs_done: done,
+                config: run.config_text.clone(),
+                steps,
+            },
+        )?;
+        log.write(&run.out)?;
+    }
+    let exported = !stopped && done == cfg.vae.epochs;
+    if exported {
+        let metrics = serde_json::json!({
+            "ae": crate::train::export::last_row(&run.ae.join("metrics.json")),
+            "vae": log.rows.last().map(|(e, v)| {
+                let mut m = serde_json::Map::new();
+                m.insert("epoch".into(), (*e).into());
+                for (c, x) in VAE_COLUMNS.iter().zip(v) {
+                    m.insert((*c).into(), serde_json::json!(x));
+                }
+                m
+            }),
+            "ablation": run.ablation,
+        });
+        crate::train::export::write_model_folder(
+            &run.out,
+            &ae,
+            &vae,
+            cfg,
+            format!(
+                "{} {:?} shapes (dataset seed {}; {} training shapes used), config '{}', seed {}",
+                data.manifest.params.count,
+                data.manifest.kind,
+                data.manifest.params.seed,
+                train.len(),
+                cfg.name,
+                cfg.seed
+            ),
+            metrics,
+        )?;
+    }
+    Ok(VaeSummary {
+        epochs_done: done,
+        stopped,
+        codes: codes.len,
+        shapes_per_s: seen as f64 / t_run.elapsed().as_secs_f64().max(1e-9),
+        loss: log.last("loss").unwrap_or(f64::NAN),
+        exported,
+    })
+}
+
+/// Held-out `L_V` (with means, no sampling) and spectral loss.
+fn evaluate(vae: &Gdvae, set: &CodeSet, cfg: &TrainConfig, device: &Device) -> Result<(f64, f64)> {
+    if set.len == 0 {
+        return Ok((f64::NAN, f64::NAN));
+    }
+    let plain = device.clone().inner();
+    let v = vae.valid();
+    let idx: Vec<usize> = (0..set.len).collect();
+    let [r, x, l] = batch(set, &idx, cfg, &plain);
+    let a = &cfg.arch;
+    let post = v.encoder.forward(r.clone(), x.clone());
+    let mu = post.mu();
+    let (r_hat, x_hat) = v.decode(
+        mu.clone().narrow(1, 0, a.z_r),
+        mu.clone().narrow(1, a.z_r, a.z_e + a.z_i),
+    );
+    let lv = vae_reconstruction(x, x_hat, r, r_hat, cfg.vae.w_q).mean();
+    let pred = v
+        .spectrum
+        .forward(mu.narrow(1, a.z_r + a.z_e, a.z_i))
+        .mul_scalar(cfg.vae.spectrum_scale);
+    let ls = spectral_loss(l, pred).mean();
+    Ok((floats(lv)?[0] as f64, floats(ls)?[0] as f64))
+}

@@ -1,0 +1,291 @@
+//! Every training loss term against an independent computation: brute-force
+//! loops in f64 for Chamfer/Hausdorff, the HFVAE terms, the covariance
+//! penalty and the spectral loss; analytic Jacobians for the finite-difference
+//! Jacobian penalty; nalgebra for the quaternion → matrix map.
+#![cfg(feature = "train")]
+#![allow(clippy::unwrap_used, clippy::expect_used)]
+
+use burn::tensor::{Device, Tensor, TensorData};
+use rand::{Rng, SeedableRng};
+use rand_chacha::ChaCha8Rng;
+use scantag::train::losses::*;
+use scantag::train::nets::quaternion_matrix;
+
+fn dev() -> Device {
+    Device::flex()
+}
+
+fn t2(v: &[f64], r: usize, c: usize) -> Tensor<2> {
+    let f: Vec<f32> = v.iter().map(|&x| x as f32).collect();
+    Tensor::from_data(TensorData::new(f, [r, c]), &dev())
+}
+
+fn t3(v: &[f64], a: usize, b: usize, c: usize) -> Tensor<3> {
+    let f: Vec<f32> = v.iter().map(|&x| x as f32).collect();
+    Tensor::from_data(TensorData::new(f, [a, b, c]), &dev())
+}
+
+fn vals<const D: usize>(t: Tensor<D>) -> Vec<f64> {
+    t.into_data()
+        .try_to_vec::<f32>()
+        .unwrap()
+        .into_iter()
+        .map(|x| x as f64)
+        .collect()
+}
+
+fn rand_vec(rng: &mut ChaCha8Rng, n: usize, s: f64) -> Vec<f64> {
+    (0..n).map(|_| rng.random_range(-s..s)).collect()
+}
+
+fn close(a: f64, b: f64, rel: f64, what: &str) {
+    let tol = rel * (1.0 + a.abs().max(b.abs()));
+    assert!((a - b).abs() <= tol, "{what}: {a} vs {b} (tol {tol})");
+}
+
+fn ma(l1: f64, l2: f64, a: f64) -> f64 {
+    a * l1.max(l2) + (1.0 - a) * (l1 + l2) / 2.0
+}
+
+#[test]
+fn chamfer_and_hausdorff_match_brute_force() {
+    let mut rng = ChaCha8Rng::seed_from_u64(1);
+    let (b, n, m) = (3, 17, 11);
+    let p = rand_vec(&mut rng, b * n * 3, 1.0);
+    let q = rand_vec(&mut rng, b * m * 3, 1.0);
+    let (lc, lh) = chamfer_hausdorff(t3(&p, b, n, 3), t3(&q, b, m, 3), 0.75, 0.5);
+    let (lc, lh) = (vals(lc), vals(lh));
+    for s in 0..b {
+        let pt = |k: usize| &p[(s * n + k) * 3..(s * n + k) * 3 + 3];
+        let qt = |k: usize| &q[(s * m + k) * 3..(s * m + k) * 3 + 3];
+        let d2 = |a: &[f64], c: &[f64]| (0..3).map(|i| (a[i] - c[i]).powi(2)).sum::<f64>();
+        let to_q: Vec<f64> = (0..n)
+            .map(|i| {
+                (0..m)
+                    .map(|j| d2(pt(i), qt(j)))
+                    .fold(f64::INFINITY, f64::min)
+            })
+            .collect();
+        let to_p: Vec<f64> = (0..m)
+            .map(|j| {
+                (0..n)
+                    .map(|i| d2(pt(i), qt(j)))
+                    .fold(f64::INFINITY, f64::min)
+            })
+            .collect();
+        let mean = |v: &[f64]| v.iter().sum::<f64>() / v.len() as f64;
+        let max = |v: &[f64]| v.iter().copied().fold(0.0, f64::max);
+        close(lc[s], ma(mean(&to_q), mean(&to_p), 0.75), 1e-5, "chamfer");
+        close(lh[s], ma(max(&to_q), max(&to_p), 0.5), 1e-5, "hausdorff");
+    }
+    // A cloud against itself costs nothing.
+    let (z, _) = chamfer_hausdorff(t3(&p, b, n, 3), t3(&p, b, n, 3), 0.75, 0.5);
+    assert!(vals(z).iter().all(|v| v.abs() < 1e-5));
+}
+
+fn log_n(x: f64, mu: f64, lv: f64) -> f64 {
+    -0.5 * ((x - mu).powi(2) * (-lv).exp() + lv + (2.0 * std::f64::consts::PI).ln())
+}
+
+fn lse(v: &[f64]) -> f64 {
+    let m = v.iter().copied().fold(f64::NEG_INFINITY, f64::max);
+    m + v.iter().map(|x| (x - m).exp()).sum::<f64>().ln()
+}
+
+#[test]
+fn hfvae_terms_match_a_direct_computation_and_sum_to_the_kl() {
+    let mut rng = ChaCha8Rng::seed_from_u64(2);
+    let (b, groups) = (6usize, [2usize, 3, 1]);
+    let d: usize = groups.iter().sum();
+    let mu = rand_vec(&mut rng, b * d, 1.0);
+    let lv = rand_vec(&mut rng, b * d, 0.7);
+    let z: Vec<f64> = (0..b * d)
+        .map(|k| mu[k] + (0.5 * lv[k]).exp() * rng.random_range(-1.5..1.5))
+        .collect();
+    let n_data = 1000usize;
+    let h = hfvae_terms(t2(&z, b, d), t2(&mu, b, d), t2(&lv, b, d), &groups, n_data);
+    // Direct: log q(z_n,d | x_m) table, then the minibatch-weighted marginals.
+    let lq = |n: usize, m: usize, k: usize| log_n(z[n * d + k], mu[m * d + k], lv[m * d + k]);
+    let c = ((n_data * b) as f64).ln();
+    let (mut tc_intra, mut kl, mut mi, mut tc) = (0.0, 0.0, 0.0, 0.0);
+    let mut plain_kl = 0.0;
+    for n in 0..b {
+        let own: f64 = (0..d).map(|k| lq(n, n, k)).sum();
+        let prior: f64 = (0..d).map(|k| log_n(z[n * d + k], 0.0, 0.0)).sum();
+        let joint = lse(&(0..b)
+            .map(|m| (0..d).map(|k| lq(n, m, k)).sum())
+            .collect::<Vec<f64>>())
+            - c;
+        let dim: Vec<f64> = (0..d)
+            .map(|k| lse(&(0..b).map(|m| lq(n, m, k)).collect::<Vec<f64>>()) - c)
+            .collect();
+        let mut start = 0;
+        let mut sum_groups = 0.0;
+        for &g in &groups {
+            let lg = lse(&(0..b)
+                .map(|m| (start..start + g).map(|k| lq(n, m, k)).sum())
+                .collect::<Vec<f64>>())
+                - c;
+            sum_groups += lg;
+            tc_intra += lg - dim[start..start + g].iter().sum::<f64>();
+            start += g;
+        }
+        kl += dim.iter().sum::<f64>() - prior;
+        mi += own - joint;
+        tc += joint - sum_groups;
+        plain_kl += own - prior;
+    }
+    let bf = b as f64;
+    close(
+        vals(h.tc_intra.clone())[0],
+        tc_intra / bf,
+        1e-4,
+        "intra-group TC",
+    );
+    close(
+        vals(h.kl_dim.clone())[0],
+        kl / bf,
+        1e-4,
+        "dimension-wise KL",
+    );
+    close(
+        vals(h.mutual_info.clone())[0],
+        mi / bf,
+        1e-4,
+        "mutual information",
+    );
+    close(vals(h.tc_inter.clone())[0], tc / bf, 1e-4, "inter-group TC");
+    // All β = 1: the decomposition is the plain (single-sample) minibatch KL.
+    close(
+        vals(h.weighted([1.0; 4]))[0],
+        plain_kl / bf,
+        1e-4,
+        "sum = KL",
+    );
+    // β₄ weights only the inter-group TC.
+    let w = vals(h.weighted([1.0, 1.0, 1.0, 3.0]))[0];
+    close(w, plain_kl / bf + 2.0 * tc / bf, 1e-4, "β₄");
+}
+
+#[test]
+fn covariance_penalty_matches_loops() {
+    let mut rng = ChaCha8Rng::seed_from_u64(3);
+    let (b, groups) = (9usize, [2usize, 3, 2]);
+    let d: usize = groups.iter().sum();
+    let mu = rand_vec(&mut rng, b * d, 2.0);
+    let got = vals(covariance_penalty(t2(&mu, b, d), &groups))[0];
+    let mean: Vec<f64> = (0..d)
+        .map(|k| (0..b).map(|n| mu[n * d + k]).sum::<f64>() / b as f64)
+        .collect();
+    let group_of = |k: usize| {
+        let mut s = 0;
+        groups.iter().position(|&g| {
+            s += g;
+            k < s
+        })
+    };
+    let mut want = 0.0;
+    for i in 0..d {
+        for j in 0..d {
+            if group_of(i) != group_of(j) {
+                let c: f64 = (0..b)
+                    .map(|n| (mu[n * d + i] - mean[i]) * (mu[n * d + j] - mean[j]))
+                    .sum::<f64>()
+                    / (b - 1) as f64;
+                want += c.abs();
+            }
+        }
+    }
+    close(got, want, 1e-5, "covariance penalty");
+}
+
+#[test]
+fn jacobian_penalty_matches_analytic_jacobians() {
+    // f(x)_i = sin(Σ_j A_ji x_j): J_ij = cos(Σ_j A_ji x_j) A_ji.
+    let mut rng = ChaCha8Rng::seed_from_u64(4);
+    let (b, groups) = (4usize, [3usize, 2]);
+    let d = 5;
+    let a = rand_vec(&mut rng, d * d, 1.0); // A[j][i] at j*d+i (x · A)
+    let x = rand_vec(&mut rng, b * d, 1.0);
+    let at = t2(&a, d, d);
+    let f = |v: Tensor<2>| v.matmul(at.clone()).sin();
+    let (pen, means) = jacobian_penalty(f, t2(&x, b, d), &groups, 1e-2);
+    let mut want = vec![0.0; 4];
+    for n in 0..b {
+        let pre: Vec<f64> = (0..d)
+            .map(|i| (0..d).map(|j| x[n * d + j] * a[j * d + i]).sum())
+            .collect();
+        let g = |k: usize| if k < 3 { 0 } else { 1 };
+        for i in 0..d {
+            for j in 0..d {
+                let jij = pre[i].cos() * a[j * d + i];
+                want[g(i) * 2 + g(j)] += jij * jij / b as f64;
+            }
+        }
+    }
+    let got: Vec<f64> = means.into_iter().map(|t| vals(t)[0]).collect();
+    for k in 0..4 {
+        close(got[k], want[k], 2e-3, &format!("block {k}"));
+    }
+    close(
+        vals(pen)[0],
+        want[1].max(want[2]),
+        2e-3,
+        "max off-diagonal block",
+    );
+}
+
+#[test]
+fn quaternion_terms() {
+    let mut rng = ChaCha8Rng::seed_from_u64(5);
+    let b = 5;
+    let mut q = rand_vec(&mut rng, b * 4, 1.0);
+    for r in q.chunks_mut(4) {
+        let n = r.iter().map(|v| v * v).sum::<f64>().sqrt();
+        r.iter_mut().for_each(|v| *v /= n);
+    }
+    let m = vals(quaternion_matrix(t2(&q, b, 4)));
+    for (k, r) in q.chunks(4).enumerate() {
+        let uq = nalgebra::UnitQuaternion::from_quaternion(nalgebra::Quaternion::new(
+            r[0], r[1], r[2], r[3],
+        ));
+        let rm = uq.to_rotation_matrix();
+        for i in 0..3 {
+            for j in 0..3 {
+                close(m[k * 9 + i * 3 + j], rm[(i, j)], 1e-5, "R_M");
+            }
+        }
+    }
+    // L_Q: zero for q and −q (double cover), 1 for orthogonal quaternions.
+    let neg: Vec<f64> = q.iter().map(|v| -v).collect();
+    assert!(vals(quaternion_loss(t2(&q, b, 4), t2(&neg, b, 4)))
+        .iter()
+        .all(|v| v.abs() < 1e-6));
+    let e = t2(&[1.0, 0.0, 0.0, 0.0], 1, 4);
+    let f = t2(&[0.0, 0.0, 1.0, 0.0], 1, 4);
+    close(vals(quaternion_loss(e, f))[0], 1.0, 1e-6, "orthogonal");
+}
+
+#[test]
+fn spectral_loss_weights_by_one_over_i() {
+    let mut rng = ChaCha8Rng::seed_from_u64(6);
+    let (b, n) = (3, 7);
+    let l = rand_vec(&mut rng, b * n, 50.0);
+    let p = rand_vec(&mut rng, b * n, 50.0);
+    let got = vals(spectral_loss(t2(&l, b, n), t2(&p, b, n)));
+    for s in 0..b {
+        let want: f64 = (0..n)
+            .map(|i| (l[s * n + i] - p[s * n + i]).abs() / (i + 1) as f64)
+            .sum::<f64>()
+            / n as f64;
+        close(got[s], want, 1e-5, "L_S");
+    }
+}
+
+#[test]
+fn logsumexp_is_stable() {
+    let x = t2(&[1000.0, 1000.0, -1000.0, 0.0], 2, 2);
+    let v = vals(logsumexp(x, 1));
+    close(v[0], 1000.0 + 2f64.ln(), 1e-6, "large");
+    close(v[1], 0.0, 1e-6, "small");
+}
