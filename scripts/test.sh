@@ -10,14 +10,15 @@ step "cargo fmt --check"
 cargo fmt --all -- --check
 step "cargo clippy (all targets, warnings denied)"
 cargo clippy --workspace --all-targets -- -D warnings
-step "cargo build --workspace (firmware-sim is driven by the integration tests)"
-cargo build --workspace
-step "cargo test --workspace"
+step "cargo test --workspace (builds firmware-sim too: the serial tests drive it)"
+cargo test --workspace --no-run
 cargo test --workspace
-step "cargo bench --no-run (benches compile)"
-cargo bench --workspace --no-run
+step "the embedded build: no training framework, no HTTP stack"
+cargo check --no-default-features
+step "cargo bench --no-run (benches compile; they need neither burn nor the daemon)"
+cargo bench --workspace --no-run --no-default-features
 step "DepthAI source type-checks (bindings only, no DepthAI-Core)"
-cargo check --features depthai-no-native
+cargo check --no-default-features --features depthai-no-native
 step "cargo doc (warnings denied)"
 RUSTDOCFLAGS="-D warnings" cargo doc --workspace --no-deps
 step "Open3D parity (tests/open3d/parity.py)"
@@ -30,7 +31,7 @@ target/debug/scantag data digits --mnist "$mnist" --n 1100 --out "$digits/ds" --
 for id in 3 700 1050 1099; do target/debug/scantag data mesh "$digits/ds" --id "$id" --out "$digits/digit-$id.obj" >/dev/null; done
 python3 tests/spectrum/libigl_check.py --bin target/debug/scantag --digits "$digits"
 rm -rf "$digits"
-step "encoder.onnx: onnx.checker + onnxruntime vs tract (tests/model/onnx_check.py)"
+step "encoder.onnx / decoder.onnx: onnx.checker + onnxruntime vs tract (tests/model/onnx_check.py)"
 python3 tests/model/onnx_check.py --bin target/debug/scantag
 step "recordings in the standard MCAP readers (tests/recording/check_mcap.py)"
 python3 tests/recording/check_mcap.py --bin=target/debug/scantag recordings/*.mcap

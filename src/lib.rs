@@ -20,6 +20,8 @@
 
 pub mod body;
 pub mod cloud;
+#[cfg(feature = "daemon")]
+pub mod daemon;
 pub mod error;
 pub mod gallery;
 pub mod model;

@@ -10,6 +10,7 @@ use burn::optim::{AdamConfig, GradientsParams};
 use burn::tensor::{Device, Distribution, Tensor, TensorData};
 use scantag::model::{ArchSpec, Decoder, Encoder};
 use scantag::train::config::TrainConfig;
+use scantag::train::export::XNorm;
 use scantag::train::losses::chamfer_hausdorff;
 use scantag::train::nets::{Autoencoder, Gdvae};
 
@@ -73,10 +74,16 @@ fn tract_matches_burn_on_encoder_and_decoder() {
     let ae = trained_ae(&arch, &device);
     let vae = Gdvae::new(&arch, &[12, 12], 6, &device);
     let dir = tempfile::tempdir().unwrap();
+    // A non-trivial X standardisation, folded into the graphs on export.
+    let norm = XNorm {
+        mean: (0..arch.latent).map(|i| 0.1 * i as f32 - 0.4).collect(),
+        std: (0..arch.latent).map(|i| 0.5 + 0.1 * i as f32).collect(),
+    };
     scantag::train::export::write_model_folder(
         dir.path(),
         &ae,
         &vae,
+        &norm,
         &config(arch.clone()),
         "test".into(),
         serde_json::Value::Null,
@@ -92,7 +99,10 @@ fn tract_matches_burn_on_encoder_and_decoder() {
         let x = Tensor::<3>::random([2, n, 3], Distribution::Normal(0.0, 0.6), &plain);
         let flat = vals(x.clone());
         let (r, code) = ae.encoder.forward(x);
-        let post = vae.encoder.forward(r.clone(), code.clone());
+        let mut std_code = vals(code.clone());
+        norm.apply(&mut std_code);
+        let std_code = Tensor::<2>::from_data(TensorData::new(std_code, [2, arch.latent]), &plain);
+        let post = vae.encoder.forward(r.clone(), std_code);
         let (r, code, mu, lv) = (vals(r), vals(code), vals(post.mu()), vals(post.logvar()));
         let clouds: Vec<Vec<[f32; 3]>> = (0..2)
             .map(|b| {
@@ -147,6 +157,13 @@ fn tract_matches_burn_on_encoder_and_decoder() {
             |v: &[f32]| Tensor::<2>::from_data(TensorData::new(v.to_vec(), [1, v.len()]), &plain);
         let zx: Vec<f32> = ze.iter().chain(zi).copied().collect();
         let (rh, xh) = vae.decode(t(zr), t(&zx));
+        // X̂ back in AE units: s · x̂ + m.
+        let xh_raw: Vec<f32> = vals(xh)
+            .iter()
+            .enumerate()
+            .map(|(i, v)| v * norm.std[i] + norm.mean[i])
+            .collect();
+        let xh = t(&xh_raw);
         let pts = vals(ae.decoder.forward(rh.clone(), xh.clone()));
         let out = dec.decode(zr, ze, zi).unwrap();
         let flat: Vec<f32> = out.points.iter().flatten().copied().collect();
@@ -178,6 +195,7 @@ fn export_refuses_nothing_silently() {
         dir.path(),
         &ae,
         &vae,
+        &XNorm::identity(arch.latent),
         &config(arch),
         "test".into(),
         serde_json::Value::Null,

@@ -5,10 +5,13 @@
 mod body;
 mod data;
 mod gallery;
+mod latent;
 mod model;
 mod preprocess;
 mod recording;
 mod run;
+#[cfg(feature = "daemon")]
+mod serve;
 #[cfg(feature = "train")]
 mod train;
 
@@ -56,6 +59,15 @@ pub enum Command {
     Gallery(gallery::GalleryArgs),
     /// Run a pipeline file: sources → preprocess → encode → retrieve → sinks (tags as JSON lines).
     Run(run::RunArgs),
+    /// Serve a gallery over HTTP: query, add, remove, health, metrics (feature `daemon`).
+    #[cfg(feature = "daemon")]
+    Serve(serve::ServeArgs),
+    /// Pose transfer: the z_E of one cloud with the z_R, z_I of another, decoded (PLY).
+    Transfer(latent::TransferArgs),
+    /// Interpolate between two clouds in chosen latent groups, decoded (PLY per step).
+    Interpolate(latent::InterpolateArgs),
+    /// Sample codes keeping some groups of a cloud, the rest from the prior (PLY each).
+    Sample(latent::SampleArgs),
     /// Train the AE or the GDVAE (feature `train`).
     #[cfg(feature = "train")]
     Train(train::TrainArgs),
@@ -82,6 +94,11 @@ pub fn run(cli: Cli) -> anyhow::Result<()> {
         Command::Encode(a) => model::run_encode(a),
         Command::Gallery(a) => gallery::run_gallery(a),
         Command::Run(a) => run::run_pipeline(a),
+        #[cfg(feature = "daemon")]
+        Command::Serve(a) => serve::run_serve(a),
+        Command::Transfer(a) => latent::run_transfer(a),
+        Command::Interpolate(a) => latent::run_interpolate(a),
+        Command::Sample(a) => latent::run_sample(a),
         #[cfg(feature = "train")]
         Command::Train(a) => train::run_train(a),
         #[cfg(feature = "train")]

@@ -154,4 +154,83 @@ impl Image {
             }
         }
     }
+
+    /// Renders points as depth-shaded square splats into the `size`×`size`
+    /// tile at (`x0`, `y0`), fitted to the tile: nearer points brighter
+    /// ("colour denotes depth", as the paper's figures). `fit` fixes the
+    /// projected extent (centre u, centre v, extent) so several tiles share
+    /// one scale; `None` fits this cloud alone.
+    #[allow(clippy::too_many_arguments)]
+    pub fn draw_points(
+        &mut self,
+        points: &[[f32; 3]],
+        view: View,
+        x0: usize,
+        y0: usize,
+        size: usize,
+        color: [f32; 3],
+        fit: Option<[f32; 3]>,
+    ) {
+        let pts: Vec<[f32; 3]> = points.iter().map(|&p| project(view, p)).collect();
+        if pts.is_empty() {
+            return;
+        }
+        let [cu, cv, extent] = fit.unwrap_or_else(|| fit_of(points, view));
+        let scale = size as f32 * 0.9 / extent.max(1e-9);
+        let (dlo, dhi) = pts
+            .iter()
+            .fold((f32::INFINITY, f32::NEG_INFINITY), |(a, b), p| {
+                (a.min(p[2]), b.max(p[2]))
+            });
+        let r = (size / 90).max(1) as i64;
+        let mut depth = vec![f32::NEG_INFINITY; size * size];
+        for p in &pts {
+            let px = (size as f32 / 2.0 + (p[0] - cu) * scale) as i64;
+            let py = (size as f32 / 2.0 - (p[1] - cv) * scale) as i64;
+            let shade = 0.35 + 0.65 * (p[2] - dlo) / (dhi - dlo).max(1e-9);
+            for dy in -r..=r {
+                for dx in -r..=r {
+                    let (x, y) = (px + dx, py + dy);
+                    if x < 0 || y < 0 || x >= size as i64 || y >= size as i64 {
+                        continue;
+                    }
+                    let di = y as usize * size + x as usize;
+                    let (gx, gy) = (x0 + x as usize, y0 + y as usize);
+                    if p[2] <= depth[di] || gx >= self.width || gy >= self.height {
+                        continue;
+                    }
+                    depth[di] = p[2];
+                    let o = (gy * self.width + gx) * 3;
+                    for k in 0..3 {
+                        self.rgb[o + k] = (255.0 * (shade * color[k]).clamp(0.0, 1.0)) as u8;
+                    }
+                }
+            }
+        }
+    }
+}
+
+/// (u, v, depth) with u right, v up, depth towards the camera.
+fn project(view: View, p: [f32; 3]) -> [f32; 3] {
+    match view {
+        View::Front => [p[0], p[2], -p[1]],
+        View::Top => [p[0], p[1], p[2]],
+    }
+}
+
+/// The (centre u, centre v, extent) that fits `points` seen from `view`.
+pub fn fit_of(points: &[[f32; 3]], view: View) -> [f32; 3] {
+    let (mut lo, mut hi) = ([f32::INFINITY; 2], [f32::NEG_INFINITY; 2]);
+    for &p in points {
+        let q = project(view, p);
+        for a in 0..2 {
+            lo[a] = lo[a].min(q[a]);
+            hi[a] = hi[a].max(q[a]);
+        }
+    }
+    [
+        (lo[0] + hi[0]) / 2.0,
+        (lo[1] + hi[1]) / 2.0,
+        (hi[0] - lo[0]).max(hi[1] - lo[1]),
+    ]
 }

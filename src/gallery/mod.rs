@@ -241,11 +241,7 @@ impl Gallery {
         })
     }
 
-    /// The `k` nearest entries to `q` in `space`, nearest first (exact).
-    ///
-    /// # Errors
-    /// [`Error::InvalidParameter`] for a query of the wrong width or with NaN, or `k = 0`.
-    pub fn query(&mut self, space: Space, q: &[f32], k: usize) -> Result<Vec<Match>> {
+    fn check_query(&self, space: Space, q: &[f32], k: usize) -> Result<()> {
         let want = self.dims.of(space);
         if q.len() != want {
             return Err(Error::invalid(
@@ -262,9 +258,11 @@ impl Gallery {
         if k == 0 {
             return Err(Error::invalid("k", "k must be at least 1"));
         }
-        let hits = self.index(space).nearest(q, k);
-        Ok(hits
-            .into_iter()
+        Ok(())
+    }
+
+    fn matches(&self, hits: Vec<Hit>) -> Vec<Match> {
+        hits.into_iter()
             .map(|h| {
                 let e = &self.entries[h.row];
                 Match {
@@ -274,7 +272,27 @@ impl Gallery {
                     metadata: e.metadata.clone(),
                 }
             })
-            .collect())
+            .collect()
+    }
+
+    /// The `k` nearest entries to `q` in `space`, nearest first (exact).
+    ///
+    /// # Errors
+    /// [`Error::InvalidParameter`] for a query of the wrong width or with NaN, or `k = 0`.
+    pub fn query(&mut self, space: Space, q: &[f32], k: usize) -> Result<Vec<Match>> {
+        self.check_query(space, q, k)?;
+        let hits = self.index(space).nearest(q, k);
+        Ok(self.matches(hits))
+    }
+
+    /// As [`Gallery::query`] through a shared reference, when the space's
+    /// index is built (`None` otherwise: call `query` or `build_indexes`).
+    pub fn query_ready(&self, space: Space, q: &[f32], k: usize) -> Option<Result<Vec<Match>>> {
+        if let Err(e) = self.check_query(space, q, k) {
+            return Some(Err(e));
+        }
+        let idx = self.indexes.get(&space)?;
+        Some(Ok(self.matches(idx.nearest(q, k))))
     }
 
     /// Whether a space is served by a kd-tree (else brute force).

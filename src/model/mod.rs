@@ -4,6 +4,7 @@
 
 pub mod decoder;
 pub mod decoder_runtime;
+pub mod latent;
 pub mod onnx;
 pub mod runtime;
 pub mod spec;

@@ -156,6 +156,87 @@ pub fn last_row(path: &Path) -> serde_json::Value {
     serde_json::Value::Object(m)
 }
 
+/// Per-dimension standardisation of the AE code X that the GDVAE was
+/// trained on: the VAE sees `(X − mean) / std` and predicts X̂ in those
+/// units. Export folds it into the first layer reading X and the decoder's
+/// X̂ output, so the graphs stay `X → z → X̂` in AE units.
+#[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
+pub struct XNorm {
+    /// Mean of each X dimension over the training codes.
+    pub mean: Vec<f32>,
+    /// Standard deviation of each X dimension (floored).
+    pub std: Vec<f32>,
+}
+
+impl XNorm {
+    /// The identity (no standardisation) for `d` dimensions.
+    pub fn identity(d: usize) -> XNorm {
+        XNorm {
+            mean: vec![0.0; d],
+            std: vec![1.0; d],
+        }
+    }
+
+    /// Mean and standard deviation of rows of width `d` in `x`.
+    pub fn of(x: &[f32], d: usize) -> XNorm {
+        let n = (x.len() / d.max(1)).max(1) as f64;
+        let mut m = vec![0f64; d];
+        let mut v = vec![0f64; d];
+        for row in x.chunks_exact(d) {
+            for k in 0..d {
+                m[k] += row[k] as f64 / n;
+            }
+        }
+        for row in x.chunks_exact(d) {
+            for k in 0..d {
+                v[k] += (row[k] as f64 - m[k]).powi(2) / n;
+            }
+        }
+        XNorm {
+            mean: m.iter().map(|&a| a as f32).collect(),
+            std: v.iter().map(|&a| (a.sqrt() as f32).max(1e-6)).collect(),
+        }
+    }
+
+    /// Standardises rows in place.
+    pub fn apply(&self, x: &mut [f32]) {
+        let d = self.mean.len();
+        for row in x.chunks_exact_mut(d) {
+            for k in 0..d {
+                row[k] = (row[k] - self.mean[k]) / self.std[k];
+            }
+        }
+    }
+
+    /// A layer reading standardised X, rewritten to read raw X:
+    /// `((x − m)/s) W + b = x (W/s) + (b − (m/s) W)`.
+    pub fn fold_into_input(&self, l: &mut Linear) {
+        for o in 0..l.outputs {
+            let mut shift = 0f32;
+            for i in 0..l.inputs {
+                shift += self.mean[i] / self.std[i] * l.w[i * l.outputs + o];
+            }
+            l.b[o] -= shift;
+        }
+        for i in 0..l.inputs {
+            for o in 0..l.outputs {
+                l.w[i * l.outputs + o] /= self.std[i];
+            }
+        }
+    }
+
+    /// A layer producing standardised X̂, rewritten to produce raw X̂:
+    /// `s (h W + b) + m`.
+    pub fn fold_into_output(&self, l: &mut Linear) {
+        for o in 0..l.outputs {
+            for i in 0..l.inputs {
+                l.w[i * l.outputs + o] *= self.std[o];
+            }
+            l.b[o] = l.b[o] * self.std[o] + self.mean[o];
+        }
+    }
+}
+
 /// Writes the model folder into `dir` and re-loads it with tract as a check.
 ///
 /// # Errors
@@ -164,13 +245,22 @@ pub fn write_model_folder(
     dir: &Path,
     ae: &Autoencoder,
     vae: &Gdvae,
+    x_norm: &XNorm,
     cfg: &TrainConfig,
     training_data: String,
     metrics: serde_json::Value,
 ) -> Result<()> {
     let (ae, vae) = (ae.valid(), vae.valid());
-    let enc = encoder_weights(&ae, &vae)?;
-    let dec = decoder_weights(&ae, &vae)?;
+    let mut enc = encoder_weights(&ae, &vae)?;
+    let mut dec = decoder_weights(&ae, &vae)?;
+    match enc.shape_shared.first_mut() {
+        Some(l) => x_norm.fold_into_input(l),
+        None => {
+            x_norm.fold_into_input(&mut enc.shape_mu.0);
+            x_norm.fold_into_input(&mut enc.shape_logvar.0);
+        }
+    }
+    x_norm.fold_into_output(&mut dec.shape.out);
     let card = ModelCard {
         format: "scantag-model".into(),
         version: 1,

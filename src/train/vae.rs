@@ -20,6 +20,7 @@ use crate::train::ae::{batch_tensor, floats, load_ae};
 use crate::train::checkpoint::{self, CheckpointState};
 use crate::train::config::{Ablation, TrainConfig};
 use crate::train::dataset::{Dataset, Split};
+use crate::train::export::XNorm;
 use crate::train::losses::{
     covariance_penalty, hfvae_terms, jacobian_penalty, quaternion_loss, spectral_loss,
     vae_reconstruction,
@@ -267,7 +268,12 @@ pub fn train_vae(run: &VaeRun) -> Result<VaeSummary> {
         cfg.seed ^ 0xc0de,
         &device,
     )?;
-    let test_codes = encode_codes(&ae, &test, cfg, 1, 0.0, cfg.seed ^ 0x7e57, &device)?;
+    let mut codes = codes;
+    let mut test_codes = encode_codes(&ae, &test, cfg, 1, 0.0, cfg.seed ^ 0x7e57, &device)?;
+    // The GDVAE works on standardised X (folded back into the graphs on export).
+    let x_norm = XNorm::of(&codes.x, cfg.arch.latent);
+    x_norm.apply(&mut codes.x);
+    x_norm.apply(&mut test_codes.x);
     if codes.len < cfg.vae.batch {
         return Err(Error::invalid(
             "data",
@@ -403,6 +409,7 @@ pub fn train_vae(run: &VaeRun) -> Result<VaeSummary> {
             &run.out,
             &ae,
             &vae,
+            &x_norm,
             cfg,
             format!(
                 "{} {:?} shapes (dataset seed {}; {} training shapes used), config '{}', seed {}",

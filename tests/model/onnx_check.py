@@ -36,16 +36,30 @@ def main():
     args = ap.parse_args()
     failures, checks = [], 0
     with tempfile.TemporaryDirectory() as tmp:
-        model = os.path.join(tmp, "m")
-        subprocess.run([args.bin, "model", "init", "--out", model, "--points", "512", "--seed", "4"], check=True, capture_output=True)
-        proto = onnx.load(os.path.join(model, "encoder.onnx"))
-        onnx.checker.check_model(proto, full_check=True)
+      init = os.path.join(tmp, "m")
+      subprocess.run([args.bin, "model", "init", "--out", init, "--points", "512", "--seed", "4"], check=True, capture_output=True)
+      # The random-weight folder and the committed trained model.
+      for model in [init, "models/small-bodies"]:
+        card = json.load(open(os.path.join(model, "model.json")))
+        npts = card["input_points"]
+        for f in ["encoder.onnx", "decoder.onnx"]:
+            onnx.checker.check_model(onnx.load(os.path.join(model, f)), full_check=True)
+            checks += 1
+            print(f"onnx.checker: {model}/{f} ok")
+        dec = ort.InferenceSession(os.path.join(model, "decoder.onnx"), providers=["CPUExecutionProvider"])
+        a = card["arch"]
+        z = {"z_r": np.zeros((2, a["z_r"]), np.float32), "z_e": np.ones((2, a["z_e"]), np.float32), "z_i": np.zeros((2, a["z_i"]), np.float32)}
+        out = dict(zip([o.name for o in dec.get_outputs()], dec.run(None, z)))
+        shape_ok = out["points"].shape == (2, a["out_points"], 3) and out["X_hat"].shape == (2, a["latent"])
+        qn = np.linalg.norm(out["R_hat"], axis=1)
         checks += 1
-        print("onnx.checker: encoder.onnx ok")
+        if not (shape_ok and np.allclose(qn, 1.0, atol=1e-5)):
+            failures.append(f"{model} decoder outputs")
+        print(f"onnxruntime decoder: points {out['points'].shape}, |R_hat| = {qn.round(6)} {'ok' if shape_ok else 'FAIL'}")
         sess = ort.InferenceSession(os.path.join(model, "encoder.onnx"), providers=["CPUExecutionProvider"])
         rng = np.random.default_rng(3)
         for trial in range(3):
-            pts = (rng.standard_normal((512, 3)) * [0.3, 0.8, 0.2] + [1.0, 2.0, -0.5]).astype(np.float32)
+            pts = (rng.standard_normal((npts, 3)) * [0.3, 0.8, 0.2] + [1.0, 2.0, -0.5]).astype(np.float32)
             src = os.path.join(tmp, f"c{trial}.ply")
             write_ply(src, pts)
             out = json.loads(subprocess.run([args.bin, "encode", src, "--model", model, "--json"], check=True, capture_output=True, text=True).stdout)

@@ -1,0 +1,44 @@
+//! `scantag serve`: the retrieval daemon (feature `daemon`).
+
+use std::net::SocketAddr;
+use std::path::PathBuf;
+
+use clap::Args;
+
+/// `scantag serve`.
+#[derive(Debug, Args)]
+pub struct ServeArgs {
+    /// Model folder.
+    #[arg(long)]
+    pub model: PathBuf,
+    /// Gallery file (created empty when missing; `G.wal` beside it is its write-ahead log).
+    #[arg(long)]
+    pub gallery: PathBuf,
+    /// Address to listen on (port 0 picks a free port; printed as `LISTEN addr`).
+    #[arg(long, default_value = "127.0.0.1:7878")]
+    pub listen: SocketAddr,
+    /// Bearer token required for writes (default: $SCANTAG_TOKEN; unset = open writes).
+    #[arg(long, env = "SCANTAG_TOKEN", hide_env_values = true)]
+    pub token: Option<String>,
+    /// Largest request body in bytes.
+    #[arg(long, default_value_t = 8 << 20)]
+    pub max_body: usize,
+    /// Worker threads (0: one per core).
+    #[arg(long, default_value_t = 0)]
+    pub threads: usize,
+}
+
+pub fn run_serve(a: ServeArgs) -> anyhow::Result<()> {
+    if !a.listen.ip().is_loopback() && a.token.is_none() {
+        tracing::warn!(listen = %a.listen, "listening beyond loopback without a write token");
+    }
+    scantag::daemon::serve(&scantag::daemon::ServeConfig {
+        model: a.model,
+        gallery: a.gallery,
+        listen: a.listen,
+        token: a.token,
+        max_body: a.max_body,
+        threads: a.threads,
+    })?;
+    Ok(())
+}

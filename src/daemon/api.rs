@@ -1,0 +1,366 @@
+//! The HTTP API (documented in `docs/daemon-openapi.yaml`): routes, request
+//! validation and JSON error bodies. Every 4xx carries `{"error": "..."}`
+//! saying what was wrong.
+
+use std::sync::Arc;
+use std::time::Instant;
+
+use axum::body::Bytes;
+use axum::extract::{DefaultBodyLimit, Path, Query, State as AxState};
+use axum::http::{header, HeaderMap, StatusCode};
+use axum::response::{IntoResponse, Response};
+use axum::routing::{get, post};
+use axum::{Json, Router};
+use serde::Deserialize;
+use serde_json::{json, Value};
+
+use super::state::State;
+use crate::gallery::{Entry, Space};
+use crate::model::Codes;
+
+type Shared = Arc<State>;
+
+/// An error response.
+#[derive(Debug)]
+pub struct ApiError {
+    status: StatusCode,
+    message: String,
+}
+
+impl ApiError {
+    fn new(status: StatusCode, message: impl Into<String>) -> ApiError {
+        ApiError {
+            status,
+            message: message.into(),
+        }
+    }
+    fn bad(message: impl Into<String>) -> ApiError {
+        ApiError::new(StatusCode::BAD_REQUEST, message)
+    }
+    fn invalid(message: impl Into<String>) -> ApiError {
+        ApiError::new(StatusCode::UNPROCESSABLE_ENTITY, message)
+    }
+}
+
+impl From<crate::Error> for ApiError {
+    fn from(e: crate::Error) -> ApiError {
+        match e {
+            crate::Error::Io { .. } | crate::Error::Model { .. } => {
+                tracing::error!(error = %e, "internal error");
+                ApiError::new(StatusCode::INTERNAL_SERVER_ERROR, e.to_string())
+            }
+            other => ApiError::invalid(other.to_string()),
+        }
+    }
+}
+
+impl IntoResponse for ApiError {
+    fn into_response(self) -> Response {
+        (self.status, Json(json!({ "error": self.message }))).into_response()
+    }
+}
+
+/// `POST /v1/query` body (JSON). Exactly one of `points`, `vector`, `codes`.
+#[derive(Debug, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct QueryRequest {
+    /// pose | shape | full | ae (default full).
+    #[serde(default)]
+    pub space: Option<String>,
+    /// Neighbours (default 5, at most 1000).
+    #[serde(default)]
+    pub k: Option<usize>,
+    /// A point cloud, `[[x, y, z], ...]`, encoded with the model's preprocessing.
+    #[serde(default)]
+    pub points: Option<Vec<[f32; 3]>>,
+    /// A vector in the chosen space.
+    #[serde(default)]
+    pub vector: Option<Vec<f32>>,
+    /// Full codes (as `scantag encode --json` prints them).
+    #[serde(default)]
+    pub codes: Option<Codes>,
+    /// Seed of the resampling when `points` are given (default 0).
+    #[serde(default)]
+    pub seed: Option<u64>,
+}
+
+/// `POST /v1/entries` body. Exactly one of `points`, `codes`.
+#[derive(Debug, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct AddRequest {
+    /// Id (generated when absent).
+    #[serde(default)]
+    pub id: Option<String>,
+    /// Label.
+    pub label: String,
+    /// Free metadata.
+    #[serde(default)]
+    pub metadata: Value,
+    /// Where it came from.
+    #[serde(default)]
+    pub source: Option<String>,
+    /// A point cloud to encode.
+    #[serde(default)]
+    pub points: Option<Vec<[f32; 3]>>,
+    /// Codes.
+    #[serde(default)]
+    pub codes: Option<Codes>,
+}
+
+/// Query-string parameters of a PLY-body query.
+#[derive(Debug, Deserialize)]
+pub struct QueryParams {
+    space: Option<String>,
+    k: Option<usize>,
+    seed: Option<u64>,
+}
+
+const MAX_K: usize = 1000;
+
+fn json_body<T: serde::de::DeserializeOwned>(body: &Bytes) -> Result<T, ApiError> {
+    serde_json::from_slice(body).map_err(|e| ApiError::bad(format!("malformed JSON: {e}")))
+}
+
+fn check_points(p: &[[f32; 3]]) -> Result<(), ApiError> {
+    if p.is_empty() {
+        return Err(ApiError::invalid("`points` is empty"));
+    }
+    if let Some(i) = p.iter().position(|q| !q.iter().all(|v| v.is_finite())) {
+        return Err(ApiError::invalid(format!("point {i} is not finite")));
+    }
+    Ok(())
+}
+
+fn check_codes(c: &Codes) -> Result<(), ApiError> {
+    let all =
+        c.x.iter()
+            .chain(&c.z_r)
+            .chain(&c.z_e)
+            .chain(&c.z_i)
+            .chain(&c.r);
+    if all.clone().any(|v| !v.is_finite()) {
+        return Err(ApiError::invalid("`codes` has a non-finite value"));
+    }
+    Ok(())
+}
+
+fn authorize(st: &State, headers: &HeaderMap) -> Result<(), ApiError> {
+    let Some(token) = &st.token else {
+        return Ok(());
+    };
+    let given = headers
+        .get(header::AUTHORIZATION)
+        .and_then(|v| v.to_str().ok())
+        .and_then(|v| v.strip_prefix("Bearer "));
+    match given {
+        Some(t) if t == token => Ok(()),
+        Some(_) => Err(ApiError::new(
+            StatusCode::UNAUTHORIZED,
+            "wrong bearer token",
+        )),
+        None => Err(ApiError::new(
+            StatusCode::UNAUTHORIZED,
+            "writes need `Authorization: Bearer <token>`",
+        )),
+    }
+}
+
+async fn encode(st: &Shared, points: Vec<[f32; 3]>, seed: u64) -> Result<Codes, ApiError> {
+    let st = st.clone();
+    tokio::task::spawn_blocking(move || st.encode(points, seed))
+        .await
+        .map_err(|e| ApiError::new(StatusCode::INTERNAL_SERVER_ERROR, e.to_string()))?
+        .map_err(ApiError::from)
+}
+
+fn is_ply(headers: &HeaderMap, body: &Bytes) -> bool {
+    let ct = headers
+        .get(header::CONTENT_TYPE)
+        .and_then(|v| v.to_str().ok())
+        .unwrap_or("");
+    ct.starts_with("application/x-ply")
+        || ct.starts_with("application/octet-stream")
+        || body.starts_with(b"ply\n")
+        || body.starts_with(b"ply\r\n")
+}
+
+async fn query(
+    AxState(st): AxState<Shared>,
+    Query(params): Query<QueryParams>,
+    headers: HeaderMap,
+    body: Bytes,
+) -> Result<Json<Value>, ApiError> {
+    let t0 = Instant::now();
+    let (space, k, source) = if is_ply(&headers, &body) {
+        let cloud = crate::cloud::ply::parse_cloud(std::path::Path::new("<request body>"), &body)
+            .map_err(|e| ApiError::bad(format!("bad PLY body: {e}")))?;
+        (
+            params.space,
+            params.k,
+            Source::Points(cloud.points, params.seed.unwrap_or(0)),
+        )
+    } else {
+        let r: QueryRequest = json_body(&body)?;
+        let src = match (r.points, r.vector, r.codes) {
+            (Some(p), None, None) => Source::Points(p, r.seed.unwrap_or(0)),
+            (None, Some(v), None) => Source::Vector(v),
+            (None, None, Some(c)) => Source::Codes(c),
+            _ => {
+                return Err(ApiError::invalid(
+                    "give exactly one of `points`, `vector`, `codes`",
+                ))
+            }
+        };
+        (r.space, r.k, src)
+    };
+    let space = Space::parse(space.as_deref().unwrap_or("full")).map_err(ApiError::from)?;
+    let k = k.unwrap_or(5);
+    if k == 0 || k > MAX_K {
+        return Err(ApiError::invalid(format!(
+            "k must be in 1..={MAX_K}, got {k}"
+        )));
+    }
+    let (vector, codes) = match source {
+        Source::Points(p, seed) => {
+            check_points(&p)?;
+            let c = encode(&st, p, seed).await?;
+            (space.vector(&c), Some(c))
+        }
+        Source::Vector(v) => (v, None),
+        Source::Codes(c) => {
+            check_codes(&c)?;
+            (space.vector(&c), None)
+        }
+    };
+    let matches = st.query(space, &vector, k)?;
+    st.metrics.query_seconds(t0.elapsed().as_secs_f64());
+    Ok(Json(
+        json!({ "space": space, "k": k, "matches": matches, "codes": codes }),
+    ))
+}
+
+enum Source {
+    Points(Vec<[f32; 3]>, u64),
+    Vector(Vec<f32>),
+    Codes(Codes),
+}
+
+async fn add_entry(
+    AxState(st): AxState<Shared>,
+    headers: HeaderMap,
+    body: Bytes,
+) -> Result<(StatusCode, Json<Value>), ApiError> {
+    authorize(&st, &headers)?;
+    let r: AddRequest = json_body(&body)?;
+    let codes = match (r.points, r.codes) {
+        (Some(p), None) => {
+            check_points(&p)?;
+            encode(&st, p, 0).await?
+        }
+        (None, Some(c)) => {
+            check_codes(&c)?;
+            c
+        }
+        _ => return Err(ApiError::invalid("give exactly one of `points`, `codes`")),
+    };
+    if r.label.is_empty() {
+        return Err(ApiError::invalid("`label` must not be empty"));
+    }
+    let entry = Entry {
+        id: r.id.unwrap_or_default(),
+        label: r.label,
+        metadata: r.metadata,
+        source: r.source.unwrap_or_else(|| "daemon".into()),
+        codes,
+    };
+    let st2 = st.clone();
+    let result = tokio::task::spawn_blocking(move || st2.add(entry))
+        .await
+        .map_err(|e| ApiError::new(StatusCode::INTERNAL_SERVER_ERROR, e.to_string()))?;
+    match result {
+        Ok(id) => Ok((StatusCode::CREATED, Json(json!({ "id": id })))),
+        Err(e) if e.to_string().contains("exists") => {
+            Err(ApiError::new(StatusCode::CONFLICT, e.to_string()))
+        }
+        Err(e) => Err(e.into()),
+    }
+}
+
+async fn delete_entry(
+    AxState(st): AxState<Shared>,
+    Path(id): Path<String>,
+    headers: HeaderMap,
+) -> Result<Json<Value>, ApiError> {
+    authorize(&st, &headers)?;
+    if st.get(&id).is_none() {
+        return Err(ApiError::new(
+            StatusCode::NOT_FOUND,
+            format!("no entry `{id}`"),
+        ));
+    }
+    let st2 = st.clone();
+    let id2 = id.clone();
+    tokio::task::spawn_blocking(move || st2.remove(&id2))
+        .await
+        .map_err(|e| ApiError::new(StatusCode::INTERNAL_SERVER_ERROR, e.to_string()))?
+        .map_err(|e| ApiError::new(StatusCode::NOT_FOUND, e.to_string()))?;
+    Ok(Json(json!({ "removed": id })))
+}
+
+async fn get_entry(
+    AxState(st): AxState<Shared>,
+    Path(id): Path<String>,
+) -> Result<Json<Entry>, ApiError> {
+    st.get(&id)
+        .map(Json)
+        .ok_or_else(|| ApiError::new(StatusCode::NOT_FOUND, format!("no entry `{id}`")))
+}
+
+async fn health(AxState(st): AxState<Shared>) -> Json<Value> {
+    Json(json!({
+        "status": "ok",
+        "entries": st.len(),
+        "model": st.encoder.dir,
+        "trained": st.encoder.card.trained,
+        "uptime_s": st.started.elapsed().as_secs_f64(),
+    }))
+}
+
+async fn metrics(AxState(st): AxState<Shared>) -> impl IntoResponse {
+    (
+        [(header::CONTENT_TYPE, "text/plain; version=0.0.4")],
+        st.metrics
+            .render(st.len(), st.started.elapsed().as_secs_f64()),
+    )
+}
+
+async fn count_requests(
+    AxState(st): AxState<Shared>,
+    req: axum::extract::Request,
+    next: axum::middleware::Next,
+) -> Response {
+    let route = req
+        .extensions()
+        .get::<axum::extract::MatchedPath>()
+        .map(|p| p.as_str().to_string())
+        .unwrap_or_else(|| "unmatched".into());
+    let resp = next.run(req).await;
+    st.metrics.request(&route, resp.status().as_u16());
+    resp
+}
+
+/// The router over shared state, with a request-body limit of `max_body` bytes.
+pub fn router(state: Shared, max_body: usize) -> Router {
+    Router::new()
+        .route("/v1/query", post(query))
+        .route("/v1/entries", post(add_entry))
+        .route("/v1/entries/{id}", get(get_entry).delete(delete_entry))
+        .route("/v1/health", get(health))
+        .route("/metrics", get(metrics))
+        .layer(axum::middleware::from_fn_with_state(
+            state.clone(),
+            count_requests,
+        ))
+        .layer(DefaultBodyLimit::max(max_body))
+        .with_state(state)
+}

@@ -1,0 +1,483 @@
+//! The retrieval daemon over real HTTP on loopback (a `scantag serve`
+//! process, the ureq client): every endpoint, 4xx with a message for bad
+//! input, concurrent writers and readers, and durability across `kill -9`.
+#![cfg(feature = "daemon")]
+#![allow(clippy::unwrap_used, clippy::expect_used)]
+
+use std::io::{BufRead, BufReader};
+use std::path::{Path, PathBuf};
+use std::process::{Child, Command, Stdio};
+use std::sync::{Arc, Mutex};
+use std::time::{Duration, Instant};
+
+use serde_json::{json, Value};
+
+const BIN: &str = env!("CARGO_BIN_EXE_scantag");
+
+fn model() -> PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR")).join("models/untrained-small")
+}
+
+struct Daemon {
+    child: Child,
+    url: String,
+}
+
+impl Drop for Daemon {
+    fn drop(&mut self) {
+        let _ = self.child.kill();
+        let _ = self.child.wait();
+    }
+}
+
+fn spawn(gallery: &Path, extra: &[&str]) -> Daemon {
+    let mut child = Command::new(BIN)
+        .args(["serve", "--model"])
+        .arg(model())
+        .arg("--gallery")
+        .arg(gallery)
+        .args(["--listen", "127.0.0.1:0", "--threads", "2"])
+        .args(extra)
+        .env_remove("SCANTAG_TOKEN")
+        .stdout(Stdio::piped())
+        .stderr(Stdio::null())
+        .spawn()
+        .unwrap();
+    let mut line = String::new();
+    BufReader::new(child.stdout.take().unwrap())
+        .read_line(&mut line)
+        .unwrap();
+    let addr = line
+        .trim()
+        .strip_prefix("LISTEN ")
+        .unwrap_or_else(|| panic!("no LISTEN line: {line:?}"))
+        .to_string();
+    Daemon {
+        child,
+        url: format!("http://{addr}"),
+    }
+}
+
+fn agent() -> ureq::Agent {
+    ureq::Agent::config_builder()
+        .http_status_as_error(false)
+        .timeout_global(Some(Duration::from_secs(30)))
+        .build()
+        .into()
+}
+
+fn post(a: &ureq::Agent, url: &str, body: &Value, token: Option<&str>) -> (u16, Value) {
+    let mut r = a.post(url);
+    if let Some(t) = token {
+        r = r.header("Authorization", &format!("Bearer {t}"));
+    }
+    let mut resp = r.send_json(body).unwrap();
+    let s = resp.status().as_u16();
+    let v = resp.body_mut().read_json::<Value>().unwrap_or(Value::Null);
+    (s, v)
+}
+
+fn post_raw(a: &ureq::Agent, url: &str, ct: &str, body: &[u8]) -> (u16, String) {
+    let mut resp = a.post(url).header("Content-Type", ct).send(body).unwrap();
+    (
+        resp.status().as_u16(),
+        resp.body_mut().read_to_string().unwrap_or_default(),
+    )
+}
+
+fn get(a: &ureq::Agent, url: &str) -> (u16, String) {
+    let mut resp = a.get(url).call().unwrap();
+    (
+        resp.status().as_u16(),
+        resp.body_mut().read_to_string().unwrap_or_default(),
+    )
+}
+
+fn cloud(seed: u64, n: usize) -> Vec<[f32; 3]> {
+    let mut s = seed
+        .wrapping_mul(6364136223846793005)
+        .wrapping_add(1442695040888963407);
+    (0..n)
+        .map(|_| {
+            let mut v = [0f32; 3];
+            for x in v.iter_mut() {
+                s = s.wrapping_mul(6364136223846793005).wrapping_add(1);
+                *x = ((s >> 33) as f32 / (1u64 << 31) as f32 - 0.5) * (1.0 + (seed % 5) as f32);
+            }
+            v
+        })
+        .collect()
+}
+
+fn ply(points: &[[f32; 3]]) -> Vec<u8> {
+    let mut b = format!(
+        "ply\nformat binary_little_endian 1.0\nelement vertex {}\nproperty float x\nproperty float y\nproperty float z\nend_header\n",
+        points.len()
+    )
+    .into_bytes();
+    for p in points {
+        for v in p {
+            b.extend_from_slice(&v.to_le_bytes());
+        }
+    }
+    b
+}
+
+#[test]
+fn every_endpoint_over_http() {
+    let d = tempfile::tempdir().unwrap();
+    let srv = spawn(&d.path().join("g.gallery"), &["--token", "s3cret"]);
+    let a = agent();
+    let (s, h) = get(&a, &format!("{}/v1/health", srv.url));
+    assert_eq!(s, 200);
+    let h: Value = serde_json::from_str(&h).unwrap();
+    assert_eq!(h["entries"], 0);
+    // Add by points and by codes.
+    let (s, v) = post(
+        &a,
+        &format!("{}/v1/entries", srv.url),
+        &json!({"id": "alice", "label": "alice", "points": cloud(1, 300), "metadata": {"height": 1.7}}),
+        Some("s3cret"),
+    );
+    assert_eq!(s, 201, "{v}");
+    assert_eq!(v["id"], "alice");
+    let (s, q) = post(
+        &a,
+        &format!("{}/v1/query", srv.url),
+        &json!({"points": cloud(2, 300), "space": "shape", "k": 1}),
+        None,
+    );
+    assert_eq!(s, 200, "{q}");
+    let codes = q["codes"].clone();
+    let (s, v) = post(
+        &a,
+        &format!("{}/v1/entries", srv.url),
+        &json!({"label": "bob", "codes": codes}),
+        Some("s3cret"),
+    );
+    assert_eq!(s, 201, "{v}");
+    let bob = v["id"].as_str().unwrap().to_string();
+    // Querying with bob's own codes finds bob at distance 0 in every space.
+    for space in ["pose", "shape", "full", "ae"] {
+        let (s, r) = post(
+            &a,
+            &format!("{}/v1/query", srv.url),
+            &json!({"codes": codes, "space": space, "k": 2}),
+            None,
+        );
+        assert_eq!(s, 200, "{r}");
+        assert_eq!(r["matches"][0]["id"], bob.as_str(), "{space}: {r}");
+        assert!(r["matches"][0]["distance"].as_f64().unwrap() < 1e-6);
+        assert_eq!(r["matches"].as_array().unwrap().len(), 2);
+    }
+    // A PLY body, parameters in the query string; metadata comes back.
+    let (s, r) = post_raw(
+        &a,
+        &format!("{}/v1/query?space=full&k=1", srv.url),
+        "application/x-ply",
+        &ply(&cloud(1, 300)),
+    );
+    assert_eq!(s, 200, "{r}");
+    let r: Value = serde_json::from_str(&r).unwrap();
+    assert_eq!(r["matches"][0]["id"], "alice", "{r}");
+    assert_eq!(r["matches"][0]["metadata"]["height"], 1.7);
+    // A vector in the space.
+    let z_e = codes["z_e"].clone();
+    let (s, r) = post(
+        &a,
+        &format!("{}/v1/query", srv.url),
+        &json!({"vector": z_e, "space": "pose", "k": 1}),
+        None,
+    );
+    assert_eq!(
+        (s, r["matches"][0]["id"].as_str()),
+        (200, Some(bob.as_str()))
+    );
+    // Get, delete, delete again.
+    assert_eq!(get(&a, &format!("{}/v1/entries/alice", srv.url)).0, 200);
+    let mut resp = a
+        .delete(&format!("{}/v1/entries/alice", srv.url))
+        .header("Authorization", "Bearer s3cret")
+        .call()
+        .unwrap();
+    assert_eq!(
+        resp.status().as_u16(),
+        200,
+        "{}",
+        resp.body_mut().read_to_string().unwrap()
+    );
+    let resp = a
+        .delete(&format!("{}/v1/entries/alice", srv.url))
+        .header("Authorization", "Bearer s3cret")
+        .call()
+        .unwrap();
+    assert_eq!(resp.status().as_u16(), 404);
+    assert_eq!(get(&a, &format!("{}/v1/entries/alice", srv.url)).0, 404);
+    let (s, m) = get(&a, &format!("{}/metrics", srv.url));
+    assert_eq!(s, 200);
+    assert!(m.contains("scantag_gallery_entries 1"), "{m}");
+    assert!(
+        m.contains("scantag_requests_total{route=\"/v1/query\",status=\"200\"}"),
+        "{m}"
+    );
+    assert!(m.contains("scantag_query_seconds_count"), "{m}");
+}
+
+#[test]
+fn bad_requests_get_4xx_with_a_message() {
+    let d = tempfile::tempdir().unwrap();
+    let srv = spawn(
+        &d.path().join("g.gallery"),
+        &["--token", "t0k", "--max-body", "20000"],
+    );
+    let a = agent();
+    let q = format!("{}/v1/query", srv.url);
+    let e = format!("{}/v1/entries", srv.url);
+    let cases: Vec<(u16, (u16, String))> = vec![
+        (
+            400,
+            post_raw(&a, &q, "application/json", b"{\"points\": [[1,2,3],"),
+        ),
+        (
+            400,
+            post_raw(
+                &a,
+                &q,
+                "application/json",
+                b"{\"points\": [[1,2,3]], \"bogus\": 1}",
+            ),
+        ),
+        (
+            400,
+            post_raw(&a, &q, "application/json", b"{\"points\": [[1e999,0,0]]}"),
+        ),
+        (
+            422,
+            post_raw(
+                &a,
+                &q,
+                "application/json",
+                b"{\"vector\": [1,2], \"space\": \"pose\"}",
+            ),
+        ),
+        (
+            422,
+            post_raw(
+                &a,
+                &q,
+                "application/json",
+                b"{\"points\": [[1,2,3]], \"k\": 0}",
+            ),
+        ),
+        (
+            422,
+            post_raw(
+                &a,
+                &q,
+                "application/json",
+                b"{\"points\": [[1,2,3]], \"space\": \"colour\"}",
+            ),
+        ),
+        (
+            422,
+            post_raw(&a, &q, "application/json", b"{\"points\": []}"),
+        ),
+        (422, post_raw(&a, &q, "application/json", b"{}")),
+        (
+            422,
+            post_raw(
+                &a,
+                &q,
+                "application/x-ply",
+                &ply(&[[0.0, f32::NAN, 0.0], [1.0, 1.0, 1.0]]),
+            ),
+        ),
+        (
+            400,
+            post_raw(
+                &a,
+                &q,
+                "application/x-ply",
+                b"ply\nformat binary_little_endian 1.0\nelement vertex 9\n",
+            ),
+        ),
+        (
+            413,
+            post_raw(&a, &q, "application/json", &vec![b' '; 30000]),
+        ),
+        (
+            401,
+            post_raw(
+                &a,
+                &e,
+                "application/json",
+                b"{\"label\": \"x\", \"points\": [[1,2,3]]}",
+            ),
+        ),
+    ];
+    for (want, (got, body)) in cases {
+        assert_eq!(got, want, "body: {body}");
+        assert!(!body.trim().is_empty(), "a {got} must say why");
+    }
+    let (s, v) = post(
+        &a,
+        &e,
+        &json!({"label": "x", "points": [[1, 2, 3]]}),
+        Some("wrong"),
+    );
+    assert_eq!(s, 401);
+    assert!(v["error"].as_str().unwrap().contains("token"));
+    let (s, v) = post(
+        &a,
+        &e,
+        &json!({"id": "dup", "label": "x", "points": [[1, 2, 3], [0, 1, 0]]}),
+        Some("t0k"),
+    );
+    assert_eq!(s, 201, "{v}");
+    let (s, v) = post(
+        &a,
+        &e,
+        &json!({"id": "dup", "label": "x", "points": [[1, 2, 3], [0, 1, 0]]}),
+        Some("t0k"),
+    );
+    assert_eq!(s, 409, "{v}");
+    // The daemon is still healthy after all that.
+    assert_eq!(get(&a, &format!("{}/v1/health", srv.url)).0, 200);
+}
+
+#[test]
+fn concurrent_writers_and_readers_lose_nothing() {
+    let d = tempfile::tempdir().unwrap();
+    let g = d.path().join("g.gallery");
+    let srv = spawn(&g, &[]);
+    let url = srv.url.clone();
+    let mut handles = Vec::new();
+    for w in 0..4u64 {
+        let url = url.clone();
+        handles.push(std::thread::spawn(move || {
+            let a = agent();
+            for i in 0..20u64 {
+                let (s, v) = post(&a, &format!("{url}/v1/entries"), &json!({"id": format!("w{w}-{i}"), "label": format!("w{w}"), "points": cloud(w * 100 + i, 64)}), None);
+                assert_eq!(s, 201, "{v}");
+            }
+        }));
+    }
+    for r in 0..2u64 {
+        let url = url.clone();
+        handles.push(std::thread::spawn(move || {
+            let a = agent();
+            for i in 0..30u64 {
+                let (s, v) = post(
+                    &a,
+                    &format!("{url}/v1/query"),
+                    &json!({"points": cloud(r * 7 + i, 64), "k": 3}),
+                    None,
+                );
+                assert_eq!(s, 200, "{v}");
+            }
+        }));
+    }
+    for h in handles {
+        h.join().unwrap();
+    }
+    let a = agent();
+    let (_, h) = get(&a, &format!("{url}/v1/health"));
+    let h: Value = serde_json::from_str(&h).unwrap();
+    assert_eq!(h["entries"], 80);
+    for w in 0..4 {
+        for i in 0..20 {
+            assert_eq!(get(&a, &format!("{url}/v1/entries/w{w}-{i}")).0, 200);
+        }
+    }
+    // SIGTERM: drains, saves, exits 0; a restart serves all 80.
+    let mut srv = srv;
+    let pid = srv.child.id().to_string();
+    assert!(Command::new("kill")
+        .args(["-TERM", &pid])
+        .status()
+        .unwrap()
+        .success());
+    let t0 = Instant::now();
+    let status = loop {
+        if let Some(s) = srv.child.try_wait().unwrap() {
+            break s;
+        }
+        assert!(
+            t0.elapsed() < Duration::from_secs(20),
+            "no exit after SIGTERM"
+        );
+        std::thread::sleep(Duration::from_millis(50));
+    };
+    assert!(status.success());
+    assert_eq!(
+        std::fs::metadata(scantag::daemon::state::wal_path(&g))
+            .unwrap()
+            .len(),
+        0,
+        "the log is folded into the gallery"
+    );
+    let srv2 = spawn(&g, &[]);
+    let (_, h) = get(&a, &format!("{}/v1/health", srv2.url));
+    assert_eq!(serde_json::from_str::<Value>(&h).unwrap()["entries"], 80);
+}
+
+#[test]
+fn kill_9_keeps_every_acknowledged_write() {
+    let d = tempfile::tempdir().unwrap();
+    let g = d.path().join("g.gallery");
+    let mut srv = spawn(&g, &[]);
+    let acked = Arc::new(Mutex::new(Vec::<String>::new()));
+    let mut handles = Vec::new();
+    for w in 0..3u64 {
+        let (url, acked) = (srv.url.clone(), acked.clone());
+        handles.push(std::thread::spawn(move || {
+            let a = agent();
+            for i in 0..10_000u64 {
+                let id = format!("k{w}-{i}");
+                let r = a
+                    .post(&format!("{url}/v1/entries"))
+                    .send_json(&json!({"id": id, "label": "k", "points": cloud(i, 32)}));
+                match r {
+                    Ok(resp) if resp.status().as_u16() == 201 => acked.lock().unwrap().push(id),
+                    _ => return,
+                }
+            }
+        }));
+    }
+    std::thread::sleep(Duration::from_millis(1500));
+    let pid = srv.child.id().to_string();
+    assert!(Command::new("kill")
+        .args(["-KILL", &pid])
+        .status()
+        .unwrap()
+        .success());
+    let _ = srv.child.wait();
+    for h in handles {
+        h.join().unwrap();
+    }
+    let acked = acked.lock().unwrap().clone();
+    assert!(
+        acked.len() >= 10,
+        "only {} writes acknowledged before the kill",
+        acked.len()
+    );
+    let srv2 = spawn(&g, &[]);
+    let a = agent();
+    for id in &acked {
+        assert_eq!(
+            get(&a, &format!("{}/v1/entries/{id}", srv2.url)).0,
+            200,
+            "acknowledged {id} lost"
+        );
+    }
+    let (_, h) = get(&a, &format!("{}/v1/health", srv2.url));
+    let n = serde_json::from_str::<Value>(&h).unwrap()["entries"]
+        .as_u64()
+        .unwrap() as usize;
+    // At most one write per writer was in flight (logged but not acknowledged).
+    assert!(
+        n >= acked.len() && n <= acked.len() + 3,
+        "{n} entries after restart, {} acknowledged",
+        acked.len()
+    );
+}
