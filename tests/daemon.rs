@@ -436,7 +436,7 @@ fn kill_9_keeps_every_acknowledged_write() {
                 let id = format!("k{w}-{i}");
                 let r = a
                     .post(&format!("{url}/v1/entries"))
-                    .send_json(&json!({"id": id, "label": "k", "points": cloud(i, 32)}));
+                    .send_json(json!({"id": id, "label": "k", "points": cloud(i, 32)}));
                 match r {
                     Ok(resp) if resp.status().as_u16() == 201 => acked.lock().unwrap().push(id),
                     _ => return,

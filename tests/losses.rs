@@ -210,7 +210,7 @@ fn jacobian_penalty_matches_analytic_jacobians() {
     let at = t2(&a, d, d);
     let f = |v: Tensor<2>| v.matmul(at.clone()).sin();
     let (pen, means) = jacobian_penalty(f, t2(&x, b, d), &groups, 1e-2);
-    let mut want = vec![0.0; 4];
+    let mut want = [0.0; 4];
     for n in 0..b {
         let pre: Vec<f64> = (0..d)
             .map(|i| (0..d).map(|j| x[n * d + j] * a[j * d + i]).sum())

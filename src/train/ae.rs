@@ -190,7 +190,8 @@ pub fn train_ae(run: &AeRun) -> Result<AeSummary> {
     let mut stopped = false;
     let mut last_loss = f64::NAN;
     let mut last_test = f64::NAN;
-    for epoch in done..cfg.ae.epochs {
+    let first = done;
+    for epoch in first..cfg.ae.epochs {
         let mut rng = ChaCha8Rng::seed_from_u64(cfg.seed.wrapping_add(epoch as u64 * 7919));
         let mut order: Vec<usize> = (0..train.len()).collect();
         order.shuffle(&mut rng);

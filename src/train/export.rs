@@ -68,7 +68,10 @@ fn head(m: &Mlp) -> Result<Head> {
     })
 }
 
-fn pointnet(e: &PointNetEncoder) -> Result<(Vec<Linear>, Vec<(usize, TNet)>, Vec<Linear>)> {
+/// Per-point layers, T-nets by the layer they follow, FC layers.
+type PointNetWeights = (Vec<Linear>, Vec<(usize, TNet)>, Vec<Linear>);
+
+fn pointnet(e: &PointNetEncoder) -> Result<PointNetWeights> {
     let conv = denses(&e.conv)?;
     let mut tnets = Vec::new();
     for (t, &after) in e.tnets.iter().zip(&e.tnet_after) {

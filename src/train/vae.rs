@@ -317,7 +317,8 @@ pub fn train_vae(run: &VaeRun) -> Result<VaeSummary> {
     let (mut seen, t_run) = (0usize, Instant::now());
     let mut stopped = false;
     let bsz = cfg.vae.batch;
-    for epoch in done..cfg.vae.epochs {
+    let first = done;
+    for epoch in first..cfg.vae.epochs {
         let mut rng = ChaCha8Rng::seed_from_u64(cfg.seed.wrapping_add(977 * epoch as u64 + 5));
         let mut order: Vec<usize> = (0..codes.len).collect();
         order.shuffle(&mut rng);
@@ -327,7 +328,7 @@ pub fn train_vae(run: &VaeRun) -> Result<VaeSummary> {
             &format!("vae epoch {}/{}", epoch + 1, cfg.vae.epochs),
             run.progress,
         );
-        let mut sums = vec![0f64; 12];
+        let mut sums = [0f64; 12];
         let t0 = Instant::now();
         for bi in 0..nb {
             if run.stop.load(Ordering::Relaxed) {
