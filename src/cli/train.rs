@@ -87,8 +87,12 @@ fn load_config(
     if let Some(e) = c.epochs {
         *epochs_of(&mut cfg) = e;
     }
-    // The effective config is what checkpoints record and compare.
-    let text = toml::to_string(&cfg).context("serialising the config")?;
+    // The effective config is what checkpoints record and compare — all of
+    // it but the epoch counts, so `--resume --epochs N` can extend a run.
+    let mut identity = cfg.clone();
+    identity.ae.epochs = 0;
+    identity.vae.epochs = 0;
+    let text = toml::to_string(&identity).context("serialising the config")?;
     Ok((cfg, text))
 }
 

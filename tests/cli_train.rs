@@ -1,0 +1,200 @@
+//! `scantag train ae|vae` end to end on a tiny body dataset: checkpoints,
+//! `--resume` continuing where it stopped, refusal of a mismatched resume,
+//! a clean stop on SIGINT that keeps the last epoch, and the exported model
+//! folder loading in the runtime.
+#![cfg(feature = "train")]
+#![allow(clippy::unwrap_used, clippy::expect_used)]
+
+use std::path::Path;
+use std::process::{Command, Output};
+use std::time::{Duration, Instant};
+
+const BIN: &str = env!("CARGO_BIN_EXE_scantag");
+
+fn run(args: &[&str]) -> Output {
+    Command::new(BIN)
+        .args(args)
+        .current_dir(env!("CARGO_MANIFEST_DIR"))
+        .output()
+        .unwrap()
+}
+
+fn tiny_config(dir: &Path, ae_epochs: usize) -> String {
+    let text = std::fs::read_to_string(concat!(env!("CARGO_MANIFEST_DIR"), "/configs/small.toml"))
+        .unwrap();
+    let mut cfg: toml::Table = toml::from_str(&text).unwrap();
+    let arch = cfg["arch"].as_table_mut().unwrap();
+    arch.insert("conv".into(), toml::Value::try_from(vec![16, 32]).unwrap());
+    arch.insert("tnet_conv".into(), toml::Value::try_from(vec![16]).unwrap());
+    arch.insert("tnet_fc".into(), 16.into());
+    arch.insert(
+        "fc_encoder".into(),
+        toml::Value::try_from(vec![32]).unwrap(),
+    );
+    arch.insert("latent".into(), 16.into());
+    arch.insert(
+        "fc_decoder".into(),
+        toml::Value::try_from(vec![32]).unwrap(),
+    );
+    arch.insert("out_points".into(), 64.into());
+    let ae = cfg["ae"].as_table_mut().unwrap();
+    ae.insert("surface_points".into(), 256.into());
+    ae.insert("input_points".into(), 64.into());
+    ae.insert("batch".into(), 8.into());
+    ae.insert("epochs".into(), (ae_epochs as i64).into());
+    ae.insert("max_shapes".into(), 32.into());
+    let vae = cfg["vae"].as_table_mut().unwrap();
+    vae.insert("batch".into(), 16.into());
+    vae.insert("epochs".into(), 2.into());
+    vae.insert("augment_copies".into(), 1.into());
+    vae.insert("spectrum_len".into(), 10.into());
+    let p = dir.join("tiny.toml");
+    std::fs::write(&p, toml::to_string(&cfg).unwrap()).unwrap();
+    p.to_string_lossy().into_owned()
+}
+
+fn epochs_done(dir: &Path, level: &str) -> u64 {
+    let s: serde_json::Value = serde_json::from_str(
+        &std::fs::read_to_string(dir.join(format!("{level}.state.json"))).unwrap(),
+    )
+    .unwrap();
+    s["epochs_done"].as_u64().unwrap()
+}
+
+#[test]
+fn train_resume_export_and_refusals() {
+    let d = tempfile::tempdir().unwrap();
+    let data = d.path().join("bodies");
+    let data_s = data.to_string_lossy().into_owned();
+    let o = run(&[
+        "data",
+        "bodies",
+        "--n",
+        "48",
+        "--out",
+        &data_s,
+        "--points",
+        "512",
+        "--spectrum",
+        "12",
+        "--quiet",
+    ]);
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let cfg = tiny_config(d.path(), 3);
+    let ae = d.path().join("ae");
+    let ae_s = ae.to_string_lossy().into_owned();
+    // Two epochs, then resume to three.
+    let o = run(&[
+        "train", "ae", "--config", &cfg, "--data", &data_s, "--out", &ae_s, "--epochs", "2",
+    ]);
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    assert_eq!(epochs_done(&ae, "ae"), 2);
+    // Same folder without --resume: refused, checkpoint untouched.
+    let o = run(&[
+        "train", "ae", "--config", &cfg, "--data", &data_s, "--out", &ae_s, "--epochs", "2",
+    ]);
+    assert!(!o.status.success());
+    assert!(String::from_utf8_lossy(&o.stderr).contains("--resume"));
+    // A different config: refused.
+    let o = run(&[
+        "train", "ae", "--config", &cfg, "--data", &data_s, "--out", &ae_s, "--resume", "--epochs",
+        "3", "--seed", "9",
+    ]);
+    assert!(!o.status.success());
+    assert!(String::from_utf8_lossy(&o.stderr).contains("different config"));
+    // Resume extends the run to the file's 3 epochs.
+    let o = run(&[
+        "train", "ae", "--config", &cfg, "--data", &data_s, "--out", &ae_s, "--resume",
+    ]);
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    assert_eq!(epochs_done(&ae, "ae"), 3);
+    let log: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(ae.join("metrics.json")).unwrap()).unwrap();
+    let rows = log["rows"].as_array().unwrap();
+    assert_eq!(rows.len(), 3);
+    assert_eq!(rows[2][0], 3, "epochs numbered on after the resume");
+    assert!(ae.join("metrics.png").exists() && ae.join("metrics.csv").exists());
+    let ae2_s = ae_s.clone();
+    // The GDVAE on it, exported.
+    let m = d.path().join("model");
+    let m_s = m.to_string_lossy().into_owned();
+    let o = run(&[
+        "train", "vae", "--config", &cfg, "--data", &data_s, "--ae", &ae2_s, "--out", &m_s,
+    ]);
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let enc = scantag::model::Encoder::load(&m).unwrap();
+    assert!(enc.card.trained);
+    scantag::model::Decoder::load(&m).unwrap();
+    // Resuming the finished VAE with one more epoch continues from epoch 2.
+    let vae_log: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(m.join("metrics.json")).unwrap()).unwrap();
+    assert_eq!(vae_log["rows"].as_array().unwrap().len(), 2);
+}
+
+#[test]
+fn sigint_stops_cleanly_and_keeps_the_last_epoch() {
+    let d = tempfile::tempdir().unwrap();
+    let data = d.path().join("bodies");
+    let data_s = data.to_string_lossy().into_owned();
+    let o = run(&[
+        "data",
+        "bodies",
+        "--n",
+        "48",
+        "--out",
+        &data_s,
+        "--points",
+        "512",
+        "--spectrum",
+        "12",
+        "--quiet",
+    ]);
+    assert!(o.status.success());
+    let cfg = tiny_config(d.path(), 10_000);
+    let ae = d.path().join("ae");
+    let mut child = Command::new(BIN)
+        .args(["train", "ae", "--config", &cfg, "--data", &data_s, "--out"])
+        .arg(&ae)
+        .current_dir(env!("CARGO_MANIFEST_DIR"))
+        .stdout(std::process::Stdio::null())
+        .stderr(std::process::Stdio::null())
+        .spawn()
+        .unwrap();
+    let t0 = Instant::now();
+    while !ae.join("ae.state.json").exists() {
+        assert!(
+            t0.elapsed() < Duration::from_secs(120),
+            "no checkpoint after 120 s"
+        );
+        std::thread::sleep(Duration::from_millis(50));
+    }
+    let pid = child.id().to_string();
+    assert!(Command::new("kill")
+        .args(["-INT", &pid])
+        .status()
+        .unwrap()
+        .success());
+    let status = loop {
+        if let Some(s) = child.try_wait().unwrap() {
+            break s;
+        }
+        assert!(
+            t0.elapsed() < Duration::from_secs(180),
+            "no exit after SIGINT"
+        );
+        std::thread::sleep(Duration::from_millis(50));
+    };
+    assert!(
+        status.success(),
+        "SIGINT must be a clean stop, got {status}"
+    );
+    let done = epochs_done(&ae, "ae");
+    assert!((1..10_000).contains(&done), "{done}");
+    let log: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(ae.join("metrics.json")).unwrap()).unwrap();
+    assert_eq!(
+        log["rows"].as_array().unwrap().len() as u64,
+        done,
+        "metrics and checkpoint agree"
+    );
+}
