@@ -77,7 +77,7 @@ pub struct VaeConfig {
     pub spectral_widths: Vec<usize>,
     /// N_λ: eigenvalues predicted (≤ the dataset's).
     pub spectrum_len: usize,
-    /// β₁…β₄ (intra-group TC, dimension-wise KL, I[x;z], inter-group TC).
+    /// β₁…β₄ (intra-group TC, dimension-wise KL, I(x; z), inter-group TC).
     pub beta: [f64; 4],
     /// γ_I (covariance penalty).
     pub gamma_i: f64,

@@ -83,7 +83,7 @@ pub struct HfTerms {
     pub tc_intra: Tensor<1>,
     /// Dimension-wise KL Σ_{g,d} KL(q(z_gd) ‖ p(z_gd)).
     pub kl_dim: Tensor<1>,
-    /// Index-code mutual information I[x; z].
+    /// Index-code mutual information I(x; z).
     pub mutual_info: Tensor<1>,
     /// Inter-group total correlation TC(z).
     pub tc_inter: Tensor<1>,
