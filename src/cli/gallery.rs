@@ -110,16 +110,6 @@ pub struct StatsArgs {
     pub gallery: PathBuf,
 }
 
-fn dims_of(enc: &Encoder) -> Dims {
-    let a = &enc.card.arch;
-    Dims {
-        x: a.latent,
-        z_r: a.z_r,
-        z_e: a.z_e,
-        z_i: a.z_i,
-    }
-}
-
 fn read_any(path: &Path, mesh_points: usize) -> anyhow::Result<PointCloud> {
     let is_mesh = matches!(
         CloudFormat::from_path(path)?,
@@ -154,7 +144,7 @@ fn entry(
 
 fn build(a: BuildArgs) -> anyhow::Result<()> {
     let enc = Encoder::load(&a.model)?;
-    let mut g = Gallery::new(dims_of(&enc));
+    let mut g = Gallery::new(Dims::of_model(&enc.card.arch));
     let limit = a.limit.unwrap_or(usize::MAX);
     let bar = indicatif::ProgressBar::new_spinner();
     if a.from.join("manifest.json").exists() {
@@ -287,12 +277,12 @@ pub fn run_gallery(a: GalleryArgs) -> anyhow::Result<()> {
         GalleryCommand::Query(q) => {
             let enc = Encoder::load(&q.model)?;
             let mut g = store::load(&q.gallery)?;
-            if g.dims() != dims_of(&enc) {
+            if g.dims() != Dims::of_model(&enc.card.arch) {
                 bail!(
                     "{} was built with codes {:?}; the model gives {:?}",
                     q.gallery.display(),
                     g.dims(),
-                    dims_of(&enc)
+                    Dims::of_model(&enc.card.arch)
                 );
             }
             let space = Space::parse(&q.space)?;

@@ -42,16 +42,6 @@ pub fn wal_path(gallery: &Path) -> PathBuf {
     PathBuf::from(p)
 }
 
-fn dims_of(enc: &Encoder) -> Dims {
-    let a = &enc.card.arch;
-    Dims {
-        x: a.latent,
-        z_r: a.z_r,
-        z_e: a.z_e,
-        z_i: a.z_i,
-    }
-}
-
 fn apply(g: &mut Gallery, op: &Op) -> Result<()> {
     match op {
         Op::Add { entry } => g.add((**entry).clone()),
@@ -69,7 +59,7 @@ impl State {
     /// # Errors
     /// A damaged gallery file, a gallery made for other code sizes, or I/O.
     pub fn open(encoder: Encoder, gallery_path: &Path, token: Option<String>) -> Result<State> {
-        let dims = dims_of(&encoder);
+        let dims = Dims::of_model(&encoder.card.arch);
         let mut g = if gallery_path.exists() {
             store::load(gallery_path)?
         } else {

@@ -78,6 +78,16 @@ pub struct Dims {
 }
 
 impl Dims {
+    /// The code sizes a model makes.
+    pub fn of_model(a: &crate::model::ArchSpec) -> Dims {
+        Dims {
+            x: a.latent,
+            z_r: a.z_r,
+            z_e: a.z_e,
+            z_i: a.z_i,
+        }
+    }
+
     /// Width of a space.
     pub fn of(&self, s: Space) -> usize {
         match s {

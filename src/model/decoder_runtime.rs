@@ -8,7 +8,7 @@ use std::sync::Arc;
 use tract_onnx::prelude::*;
 
 use super::decoder::{DecoderOutput, DECODER_INPUTS, DECODER_OUTPUTS};
-use super::runtime::read_card;
+use super::runtime::{load_checked, read_card};
 use super::spec::ModelCard;
 use crate::{Error, Result};
 
@@ -29,18 +29,6 @@ fn model_err(path: &Path, message: impl Into<String>) -> Error {
     }
 }
 
-fn names(model: &InferenceModel, outlets: &[OutletId]) -> Vec<String> {
-    outlets
-        .iter()
-        .map(|o| {
-            model
-                .outlet_label(*o)
-                .map(str::to_string)
-                .unwrap_or_else(|| model.node(o.node).name.clone())
-        })
-        .collect()
-}
-
 impl Decoder {
     /// Loads `DIR/decoder.onnx` and checks its inputs and outputs.
     ///
@@ -49,43 +37,7 @@ impl Decoder {
     pub fn load(dir: &Path) -> Result<Decoder> {
         let card = read_card(dir)?;
         let path = dir.join("decoder.onnx");
-        if !path.exists() {
-            return Err(model_err(
-                &path,
-                "missing (models older than the decoder lack it)",
-            ));
-        }
-        let model = tract_onnx::onnx()
-            .model_for_path(&path)
-            .map_err(|e| model_err(&path, format!("not a loadable ONNX model: {e}")))?;
-        let ins: Vec<String> = model
-            .input_outlets()
-            .map_err(|e| model_err(&path, e.to_string()))?
-            .iter()
-            .map(|o| model.node(o.node).name.clone())
-            .collect();
-        if ins != DECODER_INPUTS {
-            return Err(model_err(
-                &path,
-                format!("inputs {ins:?}, expected {DECODER_INPUTS:?}"),
-            ));
-        }
-        let outs = names(
-            &model,
-            model
-                .output_outlets()
-                .map_err(|e| model_err(&path, e.to_string()))?,
-        );
-        if outs != DECODER_OUTPUTS {
-            return Err(model_err(
-                &path,
-                format!("outputs {outs:?}, expected {DECODER_OUTPUTS:?}"),
-            ));
-        }
-        let plan = model
-            .into_optimized()
-            .and_then(|m| m.into_runnable())
-            .map_err(|e| model_err(&path, format!("cannot optimise: {e}")))?;
+        let plan = load_checked(&path, &DECODER_INPUTS, &DECODER_OUTPUTS)?;
         let dec = Decoder {
             plan,
             card,

@@ -83,6 +83,58 @@ pub fn read_card(dir: &Path) -> Result<ModelCard> {
     Ok(card)
 }
 
+/// Loads an ONNX file with tract, checks its input and output names, and
+/// returns the optimised plan (shared by the encoder and the decoder).
+///
+/// # Errors
+/// [`Error::Model`] naming the file: missing, not ONNX, wrong names, or
+/// not optimisable.
+pub(crate) fn load_checked(
+    path: &Path,
+    inputs: &[&str],
+    outputs: &[&str],
+) -> Result<Arc<TypedRunnableModel>> {
+    if !path.exists() {
+        return Err(model_err(path, "missing"));
+    }
+    let model = tract_onnx::onnx()
+        .model_for_path(path)
+        .map_err(|e| model_err(path, format!("not a loadable ONNX model: {e}")))?;
+    let got_in: Vec<String> = model
+        .input_outlets()
+        .map_err(|e| model_err(path, e.to_string()))?
+        .iter()
+        .map(|o| model.node(o.node).name.clone())
+        .collect();
+    if got_in != inputs {
+        return Err(model_err(
+            path,
+            format!("inputs {got_in:?}, expected {inputs:?}"),
+        ));
+    }
+    let got_out: Vec<String> = model
+        .output_outlets()
+        .map_err(|e| model_err(path, e.to_string()))?
+        .iter()
+        .map(|o| {
+            model
+                .outlet_label(*o)
+                .map(str::to_string)
+                .unwrap_or_else(|| model.node(o.node).name.clone())
+        })
+        .collect();
+    if got_out != outputs {
+        return Err(model_err(
+            path,
+            format!("outputs {got_out:?}, expected {outputs:?}"),
+        ));
+    }
+    model
+        .into_optimized()
+        .and_then(|m| m.into_runnable())
+        .map_err(|e| model_err(path, format!("cannot optimise: {e}")))
+}
+
 impl Encoder {
     /// Loads `DIR/encoder.onnx` and checks it against `DIR/model.json`:
     /// input `points [B, N, 3]`, the eight outputs by name, and their widths.
@@ -92,45 +144,7 @@ impl Encoder {
     pub fn load(dir: &Path) -> Result<Encoder> {
         let card = read_card(dir)?;
         let path = dir.join("encoder.onnx");
-        if !path.exists() {
-            return Err(model_err(&path, "missing"));
-        }
-        let model = tract_onnx::onnx()
-            .model_for_path(&path)
-            .map_err(|e| model_err(&path, format!("not a loadable ONNX model: {e}")))?;
-        let inputs: Vec<String> = model
-            .input_outlets()
-            .map_err(|e| model_err(&path, e.to_string()))?
-            .iter()
-            .map(|o| model.node(o.node).name.clone())
-            .collect();
-        if inputs != ["points"] {
-            return Err(model_err(
-                &path,
-                format!("inputs {inputs:?}, expected [\"points\"]"),
-            ));
-        }
-        let outputs: Vec<String> = model
-            .output_outlets()
-            .map_err(|e| model_err(&path, e.to_string()))?
-            .iter()
-            .map(|o| {
-                model
-                    .outlet_label(*o)
-                    .map(str::to_string)
-                    .unwrap_or_else(|| model.node(o.node).name.clone())
-            })
-            .collect();
-        if outputs != ENCODER_OUTPUTS {
-            return Err(model_err(
-                &path,
-                format!("outputs {outputs:?}, expected {ENCODER_OUTPUTS:?}"),
-            ));
-        }
-        let plan = model
-            .into_optimized()
-            .and_then(|m| m.into_runnable())
-            .map_err(|e| model_err(&path, format!("cannot optimise: {e}")))?;
+        let plan = load_checked(&path, &["points"], &ENCODER_OUTPUTS)?;
         let enc = Encoder {
             plan,
             card,
