@@ -198,3 +198,32 @@ fn sigint_stops_cleanly_and_keeps_the_last_epoch() {
         "metrics and checkpoint agree"
     );
 }
+
+#[test]
+fn every_shipped_config_loads_and_bad_keys_name_their_line() {
+    let dir = Path::new(env!("CARGO_MANIFEST_DIR")).join("configs");
+    let mut n = 0;
+    for e in std::fs::read_dir(&dir).unwrap() {
+        let p = e.unwrap().path();
+        if p.extension().is_some_and(|x| x == "toml") {
+            scantag::train::config::TrainConfig::load(&p)
+                .unwrap_or_else(|e| panic!("{}: {e}", p.display()));
+            n += 1;
+        }
+    }
+    assert!(n >= 6, "{n} configs");
+    let d = tempfile::tempdir().unwrap();
+    let text = std::fs::read_to_string(dir.join("small.toml"))
+        .unwrap()
+        .replace("r_h = 0.1", "r_h = 0.1\nr_x = 3");
+    let bad = d.path().join("bad.toml");
+    std::fs::write(&bad, &text).unwrap();
+    let line = text.lines().position(|l| l.starts_with("r_x")).unwrap() + 1;
+    let e = scantag::train::config::TrainConfig::load(&bad)
+        .unwrap_err()
+        .to_string();
+    assert!(
+        e.contains(&format!("line {line}")) && e.contains("r_x"),
+        "{e}"
+    );
+}

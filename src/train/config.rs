@@ -129,7 +129,7 @@ impl TrainConfig {
         let cfg: TrainConfig = toml::from_str(&text).map_err(|e| {
             let line = e
                 .span()
-                .map(|s| text[..s.start.min(text.len())].lines().count().max(1))
+                .map(|s| text[..s.start.min(text.len())].matches('\n').count() + 1)
                 .unwrap_or(0);
             Error::parse(path, Location::Line(line), e.message().to_string())
         })?;
