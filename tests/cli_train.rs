@@ -125,7 +125,7 @@ fn train_resume_export_and_refusals() {
     let enc = scantag::model::Encoder::load(&m).unwrap();
     assert!(enc.card.trained);
     scantag::model::Decoder::load(&m).unwrap();
-    // Resuming the finished VAE with one more epoch continues from epoch 2.
+    // Both VAE epochs are logged.
     let vae_log: serde_json::Value =
         serde_json::from_str(&std::fs::read_to_string(m.join("metrics.json")).unwrap()).unwrap();
     assert_eq!(vae_log["rows"].as_array().unwrap().len(), 2);

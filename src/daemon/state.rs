@@ -52,7 +52,26 @@ fn apply(g: &mut Gallery, op: &Op) -> Result<()> {
     }
 }
 
+fn poisoned(what: &str) -> Error {
+    Error::invalid(
+        "daemon",
+        format!("{what} lock poisoned (a handler panicked)"),
+    )
+}
+
 impl State {
+    fn lock_writer(&self) -> Result<std::sync::MutexGuard<'_, Wal>> {
+        self.writer.lock().map_err(|_| poisoned("writer"))
+    }
+
+    fn read_gallery(&self) -> Result<std::sync::RwLockReadGuard<'_, Gallery>> {
+        self.gallery.read().map_err(|_| poisoned("gallery"))
+    }
+
+    fn write_gallery(&self) -> Result<std::sync::RwLockWriteGuard<'_, Gallery>> {
+        self.gallery.write().map_err(|_| poisoned("gallery"))
+    }
+
     /// Loads the gallery (or starts an empty one for the model's codes),
     /// replays its WAL, compacts, and opens the log for writes.
     ///
@@ -109,16 +128,10 @@ impl State {
     }
 
     fn write(&self, op: Op) -> Result<()> {
-        let mut w = self
-            .writer
-            .lock()
-            .map_err(|_| Error::invalid("daemon", "writer lock poisoned"))?;
+        let mut w = self.lock_writer()?;
         {
             // Validate against the current gallery before logging.
-            let g = self
-                .gallery
-                .read()
-                .map_err(|_| Error::invalid("daemon", "gallery lock poisoned"))?;
+            let g = self.read_gallery()?;
             match &op {
                 Op::Add { entry } => {
                     if g.contains(&entry.id) {
@@ -137,10 +150,7 @@ impl State {
             }
         }
         w.append(&op)?;
-        let mut g = self
-            .gallery
-            .write()
-            .map_err(|_| Error::invalid("daemon", "gallery lock poisoned"))?;
+        let mut g = self.write_gallery()?;
         apply(&mut g, &op)?;
         g.build_indexes();
         if w.records() >= COMPACT_EVERY {
@@ -197,10 +207,7 @@ impl State {
                 return r;
             }
         }
-        let mut g = self
-            .gallery
-            .write()
-            .map_err(|_| Error::invalid("daemon", "gallery lock poisoned"))?;
+        let mut g = self.write_gallery()?;
         g.query(space, v, k)
     }
 
@@ -218,14 +225,8 @@ impl State {
     /// # Errors
     /// I/O.
     pub fn persist(&self) -> Result<()> {
-        let mut w = self
-            .writer
-            .lock()
-            .map_err(|_| Error::invalid("daemon", "writer lock poisoned"))?;
-        let g = self
-            .gallery
-            .read()
-            .map_err(|_| Error::invalid("daemon", "gallery lock poisoned"))?;
+        let mut w = self.lock_writer()?;
+        let g = self.read_gallery()?;
         store::save(&g, &self.gallery_path)?;
         w.clear()
     }

@@ -8,7 +8,7 @@ use std::sync::Arc;
 use tract_onnx::prelude::*;
 
 use super::decoder::{DecoderOutput, DECODER_INPUTS, DECODER_OUTPUTS};
-use super::runtime::{load_checked, read_card};
+use super::runtime::{load_checked, model_err, read_card};
 use super::spec::ModelCard;
 use crate::{Error, Result};
 
@@ -20,13 +20,6 @@ pub struct Decoder {
     pub card: ModelCard,
     /// The folder.
     pub dir: PathBuf,
-}
-
-fn model_err(path: &Path, message: impl Into<String>) -> Error {
-    Error::Model {
-        path: path.to_path_buf(),
-        message: message.into(),
-    }
 }
 
 impl Decoder {

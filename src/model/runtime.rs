@@ -51,7 +51,8 @@ pub struct Encoder {
     pub dir: PathBuf,
 }
 
-fn model_err(path: &Path, message: impl Into<String>) -> Error {
+/// An [`Error::Model`] naming `path`.
+pub(crate) fn model_err(path: &Path, message: impl Into<String>) -> Error {
     Error::Model {
         path: path.to_path_buf(),
         message: message.into(),

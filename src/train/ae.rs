@@ -188,8 +188,6 @@ pub fn train_ae(run: &AeRun) -> Result<AeSummary> {
     }
     let (mut shapes_run, t_run) = (0usize, Instant::now());
     let mut stopped = false;
-    let mut last_loss = f64::NAN;
-    let mut last_test = f64::NAN;
     let first = done;
     for epoch in first..cfg.ae.epochs {
         let mut rng = ChaCha8Rng::seed_from_u64(cfg.seed.wrapping_add(epoch as u64 * 7919));
@@ -264,11 +262,9 @@ pub fn train_ae(run: &AeRun) -> Result<AeSummary> {
             epoch + 1,
             vec![sl / nb, sc / nb, sh / nb, tc, th, rate, cfg.ae.lr],
         );
-        last_loss = sl / nb;
-        last_test = tc;
         tracing::info!(
             epoch = epoch + 1,
-            loss = last_loss,
+            loss = sl / nb,
             chamfer = sc / nb,
             hausdorff = sh / nb,
             test_chamfer = tc,
@@ -294,12 +290,8 @@ pub fn train_ae(run: &AeRun) -> Result<AeSummary> {
         stopped,
         shapes: train.len(),
         shapes_per_s: shapes_run as f64 / t_run.elapsed().as_secs_f64().max(1e-9),
-        train_loss: last_loss.max(log.last("loss").unwrap_or(f64::NAN)),
-        test_chamfer: if last_test.is_nan() {
-            log.last("test_chamfer").unwrap_or(f64::NAN)
-        } else {
-            last_test
-        },
+        train_loss: log.last("loss").unwrap_or(f64::NAN),
+        test_chamfer: log.last("test_chamfer").unwrap_or(f64::NAN),
     })
 }
 

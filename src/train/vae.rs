@@ -218,20 +218,19 @@ fn objective(
     }
 }
 
-fn rows(set: &CodeSet, idx: &[usize], width: usize, data: &[f32], device: &Device) -> Tensor<2> {
+fn rows(idx: &[usize], width: usize, data: &[f32], device: &Device) -> Tensor<2> {
     let mut v = Vec::with_capacity(idx.len() * width);
     for &i in idx {
         v.extend_from_slice(&data[i * width..(i + 1) * width]);
     }
-    let _ = set;
     Tensor::from_data(TensorData::new(v, [idx.len(), width]), device)
 }
 
 fn batch(set: &CodeSet, idx: &[usize], cfg: &TrainConfig, d: &Device) -> [Tensor<2>; 3] {
     [
-        rows(set, idx, 4, &set.r, d),
-        rows(set, idx, cfg.arch.latent, &set.x, d),
-        rows(set, idx, cfg.vae.spectrum_len, &set.spectrum, d),
+        rows(idx, 4, &set.r, d),
+        rows(idx, cfg.arch.latent, &set.x, d),
+        rows(idx, cfg.vae.spectrum_len, &set.spectrum, d),
     ]
 }
 
