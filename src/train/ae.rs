@@ -20,7 +20,6 @@ use crate::train::checkpoint::{self, CheckpointState};
 use crate::train::config::TrainConfig;
 use crate::train::dataset::{Dataset, Split};
 use crate::train::losses::chamfer_hausdorff;
-use crate::train::metrics::MetricsLog;
 use crate::train::nets::Autoencoder;
 use crate::train::samples::{augmented_input, flatten, load_samples, Sample};
 
@@ -161,31 +160,19 @@ pub fn train_ae(run: &AeRun) -> Result<AeSummary> {
     }
     let device = Device::flex().autodiff();
     device.seed(cfg.seed);
-    let mut model = Autoencoder::new(&cfg.arch, cfg.ae.batch_norm, &device);
-    let mut optim = AdamConfig::new().init();
-    let mut log = MetricsLog::new(&AE_COLUMNS);
-    let mut done = 0usize;
-    let mut steps = 0u64;
-    if run.resume {
-        if let Some((m, o, s)) = checkpoint::load(&run.out, "ae", &run.config_text, model, optim)? {
-            (model, optim, done, steps) = (m, o, s.epochs_done, s.steps);
-            log = MetricsLog::load(&run.out, &AE_COLUMNS, done)?;
-            tracing::info!(epochs_done = done, "resumed");
-        } else {
-            return Err(Error::invalid(
-                "--resume",
-                format!("no AE checkpoint in {}", run.out.display()),
-            ));
-        }
-    } else if run.out.join("ae.state.json").exists() {
-        return Err(Error::invalid(
-            "--out",
-            format!(
-                "{} already holds an AE checkpoint; pass --resume or choose another folder",
-                run.out.display()
-            ),
-        ));
-    }
+    let model = Autoencoder::new(&cfg.arch, cfg.ae.batch_norm, &device);
+    let optim = AdamConfig::new().init();
+    let st = checkpoint::start(
+        &run.out,
+        "ae",
+        &run.config_text,
+        run.resume,
+        &AE_COLUMNS,
+        model,
+        optim,
+    )?;
+    let (mut model, mut optim, mut log) = (st.model, st.optim, st.log);
+    let (mut done, mut steps) = (st.epochs_done, st.steps);
     let (mut shapes_run, t_run) = (0usize, Instant::now());
     let mut stopped = false;
     let first = done;

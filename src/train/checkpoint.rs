@@ -109,3 +109,69 @@ pub fn load<M: Module>(
         .map_err(|e| record_err(&o, e))?;
     Ok(Some((model, optim, state)))
 }
+
+/// Where a run begins: fresh, or (with `resume`) from the checkpoint of
+/// `level` in `dir` with its metrics log. A fresh start over an existing
+/// checkpoint is refused, so nothing is overwritten by accident.
+pub struct Start<M> {
+    /// The module (loaded when resuming).
+    pub model: M,
+    /// The optimizer (its state loaded when resuming).
+    pub optim: ModuleOptimizer,
+    /// Epochs already done.
+    pub epochs_done: usize,
+    /// Optimizer steps already taken.
+    pub steps: u64,
+    /// The metrics so far.
+    pub log: crate::train::metrics::MetricsLog,
+}
+
+/// Starts or resumes a run of `level` in `dir`.
+///
+/// # Errors
+/// `--resume` without a checkpoint, a fresh start over one, a checkpoint of
+/// another config, or damaged files.
+pub fn start<M: Module>(
+    dir: &Path,
+    level: &str,
+    config_text: &str,
+    resume: bool,
+    columns: &[&str],
+    model: M,
+    optim: ModuleOptimizer,
+) -> Result<Start<M>> {
+    let fresh = crate::train::metrics::MetricsLog::new(columns);
+    if !resume {
+        if paths(dir, level).2.exists() {
+            return Err(Error::invalid(
+                "--out",
+                format!(
+                    "{} already holds a {level} checkpoint; pass --resume or choose another folder",
+                    dir.display()
+                ),
+            ));
+        }
+        return Ok(Start {
+            model,
+            optim,
+            epochs_done: 0,
+            steps: 0,
+            log: fresh,
+        });
+    }
+    let Some((model, optim, s)) = load(dir, level, config_text, model, optim)? else {
+        return Err(Error::invalid(
+            "--resume",
+            format!("no {level} checkpoint in {}", dir.display()),
+        ));
+    };
+    let log = crate::train::metrics::MetricsLog::load(dir, columns, s.epochs_done)?;
+    tracing::info!(level, epochs_done = s.epochs_done, "resumed");
+    Ok(Start {
+        model,
+        optim,
+        epochs_done: s.epochs_done,
+        steps: s.steps,
+        log,
+    })
+}

@@ -25,7 +25,6 @@ use crate::train::losses::{
     covariance_penalty, hfvae_terms, jacobian_penalty, quaternion_loss, spectral_loss,
     vae_reconstruction,
 };
-use crate::train::metrics::MetricsLog;
 use crate::train::nets::{Autoencoder, Gdvae};
 use crate::train::samples::{load_samples, Sample};
 
@@ -282,7 +281,7 @@ pub fn train_vae(run: &VaeRun) -> Result<VaeSummary> {
             ),
         ));
     }
-    let mut vae = Gdvae::new(
+    let vae = Gdvae::new(
         &cfg.arch,
         &cfg.vae.spectral_widths,
         cfg.vae.spectrum_len,
@@ -291,28 +290,18 @@ pub fn train_vae(run: &VaeRun) -> Result<VaeSummary> {
     let adam = AdamConfig::new().with_weight_decay(
         (cfg.vae.weight_decay > 0.0).then(|| WeightDecayConfig::new(cfg.vae.weight_decay as f32)),
     );
-    let mut optim = adam.init();
-    let mut log = MetricsLog::new(&VAE_COLUMNS);
-    let (mut done, mut steps) = (0usize, 0u64);
-    if run.resume {
-        let Some((m, o, s)) = checkpoint::load(&run.out, "vae", &run.config_text, vae, optim)?
-        else {
-            return Err(Error::invalid(
-                "--resume",
-                format!("no VAE checkpoint in {}", run.out.display()),
-            ));
-        };
-        (vae, optim, done, steps) = (m, o, s.epochs_done, s.steps);
-        log = MetricsLog::load(&run.out, &VAE_COLUMNS, done)?;
-    } else if run.out.join("vae.state.json").exists() {
-        return Err(Error::invalid(
-            "--out",
-            format!(
-                "{} already holds a VAE checkpoint; pass --resume or choose another folder",
-                run.out.display()
-            ),
-        ));
-    }
+    let optim = adam.init();
+    let st = checkpoint::start(
+        &run.out,
+        "vae",
+        &run.config_text,
+        run.resume,
+        &VAE_COLUMNS,
+        vae,
+        optim,
+    )?;
+    let (mut vae, mut optim, mut log) = (st.model, st.optim, st.log);
+    let (mut done, mut steps) = (st.epochs_done, st.steps);
     let (mut seen, t_run) = (0usize, Instant::now());
     let mut stopped = false;
     let bsz = cfg.vae.batch;
