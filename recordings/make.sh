@@ -20,3 +20,10 @@ record() { # name frames sim-args...
 record front-3people 180 --seed 7 --people 3 --hold 20
 # One person at 640×400, 40 frames, for the larger-frame path.
 record front-640x400 40 --seed 8 --people 1 --hold 20 --width 640 --height 400
+# Enrolment: the same three people (seed 7) in three other poses each (pose
+# seed 70), 5 frames per pose; and the gallery pipelines/replay.toml queries,
+# encoded through that pipeline's own preprocessing.
+record enrol-3people 45 --seed 7 --pose-seed 70 --people 3 --hold 5
+"$scantag" gallery build --model models/small-bodies --from recordings/enrol-3people.mcap \
+  --pipeline pipelines/replay.toml --out recordings/3people-enrolled.gallery
+echo "recordings/3people-enrolled.gallery: $(stat -c %s recordings/3people-enrolled.gallery) bytes"

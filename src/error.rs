@@ -84,6 +84,14 @@ pub enum Error {
         /// What is wrong.
         message: String,
     },
+    /// A remote service (a `scantag serve` daemon) failed or refused a request.
+    #[error("{url}: {message}")]
+    Remote {
+        /// The request URL.
+        url: String,
+        /// HTTP status and the service's message, or the transport error.
+        message: String,
+    },
     /// The input is valid but the operation cannot be applied to it.
     #[error("{operation}: {message}")]
     Unprocessable {

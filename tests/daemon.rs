@@ -481,3 +481,85 @@ fn kill_9_keeps_every_acknowledged_write() {
         acked.len()
     );
 }
+
+/// `scantag run` with a daemon sink and with daemon-backed retrieval
+/// (pipelines/gallery-daemon.toml's two halves), against a real daemon.
+#[test]
+fn a_pipeline_pushes_its_tags_into_the_daemon_and_queries_it() {
+    let d = tempfile::tempdir().unwrap();
+    let srv = spawn(&d.path().join("g.gallery"), &["--token", "p1pe"]);
+    let root = env!("CARGO_MANIFEST_DIR");
+    let common = format!(
+        "[pipeline]\nmode = \"replay\"\nmax_frames = 24\n\
+         [[source]]\nurl = \"{root}/recordings/front-3people.mcap\"\n\
+         [preprocess]\ncrop = {{ min = [-1.5, -1.5, 0.5], max = [1.5, 1.5, 5.0] }}\nvoxel = 0.01\n\
+         [model]\npath = \"{}\"\n",
+        model().display()
+    );
+    let push = d.path().join("push.toml");
+    std::fs::write(
+        &push,
+        format!(
+            "{common}[[sink]]\nkind = \"daemon\"\nurl = \"{}\"\ntoken_env = \"PIPE_TOKEN\"\n",
+            srv.url
+        ),
+    )
+    .unwrap();
+    let run = |file: &Path, token: Option<&str>| -> Value {
+        let mut c = Command::new(BIN);
+        c.args(["run", &file.to_string_lossy()])
+            .env_remove("PIPE_TOKEN");
+        if let Some(t) = token {
+            c.env("PIPE_TOKEN", t);
+        }
+        let out = c.output().unwrap();
+        let err = String::from_utf8_lossy(&out.stderr).to_string();
+        assert!(out.status.success(), "{err}");
+        let line = err
+            .lines()
+            .find_map(|l| l.strip_prefix("summary: "))
+            .unwrap();
+        serde_json::from_str(line).unwrap()
+    };
+    let a = agent();
+    let s = run(&push, Some("p1pe"));
+    assert_eq!(s["tags"], 24, "{s}");
+    let (_, h) = get(&a, &format!("{}/v1/health", srv.url));
+    assert!(h.contains("\"entries\":24"), "{h}");
+    // A second push of the same replay is idempotent: duplicates, no new entries.
+    let s = run(&push, Some("p1pe"));
+    assert_eq!(s["sink_duplicates"], 24, "{s}");
+    let (_, h) = get(&a, &format!("{}/v1/health", srv.url));
+    assert!(h.contains("\"entries\":24"), "{h}");
+    let (_, e) = get(&a, &format!("{}/v1/entries/front-5", srv.url));
+    assert!(
+        e.contains("person-0"),
+        "labelled with the ground truth: {e}"
+    );
+    // A wrong token: every push refused (401), counted, and the run stops with the reason.
+    let s = run(&push, Some("wrong"));
+    assert_eq!(s["tags"], 0, "{s}");
+    assert!(s["sink_error"].as_str().unwrap().contains("401"), "{s}");
+    // Retrieval through the daemon: each frame finds its own entry at distance 0.
+    let query = d.path().join("query.toml");
+    let tags = d.path().join("tags.jsonl");
+    std::fs::write(
+        &query,
+        format!(
+            "{common}[gallery]\nurl = \"{}\"\nspaces = [\"shape\", \"pose\"]\nk = 2\n\
+             [[sink]]\nkind = \"jsonl\"\npath = \"{}\"\nno_timing = true\n",
+            srv.url,
+            tags.display()
+        ),
+    )
+    .unwrap();
+    let s = run(&query, None);
+    assert_eq!(s["tags"], 24, "{s}");
+    assert_eq!(s["failed"]["retrieve"], 0, "{s}");
+    for l in std::fs::read_to_string(&tags).unwrap().lines() {
+        let t: Value = serde_json::from_str(l).unwrap();
+        let m = &t["matches"]["pose"][0];
+        assert_eq!(m["id"], format!("front-{}", t["seq"]), "{t}");
+        assert!(m["distance"].as_f64().unwrap() < 1e-5, "{t}");
+    }
+}

@@ -1,8 +1,9 @@
 //! The actor pipeline (issue #7): every shipped pipeline file parses; bad
 //! files name the line; a replay of the shipped recording through the
-//! shipped model and gallery gives identical tags on two runs, one per
-//! frame, in order; and live mode accounts for every frame when the encoder
-//! is slowed on purpose (tags + drops + failures = frames in).
+//! shipped (trained) model and gallery gives identical tags on two runs, one
+//! per frame, in order, whose shape matches name the recording's person far
+//! more often than chance; and live mode accounts for every frame when the
+//! encoder is slowed on purpose (tags + drops + failures = frames in).
 
 #![allow(clippy::unwrap_used, clippy::expect_used)] // test code: a panic is the failure report
 
@@ -10,9 +11,11 @@ use std::path::Path;
 use std::sync::atomic::AtomicBool;
 use std::sync::Arc;
 
-use scantag::pipeline::{run, Mode, PipelineConfig, SinkConfig};
+use scantag::pipeline::{run, GallerySource, Mode, PipelineConfig, SinkConfig};
 
 const ROOT: &str = env!("CARGO_MANIFEST_DIR");
+/// Required top-1 same-person rate by shape (chance: 1/3).
+const SAME_PERSON_AT_LEAST: f64 = 0.6;
 
 #[test]
 fn every_shipped_pipeline_parses() {
@@ -38,7 +41,22 @@ fn bad_pipeline_files_name_the_line() {
             format!("{base}[gallery]\npath = \"g\"\nspaces = [\"colour\"]\n"),
             "colour",
         ),
-        (format!("{base}[preprocess]\nvoxel = -1.0\n"), "voxel"),
+        (format!("{base}[preprocess]\nvoxel = -1.0\n"), "line 6"),
+        (
+            format!("{base}[pipeline]\non_failure = \"retry\"\n"),
+            "line 6",
+        ),
+        (format!("{base}[pipeline]\nqueue = 0\n"), "line 6"),
+        (format!("{base}[gallery]\npath = \"g\"\nk = 0\n"), "line 7"),
+        (
+            format!("{base}[gallery]\npath = \"g\"\nurl = \"http://127.0.0.1:1\"\n"),
+            "exactly one",
+        ),
+        (format!("{base}[gallery]\nurl = \"ftp://x\"\n"), "line 6"),
+        (
+            format!("{base}[[sink]]\nkind = \"daemon\"\nurl = \"localhost\"\n"),
+            "http://",
+        ),
         ("[model]\npath = \"m\"\n".to_string(), "source"),
     ] {
         let e = PipelineConfig::parse(p, &text, Path::new("."))
@@ -56,9 +74,9 @@ fn replay_config(out: &Path) -> PipelineConfig {
     let mut cfg = PipelineConfig::load(&Path::new(ROOT).join("pipelines/replay.toml")).unwrap();
     // Paths in the file are relative to the repository root.
     cfg.sources[0].url = format!("{ROOT}/recordings/front-3people.mcap");
-    cfg.model = Path::new(ROOT).join("models/untrained-small");
+    cfg.model = Path::new(ROOT).join("models/small-bodies");
     if let Some(g) = cfg.gallery.as_mut() {
-        g.path = Path::new(ROOT).join("recordings/front-3people.gallery");
+        g.source = GallerySource::File(Path::new(ROOT).join("recordings/3people-enrolled.gallery"));
     }
     cfg.sinks = vec![SinkConfig::Jsonl {
         path: out.to_path_buf(),
@@ -91,6 +109,22 @@ fn replay_is_deterministic_and_lossless() {
         assert!(t["truth_label"].as_str().unwrap().starts_with("person-"));
         assert!(t.get("timing").is_none());
     }
+    // Ground truth: the gallery enrolls the same three people in other
+    // poses (recordings/enrol-3people.mcap, 15 frames each); a query frame's
+    // nearest shape entry should be the same person. Chance is 1/3.
+    let hits = tags
+        .iter()
+        .filter(|t| t["matches"]["shape"][0]["label"] == t["truth_label"])
+        .count();
+    let rate = hits as f64 / tags.len() as f64;
+    eprintln!(
+        "shape top-1 names the person in {hits}/{} frames ({rate:.3})",
+        tags.len()
+    );
+    assert!(
+        rate >= SAME_PERSON_AT_LEAST,
+        "same-person shape retrieval {rate:.3}, chance 0.333, required {SAME_PERSON_AT_LEAST}"
+    );
 }
 
 #[test]

@@ -4,61 +4,17 @@
 
 #![allow(clippy::unwrap_used, clippy::expect_used)] // test code: a panic is the failure report
 
-use std::io::{BufRead, BufReader};
-use std::path::{Path, PathBuf};
-use std::process::{Child, Command, Stdio};
+mod common;
+
+use std::path::Path;
+use std::process::{Command, Stdio};
+
+use common::{start_sim, Sim};
 
 use nalgebra::{Matrix4, Vector3, Vector4};
 use scantag::body::{BodyModel, PoseSpec, DEFAULT_MODEL_PATH};
 use scantag::sensor::serial::{SerialConfig, SerialSource};
 use scantag::sensor::Source;
-
-/// Builds (if needed) and returns the firmware-sim binary next to this test's target dir.
-fn sim_binary() -> PathBuf {
-    let exe = std::env::current_exe().unwrap();
-    let dir = exe.parent().unwrap().parent().unwrap().to_path_buf();
-    let bin = dir.join("firmware-sim");
-    let profile = dir.file_name().unwrap().to_string_lossy().to_string();
-    let cargo = std::env::var("CARGO").unwrap_or_else(|_| "cargo".into());
-    let mut cmd = Command::new(cargo);
-    cmd.args(["build", "-q", "-p", "firmware-sim"]);
-    if profile == "release" {
-        cmd.arg("--release");
-    }
-    assert!(cmd.status().unwrap().success(), "building firmware-sim");
-    bin
-}
-
-struct Sim {
-    child: Child,
-    port: String,
-}
-
-impl Drop for Sim {
-    fn drop(&mut self) {
-        let _ = self.child.kill();
-        let _ = self.child.wait();
-    }
-}
-
-fn start_sim(args: &[&str]) -> Sim {
-    let mut child = Command::new(sim_binary())
-        .args(args)
-        .stdout(Stdio::piped())
-        .stderr(Stdio::inherit())
-        .spawn()
-        .unwrap();
-    let mut line = String::new();
-    BufReader::new(child.stdout.take().unwrap())
-        .read_line(&mut line)
-        .unwrap();
-    let port = line
-        .trim()
-        .strip_prefix("PORT ")
-        .expect("PORT line")
-        .to_string();
-    Sim { child, port }
-}
 
 fn point_triangle_distance(
     p: Vector3<f64>,

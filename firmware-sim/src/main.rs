@@ -86,6 +86,10 @@ struct Args {
     /// Seed (scene and noise).
     #[arg(long, default_value_t = 0)]
     seed: u64,
+    /// Built-in people: the people of --seed in poses drawn from this seed
+    /// (an enrolment recording of the same people).
+    #[arg(long)]
+    pose_seed: Option<u64>,
     /// Depth noise coefficient k in σ = k z² (1/m).
     #[arg(long, default_value_t = 0.0015)]
     noise_k: f64,
@@ -237,6 +241,7 @@ fn run(a: Args) -> anyhow::Result<()> {
         a.bodies.as_deref(),
         &a.model,
         a.seed,
+        a.pose_seed,
         a.people,
         a.hold,
     )?;

@@ -20,18 +20,27 @@ pub enum Scene {
 }
 
 /// `count` people, each holding `keyframes` poses (gentle, amplitude 0.5).
+/// With `pose_seed`, the same people (those of `seed`) hold other poses,
+/// drawn from `pose_seed`: an enrolment recording for a query recording.
 fn builtin_sequence(
     model: &BodyModel,
     seed: u64,
+    pose_seed: Option<u64>,
     people: usize,
     keyframes: usize,
 ) -> Vec<BodyFrame> {
     let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(seed);
+    let mut pose_rng = pose_seed.map(rand_chacha::ChaCha8Rng::seed_from_u64);
     let mut out = Vec::new();
     for p in 0..people {
         let phenotype = sample_phenotype(&mut rng, 18.0);
         for _ in 0..keyframes {
+            // The people's stream draws its poses either way, so `seed` alone fixes the people.
             let (_, angles) = sample_pose(model, &mut rng, 0.5);
+            let angles = match pose_rng.as_mut() {
+                Some(r) => sample_pose(model, r, 0.5).1,
+                None => angles,
+            };
             out.push(BodyFrame {
                 label: format!("person-{p}"),
                 phenotype,
@@ -48,6 +57,7 @@ impl Scene {
         bodies: Option<&Path>,
         model: &Path,
         seed: u64,
+        pose_seed: Option<u64>,
         people: usize,
         hold: usize,
     ) -> anyhow::Result<Scene> {
@@ -59,7 +69,7 @@ impl Scene {
         let model = BodyModel::load(model).context("loading the body model")?;
         let frames = match bodies {
             Some(p) => BodySequence::load(p)?.frames,
-            None => builtin_sequence(&model, seed, people, 3),
+            None => builtin_sequence(&model, seed, pose_seed, people, 3),
         };
         anyhow::ensure!(!frames.is_empty(), "the body sequence has no frames");
         Ok(Scene::Bodies {

@@ -56,6 +56,12 @@ pub struct BuildArgs {
     /// Surface samples drawn from meshes before the model's preprocessing.
     #[arg(long, default_value_t = 4096)]
     pub mesh_points: usize,
+    /// Recording only: move each frame by this pipeline file's (first)
+    /// source extrinsic and clean it with its `[preprocess]` steps (crop,
+    /// voxel grid, outliers), so entries are encoded exactly as `scantag
+    /// run` encodes its frames.
+    #[arg(long)]
+    pub pipeline: Option<PathBuf>,
 }
 
 /// `gallery add`.
@@ -176,10 +182,34 @@ fn build(a: BuildArgs) -> anyhow::Result<()> {
             bar.inc(1);
         }
     } else if a.from.extension().is_some_and(|e| e == "mcap") {
+        let (steps, extrinsic) = match &a.pipeline {
+            Some(p) => {
+                let cfg = scantag::pipeline::PipelineConfig::load(p)
+                    .with_context(|| format!("reading {}", p.display()))?;
+                (
+                    Some(cfg.preprocess_steps()),
+                    cfg.sources.first().and_then(|s| s.extrinsic),
+                )
+            }
+            None => (None, None),
+        };
         let mut src = ReplaySource::open(&a.from, false)?;
-        while let Some(f) = src.next_frame()? {
+        while let Some(mut f) = src.next_frame()? {
             if g.len() >= limit {
                 break;
+            }
+            if let Some(m) = &extrinsic {
+                scantag::sensor::extrinsic::transform_points(m, &mut f.cloud.points);
+            }
+            if let Some(steps) = &steps {
+                f.cloud = steps
+                    .run(&f.cloud)
+                    .with_context(|| format!("preprocessing frame {}", f.seq))?
+                    .0;
+                if f.cloud.is_empty() {
+                    tracing::warn!(seq = f.seq, "nothing left after preprocessing; skipped");
+                    continue;
+                }
             }
             let truth: serde_json::Value = f
                 .ground_truth

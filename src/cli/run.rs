@@ -36,17 +36,36 @@ pub fn run_pipeline(a: RunArgs) -> anyhow::Result<()> {
     let _ = ctrlc::set_handler(move || s2.store(true, Ordering::Relaxed));
     let status = a.status || std::io::stderr().is_terminal();
     let summary = run(&cfg, stop, status)?;
+    let stages: Vec<String> = summary
+        .stages
+        .iter()
+        .map(|(n, s)| {
+            format!(
+                "{n} {:.1}/{:.1} ms (dropped {}, failed {})",
+                s.p50_ms, s.p99_ms, s.dropped, s.failed
+            )
+        })
+        .collect();
+    let src = &summary.source;
     eprintln!(
-        "{} frames in, {} tags, {:.1} fps, latency p50 {:.1} ms p99 {:.1} ms, dropped {:?}, failed {:?}{}",
+        "{} frames in, {} tags in {:.1} s ({:.1} fps); latency p50 {:.1} ms p99 {:.1} ms; stages p50/p99: {}; \
+         source: {} bad frames, {} missing, {} reconnects, {} stalls, {} restarts{}{}",
         summary.frames_in,
         summary.tags,
+        summary.seconds,
         summary.fps,
         summary.latency_p50_ms,
         summary.latency_p99_ms,
-        summary.dropped,
-        summary.failed,
-        summary.source_error.as_deref().map(|e| format!(", source error: {e}")).unwrap_or_default()
+        stages.join(", "),
+        src.bad_frames,
+        src.missing_frames,
+        src.reconnects,
+        src.stalls,
+        summary.source_restarts,
+        summary.source_error.as_deref().map(|e| format!("; source error: {e}")).unwrap_or_default(),
+        summary.sink_error.as_deref().map(|e| format!("; sink error: {e}")).unwrap_or_default(),
     );
+    // One machine-readable line (scripts and tests parse it).
     eprintln!("summary: {}", serde_json::to_string(&summary)?);
     Ok(())
 }

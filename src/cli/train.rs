@@ -149,12 +149,13 @@ pub fn run_train(a: TrainArgs) -> anyhow::Result<()> {
             };
             let s = scantag::train::vae::train_vae(&run)?;
             eprintln!(
-                "vae: {} epochs{} on {} codes, {:.1} shapes/s, loss {:.5}; model folder {}",
+                "vae: {} epochs{} on {} codes, {:.1} shapes/s, loss {:.5}; exported epoch {}; model folder {}",
                 s.epochs_done,
                 if s.stopped { " (stopped)" } else { "" },
                 s.codes,
                 s.shapes_per_s,
                 s.loss,
+                s.selected_epoch,
                 a.common.out.display()
             );
             println!("{}", serde_json::to_string(&s)?);

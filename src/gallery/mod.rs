@@ -148,7 +148,7 @@ pub struct Entry {
 }
 
 /// A gallery match.
-#[derive(Debug, Clone, PartialEq, Serialize)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct Match {
     /// Entry id.
     pub id: String,
@@ -157,7 +157,7 @@ pub struct Match {
     /// Euclidean distance in the queried space.
     pub distance: f32,
     /// Entry metadata (left out when null).
-    #[serde(skip_serializing_if = "serde_json::Value::is_null")]
+    #[serde(default, skip_serializing_if = "serde_json::Value::is_null")]
     pub metadata: serde_json::Value,
 }
 

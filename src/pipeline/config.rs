@@ -1,10 +1,11 @@
 //! Pipeline files (TOML): sources, fusion, preprocessing, model, gallery,
-//! sinks and queue policy. Unknown keys and bad values are errors that name
-//! the line. Raw file structs → validated [`PipelineConfig`] (no I/O).
+//! sinks, queue and failure policy. Unknown keys and bad values are errors
+//! that name the line. Raw file structs → validated [`PipelineConfig`] (no I/O).
 
 use std::path::{Path, PathBuf};
 
 use serde::Deserialize;
+use toml::Spanned;
 
 use crate::error::Location;
 use crate::gallery::Space;
@@ -28,13 +29,21 @@ struct RawPipeline {
     mode: Option<Mode>,
     /// Capacity of every inter-stage channel (default 4).
     #[serde(default = "default_queue")]
-    queue: usize,
+    queue: Spanned<usize>,
     /// Stop after this many tags (default: run to the end).
     max_frames: Option<u64>,
+    /// What a failing source or sink does: `stop` (default) or `restart`.
+    on_failure: Option<Spanned<String>>,
+    /// Restarts allowed per source/sink with `on_failure = "restart"` (default 5).
+    max_restarts: Option<u32>,
+    /// Wait before a restart, ms (default 500).
+    restart_backoff_ms: Option<u64>,
+    /// How long the end of a run waits for the sinks to flush, ms (default 5000).
+    sink_flush_timeout_ms: Option<u64>,
 }
 
-fn default_queue() -> usize {
-    4
+fn default_queue() -> Spanned<usize> {
+    Spanned::new(0..0, 4)
 }
 
 /// One source of the file.
@@ -53,21 +62,21 @@ pub struct SourceConfig {
 #[serde(deny_unknown_fields)]
 struct RawFusion {
     #[serde(default = "default_tolerance")]
-    tolerance_ms: f64,
+    tolerance_ms: Spanned<f64>,
     #[serde(default)]
-    time_base: Option<String>,
+    time_base: Option<Spanned<String>>,
 }
 
-fn default_tolerance() -> f64 {
-    40.0
+fn default_tolerance() -> Spanned<f64> {
+    Spanned::new(0..0, 40.0)
 }
 
 #[derive(Debug, Default, Deserialize)]
 #[serde(deny_unknown_fields)]
 struct RawPreprocess {
-    voxel: Option<f64>,
-    outliers: Option<RawOutliers>,
-    crop: Option<RawCrop>,
+    voxel: Option<Spanned<f64>>,
+    outliers: Option<Spanned<RawOutliers>>,
+    crop: Option<Spanned<RawCrop>>,
 }
 
 #[derive(Debug, Deserialize)]
@@ -96,19 +105,24 @@ struct RawModel {
 #[derive(Debug, Deserialize)]
 #[serde(deny_unknown_fields)]
 struct RawGallery {
-    path: PathBuf,
+    /// A gallery file, queried in process…
+    path: Option<PathBuf>,
+    /// …or a running `scantag serve`, queried over HTTP.
+    url: Option<Spanned<String>>,
     #[serde(default = "default_spaces")]
-    spaces: Vec<String>,
+    spaces: Spanned<Vec<String>>,
     #[serde(default = "default_k")]
-    k: usize,
+    k: Spanned<usize>,
+    /// Per-request timeout against a daemon, ms (default 2000).
+    timeout_ms: Option<u64>,
 }
 
-fn default_spaces() -> Vec<String> {
-    vec!["shape".into(), "pose".into()]
+fn default_spaces() -> Spanned<Vec<String>> {
+    Spanned::new(0..0, vec!["shape".into(), "pose".into()])
 }
 
-fn default_k() -> usize {
-    3
+fn default_k() -> Spanned<usize> {
+    Spanned::new(0..0, 3)
 }
 
 /// A sink.
@@ -127,6 +141,53 @@ pub enum SinkConfig {
     Mcap {
         /// Output file.
         path: PathBuf,
+    },
+    /// A running `scantag serve`: every tag becomes a gallery entry
+    /// (`POST /v1/entries` with its codes; id `<sensor>-<seq>`, label the
+    /// frame's ground-truth label or the sensor).
+    Daemon {
+        /// Base URL, e.g. `http://127.0.0.1:7878`.
+        url: String,
+        /// Environment variable holding the bearer token for writes.
+        #[serde(default)]
+        token_env: Option<String>,
+        /// Per-request timeout, ms.
+        #[serde(default = "default_http_timeout")]
+        timeout_ms: u64,
+    },
+}
+
+fn default_http_timeout() -> u64 {
+    2000
+}
+
+/// What happens when a source or a sink fails (per-frame failures of the
+/// processing stages are always counted and the frame skipped).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum FailurePolicy {
+    /// Stop the pipeline (flushing what there is) and report the failure.
+    Stop,
+    /// Reopen the failed source or sink after `backoff_ms`, at most
+    /// `max_restarts` times each; then stop as above.
+    Restart {
+        /// Restarts allowed per source/sink.
+        max_restarts: u32,
+        /// Wait before each restart, ms.
+        backoff_ms: u64,
+    },
+}
+
+/// Where retrieval looks.
+#[derive(Debug, Clone, PartialEq)]
+pub enum GallerySource {
+    /// A gallery file loaded into the pipeline.
+    File(PathBuf),
+    /// A `scantag serve` daemon queried over HTTP.
+    Daemon {
+        /// Base URL.
+        url: String,
+        /// Per-request timeout, ms.
+        timeout_ms: u64,
     },
 }
 
@@ -148,8 +209,8 @@ struct RawFile {
 /// Gallery lookups.
 #[derive(Debug, Clone, PartialEq)]
 pub struct GalleryConfig {
-    /// Gallery file.
-    pub path: PathBuf,
+    /// Gallery file or daemon.
+    pub source: GallerySource,
     /// Spaces to query.
     pub spaces: Vec<Space>,
     /// Neighbours per space.
@@ -165,6 +226,10 @@ pub struct PipelineConfig {
     pub queue: usize,
     /// Stop after this many tags.
     pub max_frames: Option<u64>,
+    /// Failing sources and sinks.
+    pub on_failure: FailurePolicy,
+    /// How long the end of a run waits for the sinks, ms.
+    pub sink_flush_timeout_ms: u64,
     /// Sources (more than one: fused into a booth).
     pub sources: Vec<SourceConfig>,
     /// Fusion tolerance, ns.
@@ -185,6 +250,18 @@ pub struct PipelineConfig {
     pub gallery: Option<GalleryConfig>,
     /// Sinks (default: JSON lines on stdout).
     pub sinks: Vec<SinkConfig>,
+}
+
+/// A daemon base URL: `http://host:port` (no TLS: daemons listen on
+/// loopback or a private network), without a trailing slash.
+fn check_url(u: &str) -> std::result::Result<String, String> {
+    let rest = u
+        .strip_prefix("http://")
+        .ok_or_else(|| format!("`{u}`: expected http://HOST:PORT"))?;
+    if rest.trim_end_matches('/').is_empty() || rest.contains(char::is_whitespace) {
+        return Err(format!("`{u}`: expected http://HOST:PORT"));
+    }
+    Ok(u.trim_end_matches('/').to_string())
 }
 
 fn resolve(base: &Path, p: &Path) -> PathBuf {
@@ -213,17 +290,45 @@ impl PipelineConfig {
             )
         })?;
         let bad = |m: String| Error::parse(path, Location::Header, m);
+        // A bad value: the error names the line it came from.
+        let bad_at = |span: std::ops::Range<usize>, m: String| {
+            Error::parse(path, Location::Line(line_of(Some(span))), m)
+        };
         if raw.source.is_empty() {
             return Err(bad("no [[source]]".into()));
         }
         let p = raw.pipeline.unwrap_or(RawPipeline {
             mode: None,
-            queue: 4,
+            queue: default_queue(),
             max_frames: None,
+            on_failure: None,
+            max_restarts: None,
+            restart_backoff_ms: None,
+            sink_flush_timeout_ms: None,
         });
-        if p.queue == 0 {
-            return Err(bad("pipeline.queue must be at least 1".into()));
+        if *p.queue.get_ref() == 0 {
+            return Err(bad_at(
+                p.queue.span(),
+                "pipeline.queue must be at least 1".into(),
+            ));
         }
+        let on_failure = match p
+            .on_failure
+            .as_ref()
+            .map(|s| (s.get_ref().as_str(), s.span()))
+        {
+            None | Some(("stop", _)) => FailurePolicy::Stop,
+            Some(("restart", _)) => FailurePolicy::Restart {
+                max_restarts: p.max_restarts.unwrap_or(5),
+                backoff_ms: p.restart_backoff_ms.unwrap_or(500),
+            },
+            Some((o, span)) => {
+                return Err(bad_at(
+                    span,
+                    format!("pipeline.on_failure `{o}` (expected stop or restart)"),
+                ))
+            }
+        };
         let all_recordings = raw
             .source
             .iter()
@@ -242,63 +347,97 @@ impl PipelineConfig {
             .collect();
         let (tol, arrival) = match raw.fusion {
             Some(f) => {
-                if !(f.tolerance_ms.is_finite() && f.tolerance_ms > 0.0) {
-                    return Err(bad(format!(
-                        "fusion.tolerance_ms must be positive, got {}",
-                        f.tolerance_ms
-                    )));
+                let tol = *f.tolerance_ms.get_ref();
+                if !(tol.is_finite() && tol > 0.0) {
+                    return Err(bad_at(
+                        f.tolerance_ms.span(),
+                        format!("fusion.tolerance_ms must be positive, got {tol}"),
+                    ));
                 }
-                let arrival = match f.time_base.as_deref() {
-                    None | Some("arrival") => true,
-                    Some("device") => false,
-                    Some(o) => {
-                        return Err(bad(format!(
-                            "fusion.time_base `{o}` (expected arrival or device)"
-                        )))
+                let arrival = match f
+                    .time_base
+                    .as_ref()
+                    .map(|s| (s.get_ref().as_str(), s.span()))
+                {
+                    None | Some(("arrival", _)) => true,
+                    Some(("device", _)) => false,
+                    Some((o, span)) => {
+                        return Err(bad_at(
+                            span,
+                            format!("fusion.time_base `{o}` (expected arrival or device)"),
+                        ))
                     }
                 };
-                ((f.tolerance_ms * 1e6) as u64, arrival)
+                ((tol * 1e6) as u64, arrival)
             }
             None => (40_000_000, !all_recordings),
         };
         let outliers = match raw.preprocess.outliers {
-            Some(o) if o.neighbors == 0 || o.std_ratio.is_nan() || o.std_ratio <= 0.0 => {
-                return Err(bad(
-                    "preprocess.outliers needs neighbors ≥ 1 and std_ratio > 0".into(),
-                ))
+            Some(o) => {
+                let span = o.span();
+                let o = o.into_inner();
+                if o.neighbors == 0 || o.std_ratio.is_nan() || o.std_ratio <= 0.0 {
+                    return Err(bad_at(
+                        span,
+                        "preprocess.outliers needs neighbors ≥ 1 and std_ratio > 0".into(),
+                    ));
+                }
+                Some(OutlierParams {
+                    neighbors: o.neighbors,
+                    std_ratio: o.std_ratio,
+                })
             }
-            Some(o) => Some(OutlierParams {
-                neighbors: o.neighbors,
-                std_ratio: o.std_ratio,
-            }),
             None => None,
         };
-        if let Some(v) = raw.preprocess.voxel {
-            if !(v.is_finite() && v > 0.0) {
-                return Err(bad(format!("preprocess.voxel must be positive, got {v}")));
+        let voxel = match raw.preprocess.voxel {
+            Some(v) => {
+                let x = *v.get_ref();
+                if !(x.is_finite() && x > 0.0) {
+                    return Err(bad_at(
+                        v.span(),
+                        format!("preprocess.voxel must be positive, got {x}"),
+                    ));
+                }
+                Some(x)
             }
-        }
-        let crop = raw
-            .preprocess
-            .crop
-            .map(|c| Aabb::try_new(c.min, c.max))
-            .transpose()
-            .map_err(|e| bad(e.to_string()))?;
+            None => None,
+        };
+        let crop = match raw.preprocess.crop {
+            Some(c) => {
+                let span = c.span();
+                let c = c.into_inner();
+                Some(Aabb::try_new(c.min, c.max).map_err(|e| bad_at(span, e.to_string()))?)
+            }
+            None => None,
+        };
         let gallery = match raw.gallery {
             Some(g) => {
-                if g.k == 0 {
-                    return Err(bad("gallery.k must be at least 1".into()));
+                if *g.k.get_ref() == 0 {
+                    return Err(bad_at(g.k.span(), "gallery.k must be at least 1".into()));
                 }
                 let spaces = g
                     .spaces
+                    .get_ref()
                     .iter()
                     .map(|s| Space::parse(s))
                     .collect::<Result<Vec<_>>>()
-                    .map_err(|e| bad(e.to_string()))?;
+                    .map_err(|e| bad_at(g.spaces.span(), e.to_string()))?;
+                let source =
+                    match (g.path, g.url) {
+                        (Some(p), None) => GallerySource::File(resolve(base, &p)),
+                        (None, Some(u)) => GallerySource::Daemon {
+                            url: check_url(u.get_ref()).map_err(|m| bad_at(u.span(), m))?,
+                            timeout_ms: g.timeout_ms.unwrap_or(2000),
+                        },
+                        _ => return Err(bad(
+                            "[gallery] needs exactly one of `path` (a file) and `url` (a daemon)"
+                                .into(),
+                        )),
+                    };
                 Some(GalleryConfig {
-                    path: resolve(base, &g.path),
+                    source,
                     spaces,
-                    k: g.k,
+                    k: *g.k.get_ref(),
                 })
             }
             None => None,
@@ -312,15 +451,24 @@ impl PipelineConfig {
             raw.sink
                 .into_iter()
                 .map(|s| match s {
-                    SinkConfig::Jsonl { path, no_timing } => SinkConfig::Jsonl {
+                    SinkConfig::Jsonl { path, no_timing } => Ok(SinkConfig::Jsonl {
                         path: resolve(base, &path),
                         no_timing,
-                    },
-                    SinkConfig::Mcap { path } => SinkConfig::Mcap {
+                    }),
+                    SinkConfig::Mcap { path } => Ok(SinkConfig::Mcap {
                         path: resolve(base, &path),
-                    },
+                    }),
+                    SinkConfig::Daemon {
+                        url,
+                        token_env,
+                        timeout_ms,
+                    } => Ok(SinkConfig::Daemon {
+                        url: check_url(&url).map_err(|m| bad(format!("[[sink]] daemon: {m}")))?,
+                        token_env,
+                        timeout_ms,
+                    }),
                 })
-                .collect()
+                .collect::<Result<Vec<_>>>()?
         };
         Ok(PipelineConfig {
             mode: p.mode.unwrap_or(if all_recordings {
@@ -328,12 +476,14 @@ impl PipelineConfig {
             } else {
                 Mode::Live
             }),
-            queue: p.queue,
+            queue: *p.queue.get_ref(),
             max_frames: p.max_frames,
+            on_failure,
+            sink_flush_timeout_ms: p.sink_flush_timeout_ms.unwrap_or(5000),
             sources,
             fusion_tolerance_ns: tol,
             fusion_arrival: arrival,
-            voxel: raw.preprocess.voxel,
+            voxel,
             outliers,
             crop,
             model: resolve(base, &raw.model.path),
@@ -341,6 +491,16 @@ impl PipelineConfig {
             gallery,
             sinks,
         })
+    }
+
+    /// The `[preprocess]` steps as the pipeline runs them.
+    pub fn preprocess_steps(&self) -> crate::preprocess::Steps {
+        crate::preprocess::Steps {
+            crop: self.crop,
+            voxel: self.voxel,
+            outliers: self.outliers,
+            ..Default::default()
+        }
     }
 
     /// Reads a pipeline file; relative paths resolve against the current directory.

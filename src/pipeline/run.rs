@@ -1,163 +1,56 @@
-//! The actor pipeline: source → preprocess → encode → retrieve → sinks, each
-//! on its own thread, joined by bounded crossbeam channels. Live mode drops
-//! the oldest queued frame when a stage is behind (counted per stage);
-//! replay mode blocks (lossless, with backpressure). Every frame carries its
-//! sensor, sequence number and capture time to its tag, with per-stage
-//! latencies.
+//! Running a pipeline: source → preprocess → encode → retrieve → sinks, each
+//! on its own thread, joined by bounded crossbeam channels, watched by a
+//! supervisor (this thread) that prints the status line, applies the
+//! failure policy's shutdown deadline, and builds the summary. Every frame
+//! carries its sensor, sequence number and capture time to its tag.
 
-use std::collections::BTreeMap;
-use std::io::Write;
-use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
+use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
 
-use crossbeam_channel::{bounded, Receiver, Sender, TrySendError};
-use serde::Serialize;
+use crossbeam_channel::{bounded, Receiver, Sender};
 
-use super::config::{Mode, PipelineConfig, SinkConfig};
-use crate::cloud::PointCloud;
-use crate::gallery::{store, Match};
-use crate::model::{Codes, Encoder};
-use crate::preprocess::Steps;
+use super::config::{FailurePolicy, PipelineConfig, SinkConfig};
+use super::retrieve::Retriever;
+use super::sinks::{open_sink, Sink, Written};
+use super::stages::{encode_stage, hand_on, preprocess_stage, retrieve_stage, Link, Work};
+use super::stats::{add_stats, Counters, RunSummary};
+use super::tag::Tag;
+use crate::model::Encoder;
 use crate::sensor::fusion::{BoothSensor, FusedSource, TimeBase};
-use crate::sensor::{open_source, SensorFrame, Source};
-use crate::{Error, Result};
+use crate::sensor::{open_source, Source, SourceStats};
+use crate::Result;
 
-/// Per-stage latencies of one frame, ms.
-#[derive(Debug, Clone, Default, PartialEq, Serialize)]
-pub struct Timing {
-    /// Preprocessing.
-    pub preprocess_ms: f64,
-    /// Encoding.
-    pub encode_ms: f64,
-    /// Gallery lookups.
-    pub retrieve_ms: f64,
-    /// From leaving the source to reaching the sinks.
-    pub total_ms: f64,
+/// One sensor with an extrinsic: its clouds moved into the world frame
+/// (where the model's height axis is Z), as a booth does for each of its sensors.
+struct WorldFrame {
+    inner: Box<dyn Source>,
+    extrinsic: [f64; 16],
 }
 
-/// One tag: what the pipeline says about one frame.
-#[derive(Debug, Clone, PartialEq, Serialize)]
-pub struct Tag {
-    /// Sensor (or booth) id.
-    pub sensor: String,
-    /// Sequence number.
-    pub seq: u64,
-    /// Capture time, ns.
-    pub stamp_ns: u64,
-    /// Points received.
-    pub points_in: usize,
-    /// Points after preprocessing (before the model's resampling).
-    pub points_out: usize,
-    /// z_R, z_E, z_I means.
-    pub z_r: Vec<f32>,
-    /// Pose code.
-    pub z_e: Vec<f32>,
-    /// Shape code.
-    pub z_i: Vec<f32>,
-    /// Top-k gallery matches per space.
-    pub matches: BTreeMap<String, Vec<Match>>,
-    /// Ground-truth label, when the source knows it.
-    #[serde(skip_serializing_if = "Option::is_none")]
-    pub truth_label: Option<String>,
-    /// Latencies (left out with `no_timing`).
-    #[serde(skip_serializing_if = "Option::is_none")]
-    pub timing: Option<Timing>,
-}
-
-struct Work {
-    frame: SensorFrame,
-    start: Instant,
-    points_in: usize,
-    codes: Option<Codes>,
-    matches: BTreeMap<String, Vec<Match>>,
-    timing: Timing,
-}
-
-/// Counters of one stage.
-#[derive(Debug, Default)]
-pub struct StageCounters {
-    /// Frames handled.
-    pub processed: AtomicU64,
-    /// Frames dropped at this stage's input (live mode).
-    pub dropped: AtomicU64,
-    /// Frames that failed in this stage (skipped).
-    pub failed: AtomicU64,
-}
-
-/// Counters of every stage, shared with the status line.
-#[derive(Debug, Default)]
-pub struct Counters {
-    /// Source → preprocess.
-    pub preprocess: StageCounters,
-    /// → encode.
-    pub encode: StageCounters,
-    /// → retrieve.
-    pub retrieve: StageCounters,
-    /// → sinks.
-    pub sink: StageCounters,
-    /// Frames the source produced.
-    pub frames_in: AtomicU64,
-}
-
-/// What a run did.
-#[derive(Debug, Clone, Serialize)]
-pub struct RunSummary {
-    /// Frames from the source.
-    pub frames_in: u64,
-    /// Tags written.
-    pub tags: u64,
-    /// Dropped per stage (live mode).
-    pub dropped: BTreeMap<String, u64>,
-    /// Failed per stage.
-    pub failed: BTreeMap<String, u64>,
-    /// End-to-end latency percentiles, ms.
-    pub latency_p50_ms: f64,
-    /// 99th percentile.
-    pub latency_p99_ms: f64,
-    /// Wall time, s.
-    pub seconds: f64,
-    /// Tags per second.
-    pub fps: f64,
-    /// Why the source ended, if it failed.
-    pub source_error: Option<String>,
-}
-
-fn send(
-    tx: &Sender<Work>,
-    rx_for_drop: &Receiver<Work>,
-    w: Work,
-    mode: Mode,
-    c: &StageCounters,
-) -> bool {
-    match mode {
-        Mode::Replay => tx.send(w).is_ok(),
-        Mode::Live => {
-            let mut w = w;
-            loop {
-                match tx.try_send(w) {
-                    Ok(()) => return true,
-                    Err(TrySendError::Disconnected(_)) => return false,
-                    Err(TrySendError::Full(back)) => {
-                        // Drop the oldest queued frame to make room for the newest.
-                        if rx_for_drop.try_recv().is_ok() {
-                            c.dropped.fetch_add(1, Ordering::Relaxed);
-                        }
-                        w = back;
-                    }
-                }
-            }
+impl Source for WorldFrame {
+    fn next_frame(&mut self) -> Result<Option<crate::sensor::SensorFrame>> {
+        let mut f = self.inner.next_frame()?;
+        if let Some(f) = f.as_mut() {
+            crate::sensor::extrinsic::transform_points(&self.extrinsic, &mut f.cloud.points);
         }
+        Ok(f)
+    }
+    fn stats(&self) -> SourceStats {
+        self.inner.stats()
+    }
+    fn id(&self) -> &str {
+        self.inner.id()
     }
 }
 
-fn ms(d: Duration) -> f64 {
-    d.as_secs_f64() * 1e3
-}
-
 fn open_sources(cfg: &PipelineConfig) -> Result<Box<dyn Source>> {
-    if cfg.sources.len() == 1 {
-        return open_source(&cfg.sources[0].url);
+    if let [one] = cfg.sources.as_slice() {
+        let inner = open_source(&one.url)?;
+        return Ok(match one.extrinsic {
+            Some(extrinsic) => Box::new(WorldFrame { inner, extrinsic }),
+            None => inner,
+        });
     }
     let sensors = cfg
         .sources
@@ -182,7 +75,248 @@ fn open_sources(cfg: &PipelineConfig) -> Result<Box<dyn Source>> {
     )?))
 }
 
-/// Runs a pipeline until the source ends, `max_frames` tags are written, or
+/// Sleeps `ms`, waking early when `stop` is set; false if it was.
+fn wait_unless_stopped(ms: u64, stop: &AtomicBool) -> bool {
+    let end = Instant::now() + Duration::from_millis(ms);
+    while Instant::now() < end {
+        if stop.load(Ordering::Relaxed) {
+            return false;
+        }
+        std::thread::sleep(Duration::from_millis(10).min(end - Instant::now()));
+    }
+    !stop.load(Ordering::Relaxed)
+}
+
+/// The source actor: reads frames until the end, `max` frames, or `stop`;
+/// on failure reopens the source per `policy`. Returns its counters and,
+/// if it gave up, why.
+#[allow(clippy::too_many_arguments)]
+fn source_actor(
+    cfg: &PipelineConfig,
+    mut source: Box<dyn Source>,
+    tx: Sender<Work>,
+    oldest: Receiver<Work>,
+    c: &Counters,
+    stop: &AtomicBool,
+    abandon: &AtomicBool,
+) -> (SourceStats, Option<String>) {
+    let mut total = SourceStats::default();
+    let mut restarts = 0u32;
+    let mut n = 0u64;
+    let mut error = None;
+    while !stop.load(Ordering::Relaxed) && cfg.max_frames.is_none_or(|m| n < m) {
+        match source.next_frame() {
+            Ok(Some(frame)) => {
+                n += 1;
+                c.frames_in.fetch_add(1, Ordering::Relaxed);
+                if !hand_on(
+                    &tx,
+                    &oldest,
+                    Work::new(frame),
+                    cfg.mode,
+                    &c.preprocess,
+                    abandon,
+                ) {
+                    break;
+                }
+            }
+            Ok(None) => break,
+            Err(e) => {
+                tracing::error!(error = %e, sensor = source.id(), "source failed");
+                let mut last = e.to_string();
+                let FailurePolicy::Restart {
+                    max_restarts,
+                    backoff_ms,
+                } = cfg.on_failure
+                else {
+                    error = Some(last);
+                    break;
+                };
+                add_stats(&mut total, source.stats());
+                let mut reopened = None;
+                while reopened.is_none() && restarts < max_restarts {
+                    restarts += 1;
+                    c.source_restarts.fetch_add(1, Ordering::Relaxed);
+                    if !wait_unless_stopped(backoff_ms, stop) {
+                        break;
+                    }
+                    match open_sources(cfg) {
+                        Ok(s) => {
+                            tracing::info!(restart = restarts, "source reopened");
+                            reopened = Some(s);
+                        }
+                        Err(e) => {
+                            tracing::warn!(error = %e, restart = restarts, "reopening the source failed");
+                            last = e.to_string();
+                        }
+                    }
+                }
+                match reopened {
+                    Some(s) => source = s,
+                    None => {
+                        if !stop.load(Ordering::Relaxed) {
+                            error = Some(format!("{last} (after {restarts} restarts)"));
+                        }
+                        return (total, error);
+                    }
+                }
+            }
+        }
+    }
+    add_stats(&mut total, source.stats());
+    (total, error)
+}
+
+/// One open sink and how often it was reopened.
+struct SinkSlot {
+    cfg: SinkConfig,
+    sink: Option<Box<dyn Sink>>,
+    attempts: u32,
+}
+
+/// The sink actor: turns every finished frame into a tag and gives it to
+/// each sink. Runs on a thread of its own (not scoped), so a sink stuck in a
+/// write cannot keep the pipeline from ending; the supervisor waits for it
+/// `sink_flush_timeout_ms` at most.
+fn sink_actor(
+    rx: Receiver<Work>,
+    mut slots: Vec<SinkSlot>,
+    policy: FailurePolicy,
+    c: Arc<Counters>,
+    stop: Arc<AtomicBool>,
+    error: Arc<Mutex<Option<String>>>,
+) {
+    for w in rx.iter() {
+        let t = Instant::now();
+        let Some(codes) = w.codes else { continue };
+        let mut timing = w.timing.clone();
+        timing.total_ms = w.start.elapsed().as_secs_f64() * 1e3;
+        let truth_label = w
+            .frame
+            .ground_truth
+            .as_deref()
+            .and_then(|t| serde_json::from_str::<serde_json::Value>(t).ok())
+            .and_then(|v| v.get("label").and_then(|l| l.as_str()).map(str::to_string));
+        let tag = Tag {
+            sensor: w.frame.sensor.clone(),
+            seq: w.frame.seq,
+            stamp_ns: w.frame.stamp_ns,
+            points_in: w.points_in,
+            points_out: w.frame.cloud.len(),
+            z_r: codes.z_r.clone(),
+            z_e: codes.z_e.clone(),
+            z_i: codes.z_i.clone(),
+            matches: w.matches,
+            truth_label,
+            timing: Some(timing.clone()),
+            codes: Some(codes),
+        };
+        let mut all_ok = true;
+        for slot in slots.iter_mut() {
+            let Some(sink) = slot.sink.as_mut() else {
+                all_ok = false;
+                continue;
+            };
+            match sink.write(&tag, &w.frame) {
+                Ok(Written::Stored) => {}
+                Ok(Written::Duplicate) => {
+                    c.sink_duplicates.fetch_add(1, Ordering::Relaxed);
+                }
+                Err(e) => {
+                    all_ok = false;
+                    tracing::warn!(error = %e, "sink write failed");
+                    c.sink.failed.fetch_add(1, Ordering::Relaxed);
+                    let reopen = match policy {
+                        FailurePolicy::Restart {
+                            max_restarts,
+                            backoff_ms,
+                        } if slot.attempts < max_restarts => Some(backoff_ms),
+                        _ => None,
+                    };
+                    // A daemon sink keeps its client: the next tag is the retry.
+                    if matches!(slot.cfg, SinkConfig::Daemon { .. }) && reopen.is_some() {
+                        slot.attempts += 1;
+                        c.sink_restarts.fetch_add(1, Ordering::Relaxed);
+                        continue;
+                    }
+                    if let Some(old) = slot.sink.take() {
+                        let _ = old.finish();
+                    }
+                    match reopen {
+                        Some(backoff) => {
+                            slot.attempts += 1;
+                            c.sink_restarts.fetch_add(1, Ordering::Relaxed);
+                            wait_unless_stopped(backoff, &stop);
+                            match open_sink(&slot.cfg, slot.attempts) {
+                                Ok(s) => slot.sink = Some(s),
+                                Err(e2) => {
+                                    tracing::error!(error = %e2, "reopening a sink failed");
+                                    give_up(&error, &stop, format!("{e}; reopening: {e2}"));
+                                }
+                            }
+                        }
+                        None => give_up(&error, &stop, e.to_string()),
+                    }
+                }
+            }
+        }
+        c.sink.latency.record_ms(t.elapsed().as_secs_f64() * 1e3);
+        c.sink.processed.fetch_add(1, Ordering::Relaxed);
+        if all_ok {
+            c.total.record_ms(timing.total_ms);
+            c.tags.fetch_add(1, Ordering::Relaxed);
+        }
+    }
+    for slot in slots {
+        if let Some(s) = slot.sink {
+            if let Err(e) = s.finish() {
+                give_up(&error, &stop, format!("flushing a sink: {e}"));
+            }
+        }
+    }
+}
+
+/// Watches the running stages from the calling thread until `done()`:
+/// prints the status line once a second, and once `stop` has been set for
+/// `sink_flush_timeout_ms` tells the stages to stop waiting on a stuck
+/// consumer (`abandon`), so a shutdown never hangs.
+fn supervise(
+    cfg: &PipelineConfig,
+    c: &Counters,
+    stop: &AtomicBool,
+    abandon: &AtomicBool,
+    status: bool,
+    t0: Instant,
+    done: impl Fn() -> bool,
+) {
+    let mut stopped_at: Option<Instant> = None;
+    let (mut last_t, mut last_n) = (t0, 0u64);
+    while !done() {
+        std::thread::sleep(Duration::from_millis(20));
+        if stop.load(Ordering::Relaxed) {
+            let at = *stopped_at.get_or_insert_with(Instant::now);
+            if at.elapsed() > Duration::from_millis(cfg.sink_flush_timeout_ms) {
+                abandon.store(true, Ordering::Relaxed);
+            }
+        }
+        if status && last_t.elapsed() >= Duration::from_secs(1) {
+            let n = c.tags.load(Ordering::Relaxed);
+            let fps = (n - last_n) as f64 / last_t.elapsed().as_secs_f64();
+            (last_t, last_n) = (Instant::now(), n);
+            eprint!("\r{}   ", c.status_line(fps));
+        }
+    }
+}
+
+fn give_up(error: &Mutex<Option<String>>, stop: &AtomicBool, message: String) {
+    tracing::error!(%message, "a sink gave up; stopping the pipeline");
+    if let Ok(mut g) = error.lock() {
+        g.get_or_insert(message);
+    }
+    stop.store(true, Ordering::Relaxed);
+}
+
+/// Runs a pipeline until the source ends, `max_frames` frames are read, or
 /// `stop` is set; flushes the sinks and returns the summary.
 ///
 /// # Errors
@@ -191,309 +325,94 @@ fn open_sources(cfg: &PipelineConfig) -> Result<Box<dyn Source>> {
 pub fn run(cfg: &PipelineConfig, stop: Arc<AtomicBool>, status: bool) -> Result<RunSummary> {
     let t0 = Instant::now();
     let encoder = Encoder::load(&cfg.model)?;
-    let mut gallery = match &cfg.gallery {
-        Some(g) => Some(store::load(&g.path)?),
-        None => None,
-    };
-    if let Some(g) = gallery.as_mut() {
-        g.build_indexes();
-    }
-    let mut source = open_sources(cfg)?;
-    let counters = Arc::new(Counters::default());
+    let retriever = cfg.gallery.as_ref().map(Retriever::open).transpose()?;
+    let slots = cfg
+        .sinks
+        .iter()
+        .map(|s| {
+            Ok(SinkSlot {
+                cfg: s.clone(),
+                sink: Some(open_sink(s, 0)?),
+                attempts: 0,
+            })
+        })
+        .collect::<Result<Vec<_>>>()?;
+    let source = open_sources(cfg)?;
+    let c = Arc::new(Counters::default());
+    let abandon = AtomicBool::new(false);
     let (tx_pre, rx_pre) = bounded::<Work>(cfg.queue);
     let (tx_enc, rx_enc) = bounded::<Work>(cfg.queue);
     let (tx_ret, rx_ret) = bounded::<Work>(cfg.queue);
     let (tx_sink, rx_sink) = bounded::<Work>(cfg.queue);
+    let sink_error = Arc::new(Mutex::new(None::<String>));
+    let rx_sink_oldest = rx_sink.clone();
+    let sink_thread = {
+        let (c, stop, err, policy) = (c.clone(), stop.clone(), sink_error.clone(), cfg.on_failure);
+        std::thread::Builder::new()
+            .name("sink".into())
+            .spawn(move || sink_actor(rx_sink, slots, policy, c, stop, err))
+            .map_err(|e| crate::Error::io("<thread>", e))?
+    };
+    let (spaces, k) = cfg
+        .gallery
+        .as_ref()
+        .map(|g| (g.spaces.clone(), g.k))
+        .unwrap_or_default();
+    let steps = cfg.preprocess_steps();
+    let delay = Duration::from_millis(cfg.encoder_delay_ms);
     let mode = cfg.mode;
-    let source_error = Arc::new(Mutex::new(None::<String>));
-    let latencies = Arc::new(Mutex::new(Vec::<f64>::new()));
-    let tags = Arc::new(AtomicU64::new(0));
-    std::thread::scope(|s| -> Result<()> {
-        // Source.
-        {
-            let (tx, rxd, c, stop, err) = (
-                tx_pre,
-                rx_pre.clone(),
-                counters.clone(),
-                stop.clone(),
-                source_error.clone(),
-            );
-            let max = cfg.max_frames;
-            s.spawn(move || {
-                let mut n = 0u64;
-                while !stop.load(Ordering::Relaxed) && max.is_none_or(|m| n < m) {
-                    match source.next_frame() {
-                        Ok(Some(frame)) => {
-                            n += 1;
-                            c.frames_in.fetch_add(1, Ordering::Relaxed);
-                            let w = Work {
-                                points_in: frame.cloud.len(),
-                                frame,
-                                start: Instant::now(),
-                                codes: None,
-                                matches: BTreeMap::new(),
-                                timing: Timing::default(),
-                            };
-                            if !send(&tx, &rxd, w, mode, &c.preprocess) {
-                                break;
-                            }
-                        }
-                        Ok(None) => break,
-                        Err(e) => {
-                            tracing::error!(error = %e, "source failed");
-                            if let Ok(mut g) = err.lock() {
-                                *g = Some(e.to_string());
-                            }
-                            break;
-                        }
-                    }
-                }
-            });
-        }
-        // Preprocess.
-        {
-            let steps = Steps {
-                crop: cfg.crop,
-                voxel: cfg.voxel,
-                outliers: cfg.outliers,
-                ..Default::default()
-            };
-            let (rx, tx, rxd, c) = (rx_pre, tx_enc, rx_enc.clone(), counters.clone());
-            s.spawn(move || {
-                for mut w in rx {
-                    let _span = tracing::debug_span!("preprocess", seq = w.frame.seq, sensor = %w.frame.sensor).entered();
-                    let t = Instant::now();
-                    match steps.run(&w.frame.cloud) {
-                        Ok((cloud, _)) if !cloud.is_empty() => w.frame.cloud = cloud,
-                        Ok(_) => {
-                            c.preprocess.failed.fetch_add(1, Ordering::Relaxed);
-                            continue;
-                        }
-                        Err(e) => {
-                            tracing::warn!(error = %e, seq = w.frame.seq, "preprocess failed");
-                            c.preprocess.failed.fetch_add(1, Ordering::Relaxed);
-                            continue;
-                        }
-                    }
-                    w.timing.preprocess_ms = ms(t.elapsed());
-                    c.preprocess.processed.fetch_add(1, Ordering::Relaxed);
-                    if !send(&tx, &rxd, w, mode, &c.encode) {
-                        break;
-                    }
-                }
-            });
-        }
-        // Encode.
-        {
-            let (rx, tx, rxd, c, enc) =
-                (rx_enc, tx_ret, rx_ret.clone(), counters.clone(), &encoder);
-            let delay = Duration::from_millis(cfg.encoder_delay_ms);
-            s.spawn(move || {
-                for mut w in rx {
-                    let _span = tracing::debug_span!("encode", seq = w.frame.seq).entered();
-                    let t = Instant::now();
-                    if !delay.is_zero() {
-                        std::thread::sleep(delay);
-                    }
-                    // Seeded by the sequence number: replays resample identically.
-                    match enc.encode_cloud(&w.frame.cloud, w.frame.seq) {
-                        Ok((codes, _)) => w.codes = Some(codes),
-                        Err(e) => {
-                            tracing::warn!(error = %e, seq = w.frame.seq, "encode failed");
-                            c.encode.failed.fetch_add(1, Ordering::Relaxed);
-                            continue;
-                        }
-                    }
-                    w.timing.encode_ms = ms(t.elapsed());
-                    c.encode.processed.fetch_add(1, Ordering::Relaxed);
-                    if !send(&tx, &rxd, w, mode, &c.retrieve) {
-                        break;
-                    }
-                }
-            });
-        }
-        // Retrieve.
-        {
-            let (rx, tx, rxd, c) = (rx_ret, tx_sink, rx_sink.clone(), counters.clone());
-            let spec = cfg.gallery.clone();
-            let mut gallery = gallery;
-            s.spawn(move || {
-                for mut w in rx {
-                    let t = Instant::now();
-                    if let (Some(g), Some(spec), Some(codes)) = (gallery.as_mut(), &spec, &w.codes)
-                    {
-                        for &space in &spec.spaces {
-                            match g.query(space, &space.vector(codes), spec.k) {
-                                Ok(mut m) => {
-                                    // Tags carry id, label and distance; metadata stays in the gallery.
-                                    m.iter_mut()
-                                        .for_each(|x| x.metadata = serde_json::Value::Null);
-                                    w.matches.insert(format!("{space:?}").to_lowercase(), m);
-                                }
-                                Err(e) => {
-                                    tracing::warn!(error = %e, "gallery query failed");
-                                    c.retrieve.failed.fetch_add(1, Ordering::Relaxed);
-                                }
-                            }
-                        }
-                    }
-                    w.timing.retrieve_ms = ms(t.elapsed());
-                    c.retrieve.processed.fetch_add(1, Ordering::Relaxed);
-                    if !send(&tx, &rxd, w, mode, &c.sink) {
-                        break;
-                    }
-                }
-            });
-        }
-        // Status line.
-        if status {
-            let (c, stop2) = (counters.clone(), stop.clone());
-            let tags2 = tags.clone();
-            s.spawn(move || {
-                let mut last = (Instant::now(), 0u64);
-                while !stop2.load(Ordering::Relaxed) {
-                    std::thread::sleep(Duration::from_millis(1000));
-                    let n = tags2.load(Ordering::Relaxed);
-                    let fps = (n - last.1) as f64 / last.0.elapsed().as_secs_f64();
-                    last = (Instant::now(), n);
-                    let d = |s: &StageCounters| s.dropped.load(Ordering::Relaxed);
-                    eprint!(
-                        "\r{n} tags, {fps:.1} fps, drops pre/enc/ret/sink {}/{}/{}/{}   ",
-                        d(&c.preprocess),
-                        d(&c.encode),
-                        d(&c.retrieve),
-                        d(&c.sink)
-                    );
-                }
-            });
-        }
-        // Sinks (this thread).
-        let mut jsonl: Vec<(Box<dyn Write>, bool)> = Vec::new();
-        let mut mcap: Vec<crate::recording::RecordingWriter> = Vec::new();
-        for sc in &cfg.sinks {
-            match sc {
-                SinkConfig::Jsonl { path, no_timing } => {
-                    let w: Box<dyn Write> = if path.as_os_str() == "-" {
-                        Box::new(std::io::BufWriter::new(std::io::stdout()))
-                    } else {
-                        Box::new(std::io::BufWriter::new(
-                            std::fs::File::create(path).map_err(|e| Error::io(path, e))?,
-                        ))
-                    };
-                    jsonl.push((w, *no_timing));
-                }
-                SinkConfig::Mcap { path } => {
-                    mcap.push(crate::recording::RecordingWriter::create(path)?)
-                }
-            }
-        }
-        let mut declared = std::collections::HashSet::new();
-        for w in rx_sink {
-            let Some(codes) = &w.codes else { continue };
-            let mut timing = w.timing.clone();
-            timing.total_ms = ms(w.start.elapsed());
-            let truth_label = w
-                .frame
-                .ground_truth
-                .as_deref()
-                .and_then(|t| serde_json::from_str::<serde_json::Value>(t).ok())
-                .and_then(|v| v.get("label").and_then(|l| l.as_str()).map(str::to_string));
-            let mut tag = Tag {
-                sensor: w.frame.sensor.clone(),
-                seq: w.frame.seq,
-                stamp_ns: w.frame.stamp_ns,
-                points_in: w.points_in,
-                points_out: w.frame.cloud.len(),
-                z_r: codes.z_r.clone(),
-                z_e: codes.z_e.clone(),
-                z_i: codes.z_i.clone(),
-                matches: w.matches,
-                truth_label,
-                timing: Some(timing.clone()),
-            };
-            for (out, no_timing) in jsonl.iter_mut() {
-                let t = if *no_timing { tag.timing.take() } else { None };
-                let line = serde_json::to_string(&tag).unwrap_or_default();
-                if t.is_some() {
-                    tag.timing = t;
-                }
-                if writeln!(out, "{line}").is_err() {
-                    counters.sink.failed.fetch_add(1, Ordering::Relaxed);
-                }
-            }
-            for m in mcap.iter_mut() {
-                if declared.insert(w.frame.sensor.clone()) {
-                    let _ = m.add_sensor(crate::recording::SensorMeta {
-                        id: w.frame.sensor.clone(),
-                        extrinsic: crate::recording::IDENTITY,
-                        intrinsics: w.frame.intrinsics,
-                    });
-                }
-                let mut f = w.frame.clone();
-                f.cloud = PointCloud::default();
-                let ok = m.write_frame(&f).is_ok()
-                    && m.write_tag(
-                        w.frame.seq,
-                        w.frame.stamp_ns,
-                        &serde_json::to_string(&tag).unwrap_or_default(),
-                    )
-                    .is_ok();
-                if !ok {
-                    counters.sink.failed.fetch_add(1, Ordering::Relaxed);
-                }
-            }
-            if let Ok(mut l) = latencies.lock() {
-                if l.len() < 1_000_000 {
-                    l.push(timing.total_ms);
-                }
-            }
-            counters.sink.processed.fetch_add(1, Ordering::Relaxed);
-            tags.fetch_add(1, Ordering::Relaxed);
-        }
-        for (mut out, _) in jsonl {
-            let _ = out.flush();
-        }
-        for m in mcap {
-            m.finish()?;
-        }
-        stop.store(true, Ordering::Relaxed);
-        Ok(())
-    })?;
+    let (source_stats, source_error) = std::thread::scope(|s| {
+        let c = &*c;
+        let abandon = &abandon;
+        let link = |rx, tx, tx_oldest, me, next| Link {
+            rx,
+            tx,
+            tx_oldest,
+            mode,
+            me,
+            next,
+            abandon,
+        };
+        let src = {
+            let (oldest, stop) = (rx_pre.clone(), &*stop);
+            s.spawn(move || source_actor(cfg, source, tx_pre, oldest, c, stop, abandon))
+        };
+        let pre = link(rx_pre, tx_enc, rx_enc.clone(), &c.preprocess, &c.encode);
+        let enc = link(rx_enc, tx_ret, rx_ret.clone(), &c.encode, &c.retrieve);
+        let ret = link(rx_ret, tx_sink, rx_sink_oldest, &c.retrieve, &c.sink);
+        let stages = [
+            s.spawn(move || preprocess_stage(pre, steps)),
+            s.spawn(|| encode_stage(enc, &encoder, delay)),
+            s.spawn(move || retrieve_stage(ret, retriever, &spaces, k)),
+        ];
+        supervise(cfg, c, &stop, abandon, status, t0, || {
+            src.is_finished() && stages.iter().all(|h| h.is_finished())
+        });
+        src.join().unwrap_or_else(|_| {
+            (
+                SourceStats::default(),
+                Some("the source thread panicked".into()),
+            )
+        })
+    });
+    // The stages are done; give the sinks until the deadline to flush.
+    let deadline = Instant::now() + Duration::from_millis(cfg.sink_flush_timeout_ms);
+    while !sink_thread.is_finished() && Instant::now() < deadline {
+        std::thread::sleep(Duration::from_millis(10));
+    }
+    if sink_thread.is_finished() {
+        let _ = sink_thread.join();
+    } else if let Ok(mut g) = sink_error.lock() {
+        g.get_or_insert(format!(
+            "a sink did not finish within {} ms; its last tags may be lost",
+            cfg.sink_flush_timeout_ms
+        ));
+    }
     if status {
         eprintln!();
     }
-    let mut l = latencies.lock().map(|l| l.clone()).unwrap_or_default();
-    l.sort_by(f64::total_cmp);
-    let pct = |p: f64| {
-        if l.is_empty() {
-            0.0
-        } else {
-            l[((l.len() - 1) as f64 * p).round() as usize]
-        }
-    };
-    let c = &counters;
-    let per = |f: &dyn Fn(&StageCounters) -> u64| -> BTreeMap<String, u64> {
-        [
-            ("preprocess", &c.preprocess),
-            ("encode", &c.encode),
-            ("retrieve", &c.retrieve),
-            ("sink", &c.sink),
-        ]
-        .into_iter()
-        .map(|(n, s)| (n.to_string(), f(s)))
-        .collect()
-    };
-    let seconds = t0.elapsed().as_secs_f64();
-    let n = tags.load(Ordering::Relaxed);
-    Ok(RunSummary {
-        frames_in: c.frames_in.load(Ordering::Relaxed),
-        tags: n,
-        dropped: per(&|s| s.dropped.load(Ordering::Relaxed)),
-        failed: per(&|s| s.failed.load(Ordering::Relaxed)),
-        latency_p50_ms: pct(0.5),
-        latency_p99_ms: pct(0.99),
-        seconds,
-        fps: n as f64 / seconds.max(1e-9),
-        source_error: source_error.lock().ok().and_then(|g| g.clone()),
-    })
+    let mut summary = RunSummary::of(&c, t0.elapsed().as_secs_f64(), source_stats);
+    summary.source_error = source_error;
+    summary.sink_error = sink_error.lock().ok().and_then(|g| g.clone());
+    Ok(summary)
 }

@@ -51,18 +51,27 @@ pub fn save<M: Module>(
     optim: &ModuleOptimizer,
     state: &CheckpointState,
 ) -> Result<()> {
-    let (w, o, s) = paths(dir, &state.level);
-    let wb = model
-        .clone()
-        .into_record()
-        .into_bytes()
-        .map_err(|e| record_err(&w, e))?;
-    write_atomically(&w, |f| f.write_all(&wb))?;
+    let (_, o, s) = paths(dir, &state.level);
+    save_weights(dir, &state.level, model)?;
     let ob = optim.into_bytes().map_err(|e| record_err(&o, e))?;
     write_atomically(&o, |f| f.write_all(&ob))?;
     let sj = serde_json::to_vec_pretty(state).map_err(|e| record_err(&s, e))?;
     // The state file goes last: it names a complete checkpoint.
     write_atomically(&s, |f| f.write_all(&sj))
+}
+
+/// Saves only the weights of `model` as `level` in `dir` (atomically).
+///
+/// # Errors
+/// When serialisation or the write fails.
+pub fn save_weights<M: Module>(dir: &Path, level: &str, model: &M) -> Result<()> {
+    let (w, _, _) = paths(dir, level);
+    let wb = model
+        .clone()
+        .into_record()
+        .into_bytes()
+        .map_err(|e| record_err(&w, e))?;
+    write_atomically(&w, |f| f.write_all(&wb))
 }
 
 /// Loads only the weights of `level` from `dir` into `model`.

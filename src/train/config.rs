@@ -101,6 +101,27 @@ pub struct VaeConfig {
     /// Central finite-difference step of the Jacobian penalty.
     #[serde(default = "fd_step")]
     pub jacobian_step: f64,
+    /// Bodies of the training split held out from GDVAE training (taken
+    /// after the AE's `max_shapes`, so neither level sees them) for
+    /// per-epoch validation retrieval; 0 = none.
+    #[serde(default)]
+    pub validation_shapes: usize,
+    /// Which epoch's weights are exported.
+    #[serde(default)]
+    pub select: EpochSelect,
+}
+
+/// Which epoch of a GDVAE run the model folder gets.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum EpochSelect {
+    /// The last epoch.
+    #[default]
+    Last,
+    /// The epoch with the best validation disentanglement score
+    /// `E_β(z_I)/E_β(z_E) + E_θ(z_E)/E_θ(z_I)` (lower is better; needs
+    /// `validation_shapes` of bodies). The test split is never looked at.
+    Disentanglement,
 }
 
 fn yes() -> bool {
@@ -171,6 +192,12 @@ impl TrainConfig {
             if !(v.is_finite() && v > 0.0) {
                 return Err(Error::invalid(n, "must be a positive number"));
             }
+        }
+        if self.vae.select == EpochSelect::Disentanglement && self.vae.validation_shapes < 10 {
+            return Err(Error::invalid(
+                "vae.validation_shapes",
+                "select = \"disentanglement\" needs at least 10 validation shapes",
+            ));
         }
         if self.ae.batch < 2 || self.vae.batch < 2 {
             return Err(Error::invalid(

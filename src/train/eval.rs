@@ -130,6 +130,98 @@ fn top_k(codes: &[Vec<f32>], q: usize, k: usize) -> Vec<usize> {
     d.into_iter().take(k).map(|(_, i)| i).collect()
 }
 
+/// Ground truth of a retrieval set: shape parameters β and joint
+/// quaternions per shape, with the all-pairs means that normalise E_β and E_θ.
+#[derive(Debug, Clone)]
+pub struct RetrievalTruth {
+    betas: Vec<[f64; 6]>,
+    quats: Vec<Vec<UnitQuaternion<f64>>>,
+    all_beta: f64,
+    all_theta: f64,
+}
+
+impl RetrievalTruth {
+    /// Reads β and the pose of every body in `samples`.
+    ///
+    /// # Errors
+    /// When a sample is not a posed body.
+    pub fn of(samples: &[Sample]) -> Result<RetrievalTruth> {
+        let betas: Vec<[f64; 6]> = samples
+            .iter()
+            .map(|s| {
+                s.record
+                    .phenotype
+                    .ok_or_else(|| Error::invalid("data", "retrieval needs bodies (phenotype β)"))
+            })
+            .collect::<Result<_>>()?;
+        let bones: Vec<String> = samples
+            .iter()
+            .filter_map(|s| s.record.pose.as_ref())
+            .flat_map(|p| p.bones.keys().cloned())
+            .collect::<BTreeSet<_>>()
+            .into_iter()
+            .collect();
+        let quats: Vec<Vec<UnitQuaternion<f64>>> = samples
+            .iter()
+            .map(|s| joint_quaternions(s, &bones))
+            .collect::<Result<_>>()?;
+        let m = samples.len();
+        let (mut all_b, mut all_t) = (0.0, 0.0);
+        for i in 0..m {
+            for j in 0..m {
+                if i != j {
+                    all_b += e_beta(&betas[i], &betas[j]);
+                    all_t += e_theta(&quats[i], &quats[j]);
+                }
+            }
+        }
+        let pairs = (m * m.saturating_sub(1)).max(1) as f64;
+        Ok(RetrievalTruth {
+            betas,
+            quats,
+            all_beta: all_b / pairs,
+            all_theta: all_t / pairs,
+        })
+    }
+
+    /// Shapes in the set.
+    pub fn len(&self) -> usize {
+        self.betas.len()
+    }
+
+    /// Whether the set is empty.
+    pub fn is_empty(&self) -> bool {
+        self.betas.is_empty()
+    }
+
+    /// Normalised (E_β, E_θ) of top-`k` L2 retrieval with one vector per
+    /// shape (leave-one-out: a query never retrieves itself).
+    pub fn score(&self, vecs: &[Vec<f32>], k: usize) -> (f64, f64) {
+        let m = self.len().min(vecs.len());
+        if m <= k || k == 0 {
+            return (f64::NAN, f64::NAN);
+        }
+        let (mut eb, mut et) = (0.0, 0.0);
+        for q in 0..m {
+            let nn = top_k(&vecs[..m], q, k);
+            eb += nn
+                .iter()
+                .map(|&r| e_beta(&self.betas[q], &self.betas[r]))
+                .sum::<f64>()
+                / k as f64;
+            et += nn
+                .iter()
+                .map(|&r| e_theta(&self.quats[q], &self.quats[r]))
+                .sum::<f64>()
+                / k as f64;
+        }
+        (
+            eb / m as f64 / self.all_beta,
+            et / m as f64 / self.all_theta,
+        )
+    }
+}
+
 /// Runs the retrieval protocol on up to `n` held-out bodies of `data`.
 ///
 /// # Errors
@@ -155,58 +247,15 @@ pub fn retrieval(
             format!("{} held-out shapes; need more than k = {k}", samples.len()),
         ));
     }
-    let betas: Vec<[f64; 6]> = samples
-        .iter()
-        .map(|s| {
-            s.record
-                .phenotype
-                .ok_or_else(|| Error::invalid("data", "retrieval needs bodies (phenotype β)"))
-        })
-        .collect::<Result<_>>()?;
-    let bones: Vec<String> = samples
-        .iter()
-        .filter_map(|s| s.record.pose.as_ref())
-        .flat_map(|p| p.bones.keys().cloned())
-        .collect::<BTreeSet<_>>()
-        .into_iter()
-        .collect();
-    let quats: Vec<Vec<UnitQuaternion<f64>>> = samples
-        .iter()
-        .map(|s| joint_quaternions(s, &bones))
-        .collect::<Result<_>>()?;
+    let truth = RetrievalTruth::of(&samples)?;
     let m = samples.len();
-    let (mut all_b, mut all_t) = (0.0, 0.0);
-    for i in 0..m {
-        for j in 0..m {
-            if i != j {
-                all_b += e_beta(&betas[i], &betas[j]);
-                all_t += e_theta(&quats[i], &quats[j]);
-            }
-        }
-    }
-    let pairs = (m * (m - 1)) as f64;
-    let (all_b, all_t) = (all_b / pairs, all_t / pairs);
     let spaces = ["X", "z", "z_E", "z_I"];
     let mut per: Vec<Vec<(f64, f64)>> = vec![Vec::new(); spaces.len()];
     for rep in 0..repeats.max(1) {
         let codes = encode_samples(enc, &samples, 1 + rep as u64)?;
         for (si, sp) in spaces.iter().enumerate() {
             let vecs: Vec<Vec<f32>> = codes.iter().map(|c| space(c, sp)).collect();
-            let (mut eb, mut et) = (0.0, 0.0);
-            for q in 0..m {
-                let nn = top_k(&vecs, q, k);
-                eb += nn
-                    .iter()
-                    .map(|&r| e_beta(&betas[q], &betas[r]))
-                    .sum::<f64>()
-                    / k as f64;
-                et += nn
-                    .iter()
-                    .map(|&r| e_theta(&quats[q], &quats[r]))
-                    .sum::<f64>()
-                    / k as f64;
-            }
-            per[si].push((eb / m as f64 / all_b, et / m as f64 / all_t));
+            per[si].push(truth.score(&vecs, k));
         }
     }
     let stats = |v: &[f64]| {

@@ -31,3 +31,5 @@ pub mod progress;
 pub mod samples;
 #[cfg(feature = "train")]
 pub mod vae;
+#[cfg(feature = "train")]
+pub mod validation;

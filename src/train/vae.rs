@@ -18,8 +18,9 @@ use rand_chacha::ChaCha8Rng;
 use crate::error::{Error, Result};
 use crate::train::ae::{batch_tensor, floats, load_ae};
 use crate::train::checkpoint::{self, CheckpointState};
-use crate::train::config::{Ablation, TrainConfig};
+use crate::train::config::{Ablation, EpochSelect, TrainConfig};
 use crate::train::dataset::{Dataset, Split};
+use crate::train::eval::RetrievalTruth;
 use crate::train::export::XNorm;
 use crate::train::losses::{
     covariance_penalty, hfvae_terms, jacobian_penalty, quaternion_loss, spectral_loss,
@@ -27,6 +28,7 @@ use crate::train::losses::{
 };
 use crate::train::nets::{Autoencoder, Gdvae};
 use crate::train::samples::{load_samples, Sample};
+use crate::train::validation::Validation;
 
 /// Options of one `scantag train vae` run.
 #[derive(Debug, Clone)]
@@ -56,6 +58,8 @@ pub struct VaeRun {
 pub struct VaeSummary {
     /// Epochs completed.
     pub epochs_done: usize,
+    /// The epoch whose weights were exported (or would be).
+    pub selected_epoch: usize,
     /// Stopped early on request.
     pub stopped: bool,
     /// Training codes (shapes × augment copies).
@@ -69,7 +73,7 @@ pub struct VaeSummary {
 }
 
 /// Metric columns of the VAE log.
-pub const VAE_COLUMNS: [&str; 15] = [
+pub const VAE_COLUMNS: [&str; 20] = [
     "loss",
     "l_v",
     "l_q",
@@ -82,8 +86,13 @@ pub const VAE_COLUMNS: [&str; 15] = [
     "jac_e_wrt_i",
     "jac_i_wrt_e",
     "spectral",
-    "test_l_v",
-    "test_spectral",
+    "val_l_v",
+    "val_spectral",
+    "val_eb_ze",
+    "val_eb_zi",
+    "val_et_ze",
+    "val_et_zi",
+    "val_score",
     "shapes_per_s",
 ];
 
@@ -225,7 +234,7 @@ fn rows(idx: &[usize], width: usize, data: &[f32], device: &Device) -> Tensor<2>
     Tensor::from_data(TensorData::new(v, [idx.len(), width]), device)
 }
 
-fn batch(set: &CodeSet, idx: &[usize], cfg: &TrainConfig, d: &Device) -> [Tensor<2>; 3] {
+pub(crate) fn batch(set: &CodeSet, idx: &[usize], cfg: &TrainConfig, d: &Device) -> [Tensor<2>; 3] {
     [
         rows(idx, 4, &set.r, d),
         rows(idx, cfg.arch.latent, &set.x, d),
@@ -244,14 +253,30 @@ pub fn train_vae(run: &VaeRun) -> Result<VaeSummary> {
     device.seed(cfg.seed);
     let ae = load_ae(&run.ae, cfg, &device)?;
     let data = Dataset::open(&run.data)?;
-    let train = load_samples(
+    let n_val = cfg.vae.validation_shapes;
+    let mut train = load_samples(
         &data,
         Split::Train,
         cfg.ae.surface_points,
-        cfg.ae.max_shapes,
+        cfg.ae.max_shapes.map(|m| m + n_val),
         run.progress,
     )?;
-    let test = load_samples(&data, Split::Test, cfg.ae.surface_points, Some(256), false)?;
+    if n_val > 0 && train.len() <= n_val {
+        return Err(Error::invalid(
+            "vae.validation_shapes",
+            format!(
+                "{n_val} held out of {} training shapes leaves none to train on",
+                train.len()
+            ),
+        ));
+    }
+    // The validation shapes come after the AE's `max_shapes`: neither level trains on them.
+    let val = train.split_off(train.len() - n_val);
+    let val_truth = if val.is_empty() || val.iter().any(|s| s.record.phenotype.is_none()) {
+        None
+    } else {
+        Some(RetrievalTruth::of(&val)?)
+    };
     tracing::info!(
         shapes = train.len(),
         copies = cfg.vae.augment_copies,
@@ -267,11 +292,15 @@ pub fn train_vae(run: &VaeRun) -> Result<VaeSummary> {
         &device,
     )?;
     let mut codes = codes;
-    let mut test_codes = encode_codes(&ae, &test, cfg, 1, 0.0, cfg.seed ^ 0x7e57, &device)?;
+    let mut val_codes = encode_codes(&ae, &val, cfg, 1, 0.0, cfg.seed ^ 0x7e57, &device)?;
     // The GDVAE works on standardised X (folded back into the graphs on export).
     let x_norm = XNorm::of(&codes.x, cfg.arch.latent);
     x_norm.apply(&mut codes.x);
-    x_norm.apply(&mut test_codes.x);
+    x_norm.apply(&mut val_codes.x);
+    let validation = Validation {
+        codes: val_codes,
+        truth: val_truth,
+    };
     if codes.len < cfg.vae.batch {
         return Err(Error::invalid(
             "data",
@@ -302,6 +331,14 @@ pub fn train_vae(run: &VaeRun) -> Result<VaeSummary> {
     )?;
     let (mut vae, mut optim, mut log) = (st.model, st.optim, st.log);
     let (mut done, mut steps) = (st.epochs_done, st.steps);
+    // The best validation epoch so far (its weights are kept as `vae-best`).
+    let score_col = VAE_COLUMNS.len() - 2;
+    let mut best: Option<(usize, f64)> = log
+        .rows
+        .iter()
+        .filter(|(_, v)| v.get(score_col).is_some_and(|x| x.is_finite()))
+        .map(|(e, v)| (*e, v[score_col]))
+        .min_by(|a, b| a.1.total_cmp(&b.1));
     let (mut seen, t_run) = (0usize, Instant::now());
     let mut stopped = false;
     let bsz = cfg.vae.batch;
@@ -353,20 +390,26 @@ pub fn train_vae(run: &VaeRun) -> Result<VaeSummary> {
             );
             break;
         }
-        let (tl, ts) = evaluate(&vae, &test_codes, cfg, &device)?;
         let rate = (nb * bsz) as f64 / t0.elapsed().as_secs_f64();
+        let val = validation.measure(&vae, cfg, &device)?;
         let mut row: Vec<f64> = sums.iter().map(|s| s / nb.max(1) as f64).collect();
-        row.extend([tl, ts, rate]);
+        row.extend(val.values());
+        row.push(rate);
         tracing::info!(
             epoch = epoch + 1,
             loss = row[0],
             l_v = row[1],
             spectral = row[11],
-            test_l_v = tl,
+            val_l_v = val.l_v,
+            val_score = val.score(),
             "vae epoch"
         );
         log.push(epoch + 1, row);
         done = epoch + 1;
+        if val.score().is_finite() && best.is_none_or(|(_, b)| val.score() < b) {
+            best = Some((done, val.score()));
+            checkpoint::save_weights(&run.out, "vae-best", &vae)?;
+        }
         checkpoint::save(
             &run.out,
             &vae,
@@ -381,10 +424,25 @@ pub fn train_vae(run: &VaeRun) -> Result<VaeSummary> {
         log.write(&run.out)?;
     }
     let exported = !stopped && done == cfg.vae.epochs;
+    let mut selected = done;
     if exported {
+        if cfg.vae.select == EpochSelect::Disentanglement {
+            let (epoch, score) = best.ok_or_else(|| {
+                Error::invalid(
+                    "vae.select",
+                    "no epoch had a finite validation score (are the shapes bodies?)",
+                )
+            })?;
+            tracing::info!(epoch, score, "exporting the best validation epoch");
+            vae = checkpoint::load_weights(&run.out, "vae-best", vae)?;
+            selected = epoch;
+        }
         let metrics = serde_json::json!({
             "ae": crate::train::export::last_row(&run.ae.join("metrics.json")),
-            "vae": log.rows.last().map(|(e, v)| {
+            "selected_epoch": selected,
+            "select": cfg.vae.select,
+            "validation_shapes": n_val,
+            "vae": log.rows.iter().find(|(e, _)| *e == selected).map(|(e, v)| {
                 let mut m = serde_json::Map::new();
                 m.insert("epoch".into(), (*e).into());
                 for (c, x) in VAE_COLUMNS.iter().zip(v) {
@@ -414,35 +472,11 @@ pub fn train_vae(run: &VaeRun) -> Result<VaeSummary> {
     }
     Ok(VaeSummary {
         epochs_done: done,
+        selected_epoch: selected,
         stopped,
         codes: codes.len,
         shapes_per_s: seen as f64 / t_run.elapsed().as_secs_f64().max(1e-9),
         loss: log.last("loss").unwrap_or(f64::NAN),
         exported,
     })
-}
-
-/// Held-out `L_V` (with means, no sampling) and spectral loss.
-fn evaluate(vae: &Gdvae, set: &CodeSet, cfg: &TrainConfig, device: &Device) -> Result<(f64, f64)> {
-    if set.len == 0 {
-        return Ok((f64::NAN, f64::NAN));
-    }
-    let plain = device.clone().inner();
-    let v = vae.valid();
-    let idx: Vec<usize> = (0..set.len).collect();
-    let [r, x, l] = batch(set, &idx, cfg, &plain);
-    let a = &cfg.arch;
-    let post = v.encoder.forward(r.clone(), x.clone());
-    let mu = post.mu();
-    let (r_hat, x_hat) = v.decode(
-        mu.clone().narrow(1, 0, a.z_r),
-        mu.clone().narrow(1, a.z_r, a.z_e + a.z_i),
-    );
-    let lv = vae_reconstruction(x, x_hat, r, r_hat, cfg.vae.w_q).mean();
-    let pred = v
-        .spectrum
-        .forward(mu.narrow(1, a.z_r + a.z_e, a.z_i))
-        .mul_scalar(cfg.vae.spectrum_scale);
-    let ls = spectral_loss(l, pred).mean();
-    Ok((floats(lv)?[0] as f64, floats(ls)?[0] as f64))
 }

@@ -1,0 +1,210 @@
+//! Where tags go: JSON lines (a file or stdout), MCAP (the frames with their
+//! tags on `/tags`, so a tagged recording opens in Foxglove), or a
+//! `scantag serve` daemon (each tag becomes a gallery entry). Every sink is
+//! opened from its `[[sink]]` section and can be reopened after a failure
+//! (`on_failure = "restart"`) without losing what it already wrote.
+
+use std::collections::HashSet;
+use std::io::Write;
+use std::path::{Path, PathBuf};
+
+use super::config::SinkConfig;
+use super::daemon_client::{DaemonClient, Pushed};
+use super::tag::Tag;
+use crate::cloud::PointCloud;
+use crate::recording::{RecordingWriter, SensorMeta, IDENTITY};
+use crate::sensor::SensorFrame;
+use crate::{Error, Result};
+
+/// What a write did.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Written {
+    /// The tag was written.
+    Stored,
+    /// The sink already had it (a daemon sink seeing a replay again).
+    Duplicate,
+}
+
+/// A tag consumer.
+pub trait Sink: Send {
+    /// Writes one tag (and, where the sink keeps them, its frame).
+    ///
+    /// # Errors
+    /// When the write fails; the pipeline counts it and applies its policy.
+    fn write(&mut self, tag: &Tag, frame: &SensorFrame) -> Result<Written>;
+    /// Flushes and closes.
+    ///
+    /// # Errors
+    /// When the final flush fails.
+    fn finish(self: Box<Self>) -> Result<()>;
+}
+
+/// Opens the sink of `cfg`; `attempt` > 0 reopens after a failure (JSON
+/// lines append to the same file; MCAP, which cannot be appended to,
+/// continues in `<name>.<attempt>.mcap`).
+///
+/// # Errors
+/// When the file cannot be created or the token variable is unset.
+pub fn open_sink(cfg: &SinkConfig, attempt: u32) -> Result<Box<dyn Sink>> {
+    Ok(match cfg {
+        SinkConfig::Jsonl { path, no_timing } => {
+            Box::new(JsonlSink::open(path, *no_timing, attempt)?)
+        }
+        SinkConfig::Mcap { path } => {
+            let path = if attempt == 0 {
+                path.clone()
+            } else {
+                numbered(path, attempt)
+            };
+            Box::new(McapSink {
+                writer: RecordingWriter::create(&path)?,
+                declared: HashSet::new(),
+            })
+        }
+        SinkConfig::Daemon {
+            url,
+            token_env,
+            timeout_ms,
+        } => {
+            let token = match token_env {
+                Some(var) => Some(std::env::var(var).map_err(|_| {
+                    Error::invalid(
+                        "sink.token_env",
+                        format!("environment variable `{var}` is not set"),
+                    )
+                })?),
+                None => None,
+            };
+            Box::new(DaemonSink {
+                client: DaemonClient::new(url, *timeout_ms, token),
+            })
+        }
+    })
+}
+
+fn numbered(path: &Path, n: u32) -> PathBuf {
+    let stem = path
+        .file_stem()
+        .map(|s| s.to_string_lossy().into_owned())
+        .unwrap_or_default();
+    let ext = path
+        .extension()
+        .map(|s| s.to_string_lossy().into_owned())
+        .unwrap_or_default();
+    path.with_file_name(format!("{stem}.{n}.{ext}"))
+}
+
+/// JSON lines, one tag per line, flushed per tag (a script reading the
+/// stream sees each frame as it is tagged).
+struct JsonlSink {
+    out: Box<dyn Write + Send>,
+    no_timing: bool,
+    path: PathBuf,
+}
+
+impl JsonlSink {
+    fn open(path: &Path, no_timing: bool, attempt: u32) -> Result<JsonlSink> {
+        let out: Box<dyn Write + Send> = if path.as_os_str() == "-" {
+            Box::new(std::io::stdout())
+        } else {
+            let f = std::fs::OpenOptions::new()
+                .create(true)
+                .write(true)
+                .append(attempt > 0)
+                .truncate(attempt == 0)
+                .open(path)
+                .map_err(|e| Error::io(path, e))?;
+            Box::new(std::io::BufWriter::new(f))
+        };
+        Ok(JsonlSink {
+            out,
+            no_timing,
+            path: path.to_path_buf(),
+        })
+    }
+}
+
+impl Sink for JsonlSink {
+    fn write(&mut self, tag: &Tag, _frame: &SensorFrame) -> Result<Written> {
+        let mut line = tag.to_json(!self.no_timing);
+        line.push('\n');
+        self.out
+            .write_all(line.as_bytes())
+            .and_then(|_| self.out.flush())
+            .map_err(|e| Error::io(&self.path, e))?;
+        Ok(Written::Stored)
+    }
+
+    fn finish(mut self: Box<Self>) -> Result<()> {
+        self.out.flush().map_err(|e| Error::io(&self.path, e))
+    }
+}
+
+/// MCAP: the frame (depth image when it came with one, else the
+/// preprocessed cloud) and its tag.
+struct McapSink {
+    writer: RecordingWriter,
+    declared: HashSet<String>,
+}
+
+impl Sink for McapSink {
+    fn write(&mut self, tag: &Tag, frame: &SensorFrame) -> Result<Written> {
+        if self.declared.insert(frame.sensor.clone()) {
+            self.writer.add_sensor(SensorMeta {
+                id: frame.sensor.clone(),
+                extrinsic: IDENTITY,
+                intrinsics: frame.intrinsics,
+            })?;
+        }
+        if frame.depth.is_some() {
+            // The raw depth image is smaller and lossless; the cloud is derived.
+            let f = SensorFrame {
+                cloud: PointCloud::default(),
+                ..frame.clone()
+            };
+            self.writer.write_frame(&f)?;
+        } else {
+            self.writer.write_frame(frame)?;
+        }
+        self.writer
+            .write_tag(frame.seq, frame.stamp_ns, &tag.to_json(true))?;
+        Ok(Written::Stored)
+    }
+
+    fn finish(self: Box<Self>) -> Result<()> {
+        self.writer.finish().map(|_| ())
+    }
+}
+
+/// Pushes every tag into a daemon's gallery.
+struct DaemonSink {
+    client: DaemonClient,
+}
+
+impl Sink for DaemonSink {
+    fn write(&mut self, tag: &Tag, _frame: &SensorFrame) -> Result<Written> {
+        let Some(codes) = &tag.codes else {
+            return Err(Error::invalid(
+                "sink",
+                "a tag without codes cannot be pushed",
+            ));
+        };
+        let id = format!("{}-{}", tag.sensor, tag.seq);
+        let label = tag
+            .truth_label
+            .clone()
+            .unwrap_or_else(|| tag.sensor.clone());
+        let meta =
+            serde_json::json!({ "sensor": tag.sensor, "seq": tag.seq, "stamp_ns": tag.stamp_ns });
+        Ok(
+            match self.client.push(&id, &label, "scantag run", meta, codes)? {
+                Pushed::Added => Written::Stored,
+                Pushed::AlreadyThere => Written::Duplicate,
+            },
+        )
+    }
+
+    fn finish(self: Box<Self>) -> Result<()> {
+        Ok(())
+    }
+}

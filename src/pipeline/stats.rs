@@ -1,0 +1,226 @@
+//! What a run counts: frames in, per-stage processed / dropped / failed
+//! frames with latency histograms (bounded memory: HDR histograms, not
+//! sample lists), restarts, and the summary and status line made of them.
+
+use std::collections::BTreeMap;
+use std::sync::atomic::{AtomicU64, Ordering};
+use std::sync::Mutex;
+
+use hdrhistogram::Histogram;
+use serde::Serialize;
+
+use crate::sensor::SourceStats;
+
+/// Latencies of one stage, µs resolution, 1 µs … 10 min, 3 significant digits.
+#[derive(Debug)]
+pub struct Latency(Mutex<Option<Histogram<u64>>>);
+
+impl Default for Latency {
+    fn default() -> Self {
+        // The bounds are constants hdrhistogram accepts, so this is always Some.
+        Latency(Mutex::new(
+            Histogram::new_with_bounds(1, 600_000_000, 3).ok(),
+        ))
+    }
+}
+
+impl Latency {
+    /// Records one latency, ms.
+    pub fn record_ms(&self, ms: f64) {
+        if let Ok(mut g) = self.0.lock() {
+            if let Some(h) = g.as_mut() {
+                h.saturating_record((ms * 1e3).max(1.0) as u64);
+            }
+        }
+    }
+
+    /// The `q` quantile, ms (0 when nothing was recorded).
+    pub fn quantile_ms(&self, q: f64) -> f64 {
+        match self.0.lock().ok().as_deref() {
+            Some(Some(h)) if !h.is_empty() => h.value_at_quantile(q) as f64 / 1e3,
+            _ => 0.0,
+        }
+    }
+}
+
+/// Counters of one stage.
+#[derive(Debug, Default)]
+pub struct StageCounters {
+    /// Frames handled.
+    pub processed: AtomicU64,
+    /// Frames dropped at this stage's input (live mode: oldest first).
+    pub dropped: AtomicU64,
+    /// Frames that failed in this stage (skipped).
+    pub failed: AtomicU64,
+    /// Time spent on each frame in this stage.
+    pub latency: Latency,
+}
+
+/// The stages, in pipeline order, as named in summaries.
+pub const STAGES: [&str; 4] = ["preprocess", "encode", "retrieve", "sink"];
+
+/// Counters of every stage, shared with the status line.
+#[derive(Debug, Default)]
+pub struct Counters {
+    /// Source → preprocess.
+    pub preprocess: StageCounters,
+    /// → encode.
+    pub encode: StageCounters,
+    /// → retrieve.
+    pub retrieve: StageCounters,
+    /// → sinks.
+    pub sink: StageCounters,
+    /// Frames the source produced.
+    pub frames_in: AtomicU64,
+    /// Tags written (every sink got them).
+    pub tags: AtomicU64,
+    /// Source → sinks latency of each tag.
+    pub total: Latency,
+    /// Source reopenings (`on_failure = "restart"`).
+    pub source_restarts: AtomicU64,
+    /// Sink reopenings.
+    pub sink_restarts: AtomicU64,
+    /// Tags a daemon sink already had (replays pushed twice).
+    pub sink_duplicates: AtomicU64,
+}
+
+impl Counters {
+    /// The counters of a stage by its [`STAGES`] name.
+    pub fn stage(&self, name: &str) -> Option<&StageCounters> {
+        match name {
+            "preprocess" => Some(&self.preprocess),
+            "encode" => Some(&self.encode),
+            "retrieve" => Some(&self.retrieve),
+            "sink" => Some(&self.sink),
+            _ => None,
+        }
+    }
+
+    /// One status line: tags, fps, drops and p50/p99 per stage.
+    pub fn status_line(&self, fps: f64) -> String {
+        let mut s = format!("{} tags {fps:.1} fps |", self.tags.load(Ordering::Relaxed));
+        for name in STAGES {
+            if let Some(c) = self.stage(name) {
+                s.push_str(&format!(
+                    " {name} {:.1}/{:.1} ms drop {}",
+                    c.latency.quantile_ms(0.5),
+                    c.latency.quantile_ms(0.99),
+                    c.dropped.load(Ordering::Relaxed)
+                ));
+            }
+        }
+        s
+    }
+}
+
+/// One stage in the summary.
+#[derive(Debug, Clone, Default, PartialEq, Serialize)]
+pub struct StageSummary {
+    /// Frames handled.
+    pub processed: u64,
+    /// Frames dropped at its input.
+    pub dropped: u64,
+    /// Frames that failed in it.
+    pub failed: u64,
+    /// Median time per frame, ms.
+    pub p50_ms: f64,
+    /// 99th percentile, ms.
+    pub p99_ms: f64,
+}
+
+/// What a run did.
+#[derive(Debug, Clone, Serialize)]
+pub struct RunSummary {
+    /// Frames from the source.
+    pub frames_in: u64,
+    /// Tags written.
+    pub tags: u64,
+    /// Dropped per stage (live mode).
+    pub dropped: BTreeMap<String, u64>,
+    /// Failed per stage.
+    pub failed: BTreeMap<String, u64>,
+    /// Per-stage counts and latencies.
+    pub stages: BTreeMap<String, StageSummary>,
+    /// End-to-end latency percentiles, ms.
+    pub latency_p50_ms: f64,
+    /// 99th percentile.
+    pub latency_p99_ms: f64,
+    /// Wall time, s.
+    pub seconds: f64,
+    /// Tags per second.
+    pub fps: f64,
+    /// The source's counters (bad frames, gaps, reconnects, stalls), summed
+    /// over restarts.
+    pub source: SourceStats,
+    /// Source reopenings.
+    pub source_restarts: u64,
+    /// Sink reopenings.
+    pub sink_restarts: u64,
+    /// Tags a daemon sink already had.
+    pub sink_duplicates: u64,
+    /// Why the source ended, if it failed.
+    pub source_error: Option<String>,
+    /// Why a sink gave up, if one did.
+    pub sink_error: Option<String>,
+    /// Peak resident memory of the process, KiB (Linux `VmHWM`).
+    pub peak_rss_kib: Option<u64>,
+}
+
+impl RunSummary {
+    /// Builds the summary from the counters.
+    pub fn of(c: &Counters, seconds: f64, source: SourceStats) -> RunSummary {
+        let stages: BTreeMap<String, StageSummary> = STAGES
+            .iter()
+            .filter_map(|&n| c.stage(n).map(|s| (n, s)))
+            .map(|(n, s)| {
+                (
+                    n.to_string(),
+                    StageSummary {
+                        processed: s.processed.load(Ordering::Relaxed),
+                        dropped: s.dropped.load(Ordering::Relaxed),
+                        failed: s.failed.load(Ordering::Relaxed),
+                        p50_ms: s.latency.quantile_ms(0.5),
+                        p99_ms: s.latency.quantile_ms(0.99),
+                    },
+                )
+            })
+            .collect();
+        let tags = c.tags.load(Ordering::Relaxed);
+        RunSummary {
+            frames_in: c.frames_in.load(Ordering::Relaxed),
+            tags,
+            dropped: stages.iter().map(|(n, s)| (n.clone(), s.dropped)).collect(),
+            failed: stages.iter().map(|(n, s)| (n.clone(), s.failed)).collect(),
+            stages,
+            latency_p50_ms: c.total.quantile_ms(0.5),
+            latency_p99_ms: c.total.quantile_ms(0.99),
+            seconds,
+            fps: tags as f64 / seconds.max(1e-9),
+            source,
+            source_restarts: c.source_restarts.load(Ordering::Relaxed),
+            sink_restarts: c.sink_restarts.load(Ordering::Relaxed),
+            sink_duplicates: c.sink_duplicates.load(Ordering::Relaxed),
+            source_error: None,
+            sink_error: None,
+            peak_rss_kib: peak_rss_kib(),
+        }
+    }
+}
+
+/// Peak resident set size of this process (Linux `/proc/self/status` VmHWM), KiB.
+pub fn peak_rss_kib() -> Option<u64> {
+    let s = std::fs::read_to_string("/proc/self/status").ok()?;
+    s.lines()
+        .find_map(|l| l.strip_prefix("VmHWM:"))
+        .and_then(|v| v.trim().trim_end_matches("kB").trim().parse().ok())
+}
+
+/// Adds the counters of a replaced source to the running total.
+pub fn add_stats(total: &mut SourceStats, s: SourceStats) {
+    total.frames += s.frames;
+    total.bad_frames += s.bad_frames;
+    total.unknown_frames += s.unknown_frames;
+    total.missing_frames += s.missing_frames;
+    total.reconnects += s.reconnects;
+    total.stalls += s.stalls;
+}

@@ -1,0 +1,54 @@
+//! Helpers shared by the integration tests that drive firmware-sim.
+
+#![allow(dead_code, clippy::unwrap_used, clippy::expect_used)] // shared test code: each binary uses a subset; a panic is the failure report
+
+use std::io::{BufRead, BufReader};
+use std::path::PathBuf;
+use std::process::{Child, Command, Stdio};
+
+/// Builds (if needed) and returns the firmware-sim binary next to this test's target dir.
+pub fn sim_binary() -> PathBuf {
+    let exe = std::env::current_exe().unwrap();
+    let dir = exe.parent().unwrap().parent().unwrap().to_path_buf();
+    let bin = dir.join("firmware-sim");
+    let profile = dir.file_name().unwrap().to_string_lossy().to_string();
+    let cargo = std::env::var("CARGO").unwrap_or_else(|_| "cargo".into());
+    let mut cmd = Command::new(cargo);
+    cmd.args(["build", "-q", "-p", "firmware-sim"]);
+    if profile == "release" {
+        cmd.arg("--release");
+    }
+    assert!(cmd.status().unwrap().success(), "building firmware-sim");
+    bin
+}
+
+pub struct Sim {
+    pub child: Child,
+    pub port: String,
+}
+
+impl Drop for Sim {
+    fn drop(&mut self) {
+        let _ = self.child.kill();
+        let _ = self.child.wait();
+    }
+}
+
+pub fn start_sim(args: &[&str]) -> Sim {
+    let mut child = Command::new(sim_binary())
+        .args(args)
+        .stdout(Stdio::piped())
+        .stderr(Stdio::inherit())
+        .spawn()
+        .unwrap();
+    let mut line = String::new();
+    BufReader::new(child.stdout.take().unwrap())
+        .read_line(&mut line)
+        .unwrap();
+    let port = line
+        .trim()
+        .strip_prefix("PORT ")
+        .expect("PORT line")
+        .to_string();
+    Sim { child, port }
+}
