@@ -142,6 +142,23 @@ fn total(v: &Value) -> u64 {
         .sum()
 }
 
+/// Every frame read is a tag, a drop or a failure.
+fn assert_accounted(r: &Finished, frames: u64) {
+    let s = &r.summary;
+    let (tags, dropped, failed) = (
+        s["tags"].as_u64().unwrap(),
+        total(&s["dropped"]),
+        total(&s["failed"]),
+    );
+    assert_eq!(s["frames_in"].as_u64().unwrap(), frames, "{}", r.stderr);
+    assert_eq!(
+        tags + dropped + failed,
+        frames,
+        "tags + drops + failures = frames in: {}",
+        r.stderr
+    );
+}
+
 fn tags_of(path: &Path) -> Vec<Value> {
     std::fs::read_to_string(path)
         .unwrap()
@@ -261,19 +278,9 @@ fn a_slowed_encoder_drops_frames_and_every_frame_is_accounted_for() {
     );
     with_encoder_delay(&file, 80);
     let r = scantag_run(&file, 150, Duration::from_secs(60));
+    assert_accounted(&r, 150);
     let s = &r.summary;
-    let (n, tags) = (
-        s["frames_in"].as_u64().unwrap(),
-        s["tags"].as_u64().unwrap(),
-    );
-    let (dropped, failed) = (total(&s["dropped"]), total(&s["failed"]));
-    assert_eq!(n, 150);
-    assert_eq!(
-        tags + dropped + failed,
-        n,
-        "every frame is a tag, a drop or a failure: {}",
-        r.stderr
-    );
+    let (n, tags) = (150, s["tags"].as_u64().unwrap());
     assert!(
         s["dropped"]["encode"].as_u64().unwrap() > 0,
         "drops are counted where they happen: {}",
@@ -338,12 +345,9 @@ fn disconnects_corrupted_bytes_and_a_blocking_sink_are_survived_and_counted() {
     );
     let r = scantag_run(&file, 400, Duration::from_secs(120));
     let read = reader.join().unwrap();
+    assert_accounted(&r, 400);
     let s = &r.summary;
-    let (n, tags) = (
-        s["frames_in"].as_u64().unwrap(),
-        s["tags"].as_u64().unwrap(),
-    );
-    assert_eq!(n, 400, "{}", r.stderr);
+    let tags = s["tags"].as_u64().unwrap();
     assert!(
         s["source"]["reconnects"].as_u64().unwrap() >= 2,
         "{}",
@@ -357,12 +361,6 @@ fn disconnects_corrupted_bytes_and_a_blocking_sink_are_survived_and_counted() {
     assert!(
         s["dropped"]["sink"].as_u64().unwrap() > 0,
         "the blocked sink's input drops: {}",
-        r.stderr
-    );
-    assert_eq!(
-        tags + total(&s["dropped"]) + total(&s["failed"]),
-        n,
-        "{}",
         r.stderr
     );
     assert_eq!(
@@ -395,11 +393,7 @@ fn resident_memory_stays_flat_over_a_long_run() {
         "",
     );
     let r = scantag_run(&file, 1200, Duration::from_secs(120));
-    let s = &r.summary;
-    assert_eq!(
-        s["tags"].as_u64().unwrap() + total(&s["dropped"]) + total(&s["failed"]),
-        1200
-    );
+    assert_accounted(&r, 1200);
     let rss = &r.rss_kib;
     assert!(rss.len() > 40, "sampled {} times", rss.len());
     // After warm-up (the first quarter), memory must not grow with frames.

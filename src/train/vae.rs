@@ -28,7 +28,7 @@ use crate::train::losses::{
 };
 use crate::train::nets::{Autoencoder, Gdvae};
 use crate::train::samples::{load_samples, Sample};
-use crate::train::validation::Validation;
+use crate::train::validation::{Validation, VALIDATION_COLUMNS};
 
 /// Options of one `scantag train vae` run.
 #[derive(Debug, Clone)]
@@ -72,8 +72,8 @@ pub struct VaeSummary {
     pub exported: bool,
 }
 
-/// Metric columns of the VAE log.
-pub const VAE_COLUMNS: [&str; 20] = [
+/// Loss-term columns of the VAE log (training-batch means).
+pub const LOSS_COLUMNS: [&str; 12] = [
     "loss",
     "l_v",
     "l_q",
@@ -86,15 +86,16 @@ pub const VAE_COLUMNS: [&str; 20] = [
     "jac_e_wrt_i",
     "jac_i_wrt_e",
     "spectral",
-    "val_l_v",
-    "val_spectral",
-    "val_eb_ze",
-    "val_eb_zi",
-    "val_et_ze",
-    "val_et_zi",
-    "val_score",
-    "shapes_per_s",
 ];
+
+/// Every column of the VAE log: the loss terms, the validation figures
+/// ([`VALIDATION_COLUMNS`]), then throughput.
+pub fn vae_columns() -> Vec<&'static str> {
+    let mut c = LOSS_COLUMNS.to_vec();
+    c.extend(VALIDATION_COLUMNS);
+    c.push("shapes_per_s");
+    c
+}
 
 /// AE codes of shapes with their spectral targets.
 #[derive(Debug, Clone, Default)]
@@ -163,7 +164,7 @@ struct Terms {
     parts: Vec<Tensor<1>>,
 }
 
-/// The GDVAE objective on one batch; `parts` in `VAE_COLUMNS[1..12]` order.
+/// The GDVAE objective on one batch; `parts` in `LOSS_COLUMNS[1..12]` order.
 fn objective(
     vae: &Gdvae,
     r: Tensor<2>,
@@ -320,19 +321,20 @@ pub fn train_vae(run: &VaeRun) -> Result<VaeSummary> {
         (cfg.vae.weight_decay > 0.0).then(|| WeightDecayConfig::new(cfg.vae.weight_decay as f32)),
     );
     let optim = adam.init();
+    let columns = vae_columns();
     let st = checkpoint::start(
         &run.out,
         "vae",
         &run.config_text,
         run.resume,
-        &VAE_COLUMNS,
+        &columns,
         vae,
         optim,
     )?;
     let (mut vae, mut optim, mut log) = (st.model, st.optim, st.log);
     let (mut done, mut steps) = (st.epochs_done, st.steps);
     // The best validation epoch so far (its weights are kept as `vae-best`).
-    let score_col = VAE_COLUMNS.len() - 2;
+    let score_col = columns.len() - 2;
     let mut best: Option<(usize, f64)> = log
         .rows
         .iter()
@@ -445,7 +447,7 @@ pub fn train_vae(run: &VaeRun) -> Result<VaeSummary> {
             "vae": log.rows.iter().find(|(e, _)| *e == selected).map(|(e, v)| {
                 let mut m = serde_json::Map::new();
                 m.insert("epoch".into(), (*e).into());
-                for (c, x) in VAE_COLUMNS.iter().zip(v) {
+                for (c, x) in columns.iter().zip(v) {
                     m.insert((*c).into(), serde_json::json!(x));
                 }
                 m

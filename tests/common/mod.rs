@@ -6,15 +6,21 @@ use std::io::{BufRead, BufReader};
 use std::path::PathBuf;
 use std::process::{Child, Command, Stdio};
 
-/// Builds (if needed) and returns the firmware-sim binary next to this test's target dir.
+/// The firmware-sim binary next to this test's target dir. `cargo test
+/// --workspace` builds it; when it is missing (`cargo test -p scantag`), it
+/// is built here with the workspace's feature set, so scantag is not rebuilt
+/// with other features on the way.
 pub fn sim_binary() -> PathBuf {
     let exe = std::env::current_exe().unwrap();
     let dir = exe.parent().unwrap().parent().unwrap().to_path_buf();
     let bin = dir.join("firmware-sim");
+    if bin.exists() {
+        return bin;
+    }
     let profile = dir.file_name().unwrap().to_string_lossy().to_string();
     let cargo = std::env::var("CARGO").unwrap_or_else(|_| "cargo".into());
     let mut cmd = Command::new(cargo);
-    cmd.args(["build", "-q", "-p", "firmware-sim"]);
+    cmd.args(["build", "-q", "--workspace", "--bins"]);
     if profile == "release" {
         cmd.arg("--release");
     }
