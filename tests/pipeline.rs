@@ -153,3 +153,73 @@ fn live_mode_accounts_for_every_frame_when_the_encoder_is_slow() {
         .count() as u64;
     assert_eq!(lines, s.tags);
 }
+
+/// A damaged recording fails the source mid-run: `stop` ends the run with the
+/// frames before the damage tagged and the reason reported; `restart` reopens
+/// the source `max_restarts` times (replaying the good prefix again each time)
+/// and then reports the failure with the restart count.
+#[test]
+fn a_failing_source_stops_or_restarts_as_the_file_says() {
+    let d = tempfile::tempdir().unwrap();
+    let bytes = std::fs::read(Path::new(ROOT).join("recordings/front-3people.mcap")).unwrap();
+    let cut = d.path().join("cut.mcap");
+    std::fs::write(&cut, &bytes[..bytes.len() / 3]).unwrap();
+    let mut cfg = replay_config(&d.path().join("t.jsonl"));
+    cfg.sources[0].url = cut.to_string_lossy().into_owned();
+    let s = run(&cfg, Arc::new(AtomicBool::new(false)), false).unwrap();
+    let prefix = s.frames_in;
+    assert!(prefix > 10 && prefix < 180, "{s:?}");
+    assert_eq!(
+        s.tags, prefix,
+        "every frame before the damage is tagged: {s:?}"
+    );
+    assert!(
+        s.source_error.as_deref().unwrap().contains("cut.mcap"),
+        "{s:?}"
+    );
+    cfg.on_failure = scantag::pipeline::FailurePolicy::Restart {
+        max_restarts: 2,
+        backoff_ms: 10,
+    };
+    let s = run(&cfg, Arc::new(AtomicBool::new(false)), false).unwrap();
+    assert_eq!(s.source_restarts, 2, "{s:?}");
+    assert_eq!(
+        s.frames_in,
+        3 * prefix,
+        "the prefix again after each restart: {s:?}"
+    );
+    assert!(
+        s.source_error
+            .as_deref()
+            .unwrap()
+            .contains("after 2 restarts"),
+        "{s:?}"
+    );
+}
+
+/// A sink whose writes fail (/dev/full): the run stops and says why, under
+/// either policy, once the restarts are spent; it does not hang.
+#[test]
+fn a_failing_sink_is_reported_and_the_run_ends() {
+    let mut cfg = replay_config(Path::new("/dev/full"));
+    for policy in [
+        scantag::pipeline::FailurePolicy::Stop,
+        scantag::pipeline::FailurePolicy::Restart {
+            max_restarts: 3,
+            backoff_ms: 10,
+        },
+    ] {
+        cfg.on_failure = policy;
+        let s = run(&cfg, Arc::new(AtomicBool::new(false)), false).unwrap();
+        assert_eq!(s.tags, 0, "{s:?}");
+        let restarts = if policy == scantag::pipeline::FailurePolicy::Stop {
+            0
+        } else {
+            3
+        };
+        assert_eq!(s.sink_restarts, restarts, "{s:?}");
+        let e = s.sink_error.as_deref().unwrap();
+        assert!(e.contains("/dev/full"), "{e}");
+        assert!(s.frames_in < 180, "the run stopped early: {s:?}");
+    }
+}
