@@ -12,14 +12,19 @@
 # Prints one JSON summary per run and a Markdown table.
 #
 #   bash benches/e2e.sh [FRAMES]     (default 600 frames = 20 s per paced run)
+#   E2E_WORK=DIR keeps (and reuses) the recordings; E2E_ONLY="640x400:1" runs one row pair;
+#   E2E_VOXEL=0.02 sets the voxel edge (default 0.01 m, as the shipped pipelines).
 set -euo pipefail
 cd "$(dirname "$0")/.."
 frames=${1:-600}
 cargo build -q --release --no-default-features -p scantag -p firmware-sim
 sim=target/release/firmware-sim
 scantag=target/release/scantag
-work=$(mktemp -d)
-trap 'rm -rf "$work"' EXIT
+if [ -n "${E2E_WORK:-}" ]; then
+  work=$E2E_WORK; mkdir -p "$work"
+else
+  work=$(mktemp -d); trap 'rm -rf "$work"' EXIT
+fi
 eyes=("0,-2.6,0.1" "2.2,1.4,0.3" "-2.2,1.4,-0.2")
 # World ← sensor for each eye (as pipelines/booth-3-sensors.toml).
 ext=(
@@ -29,6 +34,7 @@ ext=(
 )
 record() { # size eye-index
   local size=$1 i=$2 w=${1%x*} h=${1#*x} log
+  [ -s "$work/$size-s$i.mcap" ] && return 0
   log=$(mktemp)
   "$sim" --seed 7 --people 3 --hold 20 --fps 30 --width "$w" --height "$h" \
     --eye "${eyes[$i]}" --frames "$((frames + 60))" >"$log" &
@@ -46,7 +52,7 @@ pipeline() { # file mode size sensors realtime
       printf '[[source]]\nurl = "%s/%s-s%d.mcap%s"\nextrinsic = %s\n' "$work" "$size" "$i" "$rt" "${ext[$i]}"
     done
     [ "$n" -gt 1 ] && printf '[fusion]\ntolerance_ms = 40\ntime_base = "arrival"\n'
-    printf '[preprocess]\ncrop = { min = [-1.0, -1.0, -1.2], max = [1.0, 1.0, 1.2] }\nvoxel = 0.01\n'
+    printf '[preprocess]\ncrop = { min = [-1.0, -1.0, -1.2], max = [1.0, 1.0, 1.2] }\nvoxel = %s\n' "${E2E_VOXEL:-0.01}"
     printf 'outliers = { neighbors = 20, std_ratio = 2.0 }\n'
     printf '[model]\npath = "models/small-bodies"\n'
     printf '[gallery]\npath = "recordings/3people-enrolled.gallery"\nspaces = ["shape", "pose"]\nk = 3\n'
@@ -61,6 +67,7 @@ echo "| depth | sensors | mode | tags/frames | frames/s | latency p50 | p99 | pr
 echo "|---|---|---|---|---|---|---|---|---|---|"
 for size in 320x240 640x400; do
   for n in 1 3; do
+    if [ -n "${E2E_ONLY:-}" ] && [ "$E2E_ONLY" != "$size:$n" ]; then continue; fi
     for mode in live replay; do
       rt=""; [ "$mode" = live ] && rt="?realtime=1"
       pipeline "$work/p.toml" "$mode" "$size" "$n" "$rt"
