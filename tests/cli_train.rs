@@ -48,6 +48,8 @@ fn tiny_config(dir: &Path, ae_epochs: usize) -> String {
     vae.insert("epochs".into(), 2.into());
     vae.insert("augment_copies".into(), 1.into());
     vae.insert("spectrum_len".into(), 10.into());
+    // Ten training-split bodies after the AE's 32, for the epoch selection.
+    vae.insert("validation_shapes".into(), 10.into());
     let p = dir.join("tiny.toml");
     std::fs::write(&p, toml::to_string(&cfg).unwrap()).unwrap();
     p.to_string_lossy().into_owned()
@@ -129,6 +131,25 @@ fn train_resume_export_and_refusals() {
     let vae_log: serde_json::Value =
         serde_json::from_str(&std::fs::read_to_string(m.join("metrics.json")).unwrap()).unwrap();
     assert_eq!(vae_log["rows"].as_array().unwrap().len(), 2);
+    // The exported epoch is the best by validation score, recorded in model.json.
+    let cols: Vec<String> = serde_json::from_value(vae_log["columns"].clone()).unwrap();
+    let at = cols.iter().position(|c| c == "val_score").unwrap();
+    let scores: Vec<f64> = vae_log["rows"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|r| r[1][at].as_f64().unwrap())
+        .collect();
+    assert!(scores.iter().all(|x| x.is_finite()), "{scores:?}");
+    let best = if scores[1] < scores[0] { 2 } else { 1 };
+    let card: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(m.join("model.json")).unwrap()).unwrap();
+    let meta = card.to_string();
+    assert!(
+        meta.contains(&format!("\"selected_epoch\":{best}")),
+        "epoch {best} of {scores:?} should be exported: {meta}"
+    );
+    assert!(m.join("vae-best.weights.bpk").exists());
 }
 
 #[test]
