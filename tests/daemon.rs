@@ -555,11 +555,16 @@ fn a_pipeline_pushes_its_tags_into_the_daemon_and_queries_it() {
     .unwrap();
     let s = run(&query, None);
     assert_eq!(s["tags"], 24, "{s}");
-    assert_eq!(s["failed"]["retrieve"], 0, "{s}");
+    assert_eq!(s["lookup_failures"], 0, "{s}");
     for l in std::fs::read_to_string(&tags).unwrap().lines() {
         let t: Value = serde_json::from_str(l).unwrap();
         let m = &t["matches"]["pose"][0];
         assert_eq!(m["id"], format!("front-{}", t["seq"]), "{t}");
         assert!(m["distance"].as_f64().unwrap() < 1e-5, "{t}");
     }
+    // The daemon gone: every frame is still tagged, each failed lookup counted.
+    drop(srv);
+    let s = run(&query, None);
+    assert_eq!(s["tags"], 24, "{s}");
+    assert_eq!(s["lookup_failures"], 48, "two spaces × 24 frames: {s}");
 }

@@ -225,7 +225,6 @@ fn sink_actor(
                 Err(e) => {
                     all_ok = false;
                     tracing::warn!(error = %e, "sink write failed");
-                    c.sink.failed.fetch_add(1, Ordering::Relaxed);
                     let reopen = match policy {
                         FailurePolicy::Restart {
                             max_restarts,
@@ -262,9 +261,12 @@ fn sink_actor(
         }
         c.sink.latency.record_ms(t.elapsed().as_secs_f64() * 1e3);
         c.sink.processed.fetch_add(1, Ordering::Relaxed);
+        // A frame is a tag when every sink took it, else one sink failure.
         if all_ok {
             c.total.record_ms(timing.total_ms);
             c.tags.fetch_add(1, Ordering::Relaxed);
+        } else {
+            c.sink.failed.fetch_add(1, Ordering::Relaxed);
         }
     }
     for slot in slots {
@@ -383,7 +385,7 @@ pub fn run(cfg: &PipelineConfig, stop: Arc<AtomicBool>, status: bool) -> Result<
         let stages = [
             s.spawn(move || preprocess_stage(pre, steps)),
             s.spawn(|| encode_stage(enc, &encoder, delay)),
-            s.spawn(move || retrieve_stage(ret, retriever, &spaces, k)),
+            s.spawn(move || retrieve_stage(ret, retriever, &spaces, k, &c.lookup_failures)),
         ];
         supervise(cfg, c, &stop, abandon, status, t0, || {
             src.is_finished() && stages.iter().all(|h| h.is_finished())

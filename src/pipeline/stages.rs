@@ -7,7 +7,7 @@
 
 use std::collections::BTreeMap;
 use std::panic::{catch_unwind, AssertUnwindSafe};
-use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
 use std::time::{Duration, Instant};
 
 use crossbeam_channel::{Receiver, SendTimeoutError, Sender, TrySendError};
@@ -191,9 +191,14 @@ pub fn encode_stage(link: Link<'_>, encoder: &Encoder, delay: Duration) {
 }
 
 /// Retrieval: top-k per configured space. A failed lookup leaves that
-/// space out of the tag (counted as a retrieve failure) but keeps the tag.
-pub fn retrieve_stage(link: Link<'_>, retriever: Option<Retriever>, spaces: &[Space], k: usize) {
-    let failed = link.me;
+/// space out of the tag (counted in `lookup_failures`) but keeps the tag.
+pub fn retrieve_stage(
+    link: Link<'_>,
+    retriever: Option<Retriever>,
+    spaces: &[Space],
+    k: usize,
+    lookup_failures: &AtomicU64,
+) {
     stage_loop(link, "retrieve", |w| {
         let t = Instant::now();
         if let (Some(r), Some(codes)) = (retriever.as_ref(), &w.codes) {
@@ -207,7 +212,7 @@ pub fn retrieve_stage(link: Link<'_>, retriever: Option<Retriever>, spaces: &[Sp
                     }
                     Err(e) => {
                         tracing::warn!(error = %e, ?space, "gallery query failed");
-                        failed.failed.fetch_add(1, Ordering::Relaxed);
+                        lookup_failures.fetch_add(1, Ordering::Relaxed);
                     }
                 }
             }

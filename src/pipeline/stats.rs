@@ -82,6 +82,8 @@ pub struct Counters {
     pub sink_restarts: AtomicU64,
     /// Tags a daemon sink already had (replays pushed twice).
     pub sink_duplicates: AtomicU64,
+    /// Gallery lookups that failed (the tag went out without that space).
+    pub lookup_failures: AtomicU64,
 }
 
 impl Counters {
@@ -158,6 +160,8 @@ pub struct RunSummary {
     pub sink_restarts: u64,
     /// Tags a daemon sink already had.
     pub sink_duplicates: u64,
+    /// Gallery lookups that failed (tags without that space's matches).
+    pub lookup_failures: u64,
     /// Why the source ended, if it failed.
     pub source_error: Option<String>,
     /// Why a sink gave up, if one did.
@@ -200,6 +204,7 @@ impl RunSummary {
             source_restarts: c.source_restarts.load(Ordering::Relaxed),
             sink_restarts: c.sink_restarts.load(Ordering::Relaxed),
             sink_duplicates: c.sink_duplicates.load(Ordering::Relaxed),
+            lookup_failures: c.lookup_failures.load(Ordering::Relaxed),
             source_error: None,
             sink_error: None,
             peak_rss_kib: peak_rss_kib(),
