@@ -13,7 +13,8 @@
 #
 #   bash benches/e2e.sh [FRAMES]     (default 600 frames = 20 s per paced run)
 #   E2E_WORK=DIR keeps (and reuses) the recordings; E2E_ONLY="640x400:1" runs one row pair;
-#   E2E_VOXEL=0.02 sets the voxel edge (default 0.01 m, as the shipped pipelines).
+#   E2E_VOXEL=0.02 sets the voxel edge (default 0.01 m, as the shipped pipelines);
+#   E2E_QUEUE=2 the channel depth (default 4).
 set -euo pipefail
 cd "$(dirname "$0")/.."
 frames=${1:-600}
@@ -47,7 +48,7 @@ record() { # size eye-index
 pipeline() { # file mode size sensors realtime
   local f=$1 mode=$2 size=$3 n=$4 rt=$5
   {
-    printf '[pipeline]\nmode = "%s"\nqueue = 4\n' "$mode"
+    printf '[pipeline]\nmode = "%s"\nqueue = %s\n' "$mode" "${E2E_QUEUE:-4}"
     for i in $(seq 0 $((n - 1))); do
       printf '[[source]]\nurl = "%s/%s-s%d.mcap%s"\nextrinsic = %s\n' "$work" "$size" "$i" "$rt" "${ext[$i]}"
     done

@@ -11,6 +11,7 @@ use std::process::{Child, Command, Stdio};
 /// is built here with the workspace's feature set, so scantag is not rebuilt
 /// with other features on the way.
 pub fn sim_binary() -> PathBuf {
+    // `cargo test --workspace` builds it for firmware-sim/tests/cli.rs.
     let exe = std::env::current_exe().unwrap();
     let dir = exe.parent().unwrap().parent().unwrap().to_path_buf();
     let bin = dir.join("firmware-sim");
