@@ -55,18 +55,9 @@ fn tiny_config(dir: &Path, ae_epochs: usize) -> String {
     p.to_string_lossy().into_owned()
 }
 
-fn epochs_done(dir: &Path, level: &str) -> u64 {
-    let s: serde_json::Value = serde_json::from_str(
-        &std::fs::read_to_string(dir.join(format!("{level}.state.json"))).unwrap(),
-    )
-    .unwrap();
-    s["epochs_done"].as_u64().unwrap()
-}
-
-#[test]
-fn train_resume_export_and_refusals() {
-    let d = tempfile::tempdir().unwrap();
-    let data = d.path().join("bodies");
+/// A 48-body dataset (512 surface points, 12 eigenvalues) in `dir/bodies`.
+fn tiny_bodies(dir: &Path) -> String {
+    let data = dir.join("bodies");
     let data_s = data.to_string_lossy().into_owned();
     let o = run(&[
         "data",
@@ -82,6 +73,21 @@ fn train_resume_export_and_refusals() {
         "--quiet",
     ]);
     assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    data_s
+}
+
+fn epochs_done(dir: &Path, level: &str) -> u64 {
+    let s: serde_json::Value = serde_json::from_str(
+        &std::fs::read_to_string(dir.join(format!("{level}.state.json"))).unwrap(),
+    )
+    .unwrap();
+    s["epochs_done"].as_u64().unwrap()
+}
+
+#[test]
+fn train_resume_export_and_refusals() {
+    let d = tempfile::tempdir().unwrap();
+    let data_s = tiny_bodies(d.path());
     let cfg = tiny_config(d.path(), 3);
     let ae = d.path().join("ae");
     let ae_s = ae.to_string_lossy().into_owned();
@@ -155,22 +161,7 @@ fn train_resume_export_and_refusals() {
 #[test]
 fn sigint_stops_cleanly_and_keeps_the_last_epoch() {
     let d = tempfile::tempdir().unwrap();
-    let data = d.path().join("bodies");
-    let data_s = data.to_string_lossy().into_owned();
-    let o = run(&[
-        "data",
-        "bodies",
-        "--n",
-        "48",
-        "--out",
-        &data_s,
-        "--points",
-        "512",
-        "--spectrum",
-        "12",
-        "--quiet",
-    ]);
-    assert!(o.status.success());
+    let data_s = tiny_bodies(d.path());
     let cfg = tiny_config(d.path(), 10_000);
     let ae = d.path().join("ae");
     let mut child = Command::new(BIN)
