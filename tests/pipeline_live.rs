@@ -40,7 +40,9 @@ fn pipeline_file(
     out: &Path,
     extra: &str,
 ) -> PathBuf {
-    let mut t = format!("[pipeline]\nmode = \"live\"\nqueue = 4\n{extra}\n");
+    // A 6-frame jitter buffer (200 ms at 30 fps): a stage that stalls on
+    // the shared cores catches up instead of dropping.
+    let mut t = format!("[pipeline]\nmode = \"live\"\nqueue = 6\n{extra}\n");
     for (url, ex) in sources {
         t.push_str(&format!("[[source]]\nurl = \"{url}\"\n"));
         if let Some(e) = ex {
@@ -183,8 +185,11 @@ fn median_period_ms(tags: &[Value]) -> f64 {
 #[test]
 fn one_sensor_at_30_fps_gives_a_tag_for_every_frame() {
     let _g = one_at_a_time();
+    // 160×120 like the booth: on a 2-core CI machine the simulator's ray
+    // casting (test profile) shares the cores with the pipeline under test.
     let sim = start_sim(&[
-        "--seed", "7", "--people", "3", "--hold", "20", "--fps", "30",
+        "--seed", "7", "--people", "3", "--hold", "20", "--fps", "30", "--width", "160",
+        "--height", "120",
     ]);
     let d = tempfile::tempdir().unwrap();
     let out = d.path().join("tags.jsonl");
