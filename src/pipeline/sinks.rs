@@ -11,7 +11,6 @@ use std::path::{Path, PathBuf};
 use super::config::SinkConfig;
 use super::daemon_client::{DaemonClient, Pushed};
 use super::tag::Tag;
-use crate::cloud::PointCloud;
 use crate::recording::{RecordingWriter, SensorMeta, IDENTITY};
 use crate::sensor::SensorFrame;
 use crate::{Error, Result};
@@ -156,16 +155,9 @@ impl Sink for McapSink {
                 intrinsics: frame.intrinsics,
             })?;
         }
-        if frame.depth.is_some() {
-            // The raw depth image is smaller and lossless; the cloud is derived.
-            let f = SensorFrame {
-                cloud: PointCloud::default(),
-                ..frame.clone()
-            };
-            self.writer.write_frame(&f)?;
-        } else {
-            self.writer.write_frame(frame)?;
-        }
+        // The writer stores the depth image when the frame has one (smaller,
+        // lossless; the cloud is derived from it), else the cloud.
+        self.writer.write_frame(frame)?;
         self.writer
             .write_tag(frame.seq, frame.stamp_ns, &tag.to_json(true))?;
         Ok(Written::Stored)
