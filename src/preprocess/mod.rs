@@ -6,6 +6,7 @@
 
 mod crop;
 mod finite;
+mod knn_grid;
 mod normalize;
 mod outliers;
 mod radix;

@@ -2,8 +2,9 @@
 //! `PointCloud::RemoveStatisticalOutliers`:
 //!
 //! - each point's mean distance to its `k` nearest neighbours, the point
-//!   itself included (so its zero distance counts), exact kNN on a kd-tree
-//!   (kiddo) in f64 from the f32 input, as Open3D's FLANN search does;
+//!   itself included (so its zero distance counts), exact kNN in f64 from
+//!   the f32 input, as Open3D's FLANN search does (on a uniform grid,
+//!   `knn_grid`, ~5× faster here than a kd-tree query per point);
 //! - the cloud mean and *sample* standard deviation (Bessel) of those means;
 //!   means of exactly zero (points whose k neighbours all coincide with
 //!   them) are left out of both sums but not of the count, as in Open3D;
@@ -13,11 +14,7 @@
 //! are always dropped); we keep them so our kept set equals Open3D's
 //! exactly, and document them here rather than "fix" them silently.
 
-use std::num::NonZeroUsize;
-
-use kiddo::{ImmutableKdTree, SquaredEuclidean};
-
-use super::require_finite;
+use super::{knn_grid, require_finite};
 use crate::cloud::PointCloud;
 use crate::{Error, Result};
 
@@ -68,40 +65,10 @@ pub fn remove_statistical_outliers(
 /// Mean distance of each point to its `k` nearest neighbours (itself
 /// included), computed in parallel over the machine's cores.
 fn mean_neighbor_distances(points: &[[f32; 3]], k: usize) -> Result<Vec<f64>> {
-    let pts: Vec<[f64; 3]> = points
-        .iter()
-        .map(|p| [p[0] as f64, p[1] as f64, p[2] as f64])
-        .collect();
-    let tree: ImmutableKdTree<f64, 3> =
-        ImmutableKdTree::new_from_slice(&pts).map_err(|e| Error::Unprocessable {
-            operation: "remove_statistical_outliers",
-            message: format!("kd-tree construction failed: {e:?}"),
-        })?;
-    let k = NonZeroUsize::new(k.min(pts.len())).unwrap_or(NonZeroUsize::MIN);
-    let mut out = vec![0f64; pts.len()];
     let threads = std::thread::available_parallelism()
         .map(|n| n.get())
-        .unwrap_or(1)
-        .min(pts.len().div_ceil(4096).max(1));
-    let chunk = pts.len().div_ceil(threads);
-    std::thread::scope(|s| {
-        for (ci, slot) in out.chunks_mut(chunk).enumerate() {
-            let (tree, pts) = (&tree, &pts);
-            s.spawn(move || {
-                for (j, o) in slot.iter_mut().enumerate() {
-                    let q = &pts[ci * chunk + j];
-                    let nn = tree
-                        .query(q)
-                        .nearest_n::<SquaredEuclidean<f64>>(k)
-                        .execute();
-                    // Sequential sum in ascending-distance order, as std::accumulate.
-                    let sum = nn.iter().fold(0.0f64, |acc, r| acc + r.distance.sqrt());
-                    *o = sum / nn.len().max(1) as f64;
-                }
-            });
-        }
-    });
-    Ok(out)
+        .unwrap_or(1);
+    Ok(knn_grid::mean_knn_distances(points, k, threads))
 }
 
 /// Open3D's thresholding of the per-point mean distances (see module doc).

@@ -1,0 +1,498 @@
+//! Exact all-points k-nearest-neighbour distances on a uniform grid: for
+//! every point of a cloud, the sorted distances to its `k` nearest points
+//! (itself included), reduced to their mean — what statistical outlier
+//! removal needs.
+//!
+//! Hand-written because the general kd-tree query is the wrong shape for
+//! this job: kiddo's `nearest_n` (k = 20, f64) costs ≈ 2.2 µs per query on
+//! a 12k-point voxelised body here, and this path runs on every live frame.
+//! Here every query is a point of the cloud itself, the cloud is a surface
+//! of near-uniform density, and the queries can run cell by cell: points
+//! are sorted by cell (radix sort), each cell looks up the point ranges of
+//! its 3×3×3 block once (nine z-columns, each one contiguous slice of the
+//! sorted points), and its points scan only those. A point whose k-th
+//! distance is not yet inside the searched block widens its own search
+//! ring by ring, and past three rings (a point far from the rest) asks a
+//! kiddo kd-tree built on first need; so the result is exact for any
+//! cloud and the cell size only changes the speed. kiddo is also the
+//! reference in the tests.
+
+use std::num::NonZeroUsize;
+use std::sync::OnceLock;
+
+use kiddo::{ImmutableKdTree, SquaredEuclidean};
+
+use super::radix::radix_sort_pairs;
+
+type KdTree = ImmutableKdTree<f64, 3>;
+
+/// The grid: points sorted by cell, their cell keys, and the geometry.
+struct Grid {
+    origin: [f64; 3],
+    cell: f64,
+    dims: [i64; 3],
+    /// Points in cell order, f64.
+    points: Vec<[f64; 3]>,
+    /// Cell key of each sorted point (ascending).
+    keys: Vec<u64>,
+    /// First sorted position of each (x, y) column, plus one end entry.
+    column_start: Vec<u32>,
+    /// Input index of each sorted point.
+    order: Vec<u32>,
+}
+
+impl Grid {
+    fn new(input: &[[f32; 3]], cell: f64, lo: [f64; 3], hi: [f64; 3]) -> Grid {
+        // At most 2^20 cells along z and a column table of at most ~4 entries
+        // per point (a far outlier can stretch the box: the cells grow, the
+        // memory does not).
+        let n = input.len();
+        let mut cell = cell
+            .max((hi[2] - lo[2]) / f64::from(1u32 << 20))
+            .max(f64::MIN_POSITIVE);
+        let cells_along =
+            |a: usize, cell: f64| (((hi[a] - lo[a]) / cell).floor() as i64 + 1).max(1);
+        while (cells_along(0, cell) as f64) * (cells_along(1, cell) as f64) > (4 * n + 4096) as f64
+        {
+            cell *= 1.25;
+        }
+        let dims = [0, 1, 2].map(|a| cells_along(a, cell));
+        let grid = Grid {
+            origin: lo,
+            cell,
+            dims,
+            points: Vec::new(),
+            keys: Vec::new(),
+            column_start: Vec::new(),
+            order: Vec::new(),
+        };
+        let mut pairs: Vec<(u64, u32)> = input
+            .iter()
+            .enumerate()
+            .map(|(i, p)| {
+                let c = grid.cell_of(&[p[0] as f64, p[1] as f64, p[2] as f64]);
+                (grid.key(c[0], c[1], c[2]), i as u32)
+            })
+            .collect();
+        let max_key = grid.key(dims[0] - 1, dims[1] - 1, dims[2] - 1);
+        radix_sort_pairs(&mut pairs, max_key);
+        let points = pairs
+            .iter()
+            .map(|&(_, i)| input[i as usize].map(f64::from))
+            .collect();
+        let columns = (dims[0] * dims[1]) as usize;
+        let mut column_start = vec![0u32; columns + 1];
+        for &(key, _) in &pairs {
+            column_start[(key / dims[2] as u64) as usize + 1] += 1;
+        }
+        for c in 0..columns {
+            column_start[c + 1] += column_start[c];
+        }
+        Grid {
+            points,
+            keys: pairs.iter().map(|p| p.0).collect(),
+            column_start,
+            order: pairs.iter().map(|p| p.1).collect(),
+            ..grid
+        }
+    }
+
+    fn cell_of(&self, p: &[f64; 3]) -> [i64; 3] {
+        [0, 1, 2].map(|a| {
+            (((p[a] - self.origin[a]) / self.cell).floor() as i64).clamp(0, self.dims[a] - 1)
+        })
+    }
+
+    fn key(&self, x: i64, y: i64, z: i64) -> u64 {
+        ((x * self.dims[1] + y) * self.dims[2] + z) as u64
+    }
+
+    /// Sorted positions of the points in column (x, y), cells z0..=z1
+    /// (clamped to the grid; empty outside it).
+    fn column(&self, x: i64, y: i64, z0: i64, z1: i64) -> std::ops::Range<usize> {
+        let (z0, z1) = (z0.max(0), z1.min(self.dims[2] - 1));
+        if x < 0 || y < 0 || x >= self.dims[0] || y >= self.dims[1] || z0 > z1 {
+            return 0..0;
+        }
+        let column = (x * self.dims[1] + y) as usize;
+        let (s, e) = (
+            self.column_start[column] as usize,
+            self.column_start[column + 1] as usize,
+        );
+        let (k0, k1) = (self.key(x, y, z0), self.key(x, y, z1));
+        let start = s + self.keys[s..e].partition_point(|&k| k < k0);
+        let end = start + self.keys[start..e].partition_point(|&k| k <= k1);
+        start..end
+    }
+
+    /// Distance from `q` to the nearest face of the block of cells within
+    /// Chebyshev radius `r` of cell `c` that still has points beyond it
+    /// (infinite when the block covers the grid). Shrunk by a margin that
+    /// covers the rounding of `cell_of`, so it never overstates.
+    fn searched_radius(&self, q: &[f64; 3], c: &[i64; 3], r: i64) -> f64 {
+        let mut g = f64::INFINITY;
+        for a in 0..3 {
+            if c[a] - r > 0 {
+                g = g.min(q[a] - (self.origin[a] + (c[a] - r) as f64 * self.cell));
+            }
+            if c[a] + r < self.dims[a] - 1 {
+                g = g.min(self.origin[a] + (c[a] + r + 1) as f64 * self.cell - q[a]);
+            }
+        }
+        g - 1e-9 * (self.cell + self.origin.iter().fold(0.0f64, |m, o| m.max(o.abs())))
+    }
+}
+
+/// The `k` smallest squared distances seen so far: candidates are
+/// appended unsorted and cut back to the best `k` by selection after each
+/// ring (cheaper than keeping a sorted list through ~100 offers). Kept as
+/// the bit patterns of the non-negative f64s, which order like the values
+/// and compare faster.
+struct Best {
+    d2: Vec<u64>,
+    k: usize,
+    /// A bound on the squared k-th distance: the k-th best after the last
+    /// `settle`, or before that the bound the search started with.
+    /// Candidates at or beyond it cannot enter.
+    worst: f64,
+}
+
+impl Best {
+    /// Starts a query whose k-th distance is known to be at most `bound`.
+    fn start(&mut self, bound: f64) {
+        self.d2.clear();
+        self.worst = bound * bound;
+    }
+
+    fn offer_all(&mut self, q: &[f64; 3], points: &[[f64; 3]]) {
+        // Branch-free: every candidate is written, the length only moves
+        // past those inside the bound (a filter that rejects about half
+        // would otherwise mispredict half the time).
+        let mut len = self.d2.len();
+        self.d2.resize(len + points.len(), 0);
+        for p in points {
+            let (dx, dy, dz) = (q[0] - p[0], q[1] - p[1], q[2] - p[2]);
+            let d2 = dx * dx + dy * dy + dz * dz;
+            self.d2[len] = d2.to_bits();
+            len += usize::from(d2 < self.worst);
+        }
+        self.d2.truncate(len);
+    }
+
+    /// Keeps the best `k` and updates `worst`.
+    fn settle(&mut self) {
+        if self.d2.len() >= self.k {
+            if self.d2.len() > self.k {
+                self.d2.select_nth_unstable(self.k - 1);
+                self.d2.truncate(self.k);
+            }
+            self.worst = self
+                .d2
+                .iter()
+                .copied()
+                .max()
+                .map_or(f64::INFINITY, f64::from_bits);
+        }
+    }
+
+    fn done_within(&self, radius: f64) -> bool {
+        self.d2.len() >= self.k && radius > 0.0 && self.worst <= radius * radius
+    }
+
+    /// Mean of the distances. (Summed in selection order, not ascending as
+    /// Open3D's `std::accumulate` over a sorted result: the means differ in
+    /// the last bits at most — the tests hold them to 1e-12 of the kd-tree's.)
+    fn mean(&self) -> f64 {
+        self.d2
+            .iter()
+            .fold(0.0f64, |acc, &d| acc + f64::from_bits(d).sqrt())
+            / self.d2.len().max(1) as f64
+    }
+}
+
+/// A cell edge near the typical k-th neighbour distance, so most points
+/// finish inside their 3×3×3 block. Estimated on a strided subsample:
+/// thinning a cloud by `f` and asking for `k / f` neighbours gives the same
+/// radius in any intrinsic dimension.
+fn estimate_cell(points: &[[f32; 3]], k: usize, lo: [f64; 3], hi: [f64; 3]) -> f64 {
+    let n = points.len();
+    let stride = (k / 4).max(n / 16384).max(1);
+    let sample: Vec<[f64; 3]> = points
+        .iter()
+        .step_by(stride)
+        .map(|p| p.map(f64::from))
+        .collect();
+    let kk = k
+        .div_ceil(stride)
+        .clamp(2, sample.len().max(2))
+        .min(sample.len());
+    let probes = sample.len().min(32);
+    let mut radii: Vec<f64> = (0..probes)
+        .map(|j| {
+            let q = sample[j * sample.len() / probes];
+            let mut d: Vec<f64> = sample
+                .iter()
+                .map(|p| (0..3).map(|a| (q[a] - p[a]).powi(2)).sum::<f64>())
+                .collect();
+            let kth = kk.saturating_sub(1);
+            d.select_nth_unstable_by(kth, f64::total_cmp);
+            d[kth].sqrt()
+        })
+        .collect();
+    radii.sort_by(f64::total_cmp);
+    let median = radii.get(radii.len() / 2).copied().unwrap_or(0.0);
+    if median > 0.0 && median.is_finite() {
+        return median;
+    }
+    // Mostly duplicates: a cell per ~k points of the bounding box's volume.
+    let extent = (0..3).fold(0.0f64, |m, a| m.max(hi[a] - lo[a]));
+    if extent > 0.0 {
+        extent / (n as f64 / k as f64).cbrt().max(1.0)
+    } else {
+        1.0
+    }
+}
+
+/// For every point, the mean distance to its `k` nearest points (itself
+/// included; `k` is clamped to the cloud size), exactly, in input order.
+/// Runs on `threads` threads. Points must be finite.
+pub(crate) fn mean_knn_distances(points: &[[f32; 3]], k: usize, threads: usize) -> Vec<f64> {
+    let n = points.len();
+    if n == 0 {
+        return Vec::new();
+    }
+    let k = k.clamp(1, n);
+    let mut lo = [f64::INFINITY; 3];
+    let mut hi = [f64::NEG_INFINITY; 3];
+    for p in points {
+        for a in 0..3 {
+            lo[a] = lo[a].min(p[a] as f64);
+            hi[a] = hi[a].max(p[a] as f64);
+        }
+    }
+    // 1.2 × the typical k-th distance: fastest of 0.6–1.5 on a 640×400
+    // body frame (smaller cells send more points to outer rings).
+    let grid = Grid::new(points, 1.2 * estimate_cell(points, k, lo, hi), lo, hi);
+    // Chunks of whole cells, about equal in points.
+    let threads = threads.clamp(1, n.div_ceil(2048));
+    let mut bounds = vec![0usize];
+    for t in 1..threads {
+        let mut at = (n * t / threads).max(*bounds.last().unwrap_or(&0));
+        while at < n && at > 0 && grid.keys[at] == grid.keys[at - 1] {
+            at += 1;
+        }
+        bounds.push(at);
+    }
+    bounds.push(n);
+    let mut sorted_out = vec![0f64; n];
+    let fallback = Fallback::new();
+    std::thread::scope(|s| {
+        let mut rest: &mut [f64] = &mut sorted_out;
+        for w in bounds.windows(2) {
+            let (mine, tail) = rest.split_at_mut(w[1] - w[0]);
+            rest = tail;
+            let (grid, fallback, start) = (&grid, &fallback, w[0]);
+            s.spawn(move || scan_cells(grid, fallback, k, start, mine));
+        }
+    });
+    let mut out = vec![0f64; n];
+    for (pos, &i) in grid.order.iter().enumerate() {
+        out[i as usize] = sorted_out[pos];
+    }
+    out
+}
+
+/// Rings searched on the grid before a point falls back to the kd-tree.
+const MAX_RING: i64 = 3;
+
+type Fallback = OnceLock<Option<KdTree>>;
+
+fn nz(k: usize) -> NonZeroUsize {
+    NonZeroUsize::new(k).unwrap_or(NonZeroUsize::MIN)
+}
+
+/// Means for sorted positions `start..start + out.len()` (whole cells).
+fn scan_cells(grid: &Grid, fallback: &Fallback, k: usize, start: usize, out: &mut [f64]) {
+    let mut best = Best {
+        d2: Vec::with_capacity(4 * k),
+        k,
+        worst: f64::INFINITY,
+    };
+    let mut ring1: Vec<std::ops::Range<usize>> = Vec::with_capacity(9);
+    // The point before and its k-th distance: the k-th neighbour distance
+    // is 1-Lipschitz, so d_k(q) ≤ d_k(prev) + |q − prev| bounds the search
+    // (and keeps the candidate lists short) before it starts.
+    let mut prev: Option<([f64; 3], f64)> = None;
+    let end = start + out.len();
+    let mut pos = start;
+    while pos < end {
+        let cell_end = pos + grid.keys[pos..end].partition_point(|&key| key == grid.keys[pos]);
+        let c = grid.cell_of(&grid.points[pos]);
+        ring1.clear();
+        for x in c[0] - 1..=c[0] + 1 {
+            for y in c[1] - 1..=c[1] + 1 {
+                ring1.push(grid.column(x, y, c[2] - 1, c[2] + 1));
+            }
+        }
+        for i in pos..cell_end {
+            let q = &grid.points[i];
+            best.start(prev.map_or(f64::INFINITY, |(p, kth)| {
+                let step =
+                    ((q[0] - p[0]).powi(2) + (q[1] - p[1]).powi(2) + (q[2] - p[2]).powi(2)).sqrt();
+                // Inflated past any rounding of the sums and roots.
+                (kth + step) * (1.0 + 1e-9) + f64::MIN_POSITIVE
+            }));
+            for r in &ring1 {
+                best.offer_all(q, &grid.points[r.clone()]);
+            }
+            best.settle();
+            let mut ring = 1;
+            while !best.done_within(grid.searched_radius(q, &c, ring))
+                && !covers_grid(grid, &c, ring)
+            {
+                if ring == MAX_RING {
+                    // A point far from the rest (the outliers this is run
+                    // to find): rings grow as r², a tree does not. Should
+                    // the tree not build, the rings go on (slow, exact).
+                    let tree = fallback.get_or_init(|| KdTree::new_from_slice(&grid.points).ok());
+                    if let Some(tree) = tree {
+                        let nn = tree
+                            .query(q)
+                            .nearest_n::<SquaredEuclidean<f64>>(nz(k))
+                            .execute();
+                        best.d2.clear();
+                        best.d2.extend(nn.iter().map(|r| r.distance.to_bits()));
+                        best.settle();
+                        break;
+                    }
+                }
+                ring += 1;
+                offer_shell(grid, &mut best, q, &c, ring);
+                best.settle();
+            }
+
+            out[i - start] = best.mean();
+            prev = Some((*q, best.worst.sqrt()));
+        }
+        pos = cell_end;
+    }
+}
+
+fn covers_grid(grid: &Grid, c: &[i64; 3], r: i64) -> bool {
+    (0..3).all(|a| c[a] - r <= 0 && c[a] + r >= grid.dims[a] - 1)
+}
+
+/// Offers the points of the cells at Chebyshev distance exactly `r` from
+/// `c`, skipping cells that lie wholly beyond the current k-th distance.
+fn offer_shell(grid: &Grid, best: &mut Best, q: &[f64; 3], c: &[i64; 3], r: i64) {
+    // Squared distance from q to the slab of cells i along axis a.
+    let gap2 = |a: usize, i: i64| {
+        let lo = grid.origin[a] + i as f64 * grid.cell;
+        let d = (lo - q[a]).max(q[a] - (lo + grid.cell)).max(0.0);
+        d * d
+    };
+    for x in c[0] - r..=c[0] + r {
+        let gx = gap2(0, x);
+        if gx >= best.worst {
+            continue;
+        }
+        for y in c[1] - r..=c[1] + r {
+            let gxy = gx + gap2(1, y);
+            if gxy >= best.worst {
+                continue;
+            }
+            if (x - c[0]).abs() == r || (y - c[1]).abs() == r {
+                best.offer_all(q, &grid.points[grid.column(x, y, c[2] - r, c[2] + r)]);
+            } else {
+                for z in [c[2] - r, c[2] + r] {
+                    if gxy + gap2(2, z) < best.worst {
+                        best.offer_all(q, &grid.points[grid.column(x, y, z, z)]);
+                    }
+                }
+            }
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use proptest::prelude::*;
+
+    /// The kd-tree twin (kiddo, f64, sorted kNN).
+    fn kiddo_means(points: &[[f32; 3]], k: usize) -> Vec<f64> {
+        let pts: Vec<[f64; 3]> = points.iter().map(|p| p.map(f64::from)).collect();
+        let tree: ImmutableKdTree<f64, 3> = ImmutableKdTree::new_from_slice(&pts).unwrap();
+        let k = NonZeroUsize::new(k.clamp(1, pts.len())).unwrap();
+        pts.iter()
+            .map(|q| {
+                let nn = tree
+                    .query(q)
+                    .nearest_n::<SquaredEuclidean<f64>>(k)
+                    .execute();
+                nn.iter().fold(0.0f64, |a, r| a + r.distance.sqrt()) / nn.len() as f64
+            })
+            .collect()
+    }
+
+    fn assert_same(points: &[[f32; 3]], k: usize, threads: usize) {
+        let grid = mean_knn_distances(points, k, threads);
+        let tree = kiddo_means(points, k);
+        for (i, (a, b)) in grid.iter().zip(&tree).enumerate() {
+            assert!(
+                (a - b).abs() <= 1e-12 * b.abs().max(1e-12),
+                "point {i} k={k}: grid {a} vs kd-tree {b}"
+            );
+        }
+    }
+
+    #[test]
+    fn equals_kd_tree_on_shaped_clouds() {
+        use rand::{Rng, SeedableRng};
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(11);
+        // A thin slab, a line, a dense blob with far outliers, duplicates.
+        let slab: Vec<[f32; 3]> = (0..4000)
+            .map(|_| [rng.random(), rng.random(), rng.random::<f32>() * 0.01])
+            .collect();
+        let line: Vec<[f32; 3]> = (0..500).map(|i| [i as f32 * 0.01, 0.0, 0.0]).collect();
+        let mut blob: Vec<[f32; 3]> = (0..3000)
+            .map(|_| {
+                [
+                    rng.random::<f32>() * 0.1,
+                    rng.random::<f32>() * 0.1,
+                    rng.random(),
+                ]
+            })
+            .collect();
+        blob.extend([[40.0, -3.0, 2.0], [-25.0, 9.0, 0.5], [0.05, 0.05, 30.0]]);
+        let dups: Vec<[f32; 3]> = (0..300).map(|i| [(i % 3) as f32, 0.0, 0.0]).collect();
+        for cloud in [&slab, &line, &blob, &dups] {
+            for k in [1, 2, 8, 20, 60] {
+                assert_same(cloud, k, 2);
+            }
+        }
+        assert_same(&slab, 20, 1);
+        assert_same(&slab, 20, 7);
+    }
+
+    #[test]
+    fn tiny_clouds() {
+        assert!(mean_knn_distances(&[], 5, 2).is_empty());
+        assert_eq!(mean_knn_distances(&[[1.0, 2.0, 3.0]], 5, 2), vec![0.0]);
+        let two = [[0.0, 0.0, 0.0], [3.0, 4.0, 0.0]];
+        assert_eq!(mean_knn_distances(&two, 2, 2), vec![2.5, 2.5]);
+    }
+
+    proptest! {
+        #![proptest_config(ProptestConfig::with_cases(64))]
+        #[test]
+        fn equals_kd_tree(
+            pts in prop::collection::vec(prop::array::uniform3(-5.0f32..5.0), 1..400),
+            k in 1usize..40,
+            scale in prop::sample::select(vec![1e-3f32, 1.0, 1e3]),
+        ) {
+            let pts: Vec<[f32; 3]> = pts.iter().map(|p| p.map(|v| v * scale)).collect();
+            assert_same(&pts, k, 3);
+        }
+    }
+}
