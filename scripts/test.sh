@@ -22,7 +22,10 @@ cargo check --no-default-features --features depthai-no-native
 step "cargo doc (warnings denied)"
 RUSTDOCFLAGS="-D warnings" cargo doc --workspace --no-deps
 step "Open3D parity (tests/open3d/parity.py)"
-cargo build --bin scantag
+# target/debug/scantag is the binary `cargo test` built for the CLI tests
+# (default features). `cargo build --bin scantag` would recompile many
+# dependencies: without dev-dependencies their features unify differently.
+test -x target/debug/scantag || cargo build --bin scantag
 python3 tests/open3d/parity.py --bin target/debug/scantag
 step "LBO spectra vs libigl + scipy (tests/spectrum/libigl_check.py)"
 digits=$(mktemp -d)

@@ -128,6 +128,50 @@ fn replay_is_deterministic_and_lossless() {
     );
 }
 
+/// The MCAP sink writes each frame's camera-frame depth image, so it must
+/// declare the pipeline's extrinsic: replaying the tagged recording through
+/// the same pipeline reads that extrinsic back and gives the same tags.
+#[test]
+fn tagged_mcap_declares_the_extrinsic_and_replays_to_the_same_tags() {
+    let d = tempfile::tempdir().unwrap();
+    let (first, second, tagged) = (
+        d.path().join("first.jsonl"),
+        d.path().join("second.jsonl"),
+        d.path().join("tagged.mcap"),
+    );
+    let mut cfg = replay_config(&first);
+    let extrinsic = cfg.sources[0]
+        .extrinsic
+        .expect("replay.toml has an extrinsic");
+    cfg.sinks.push(SinkConfig::Mcap {
+        path: tagged.clone(),
+    });
+    let s = run(&cfg, Arc::new(AtomicBool::new(false)), false).unwrap();
+    assert_eq!(s.tags, 180, "{s:?}");
+    let info = scantag::recording::inspect(&tagged).unwrap();
+    assert!(info.finished && info.damage.is_none(), "{info:?}");
+    assert_eq!(info.sensors.len(), 1);
+    assert_eq!(info.sensors[0].extrinsic, extrinsic);
+    let tags_channel = info.channels.iter().find(|c| c.topic == "/tags");
+    assert_eq!(tags_channel.map(|c| c.count), Some(180), "{info:?}");
+    // Replay the tagged file, its extrinsic taken from the file itself.
+    let mut again = replay_config(&second);
+    again.sources[0].url = tagged.display().to_string();
+    again.sources[0].extrinsic = Some(info.sensors[0].extrinsic);
+    run(&again, Arc::new(AtomicBool::new(false)), false).unwrap();
+    let codes = |p: &Path| -> Vec<serde_json::Value> {
+        std::fs::read_to_string(p)
+            .unwrap()
+            .lines()
+            .map(|l| {
+                let t: serde_json::Value = serde_json::from_str(l).unwrap();
+                serde_json::json!([t["seq"], t["z_r"], t["z_e"], t["z_i"], t["matches"]])
+            })
+            .collect()
+    };
+    assert_eq!(codes(&first), codes(&second));
+}
+
 #[test]
 fn live_mode_accounts_for_every_frame_when_the_encoder_is_slow() {
     let d = tempfile::tempdir().unwrap();

@@ -172,6 +172,8 @@ struct SinkSlot {
     cfg: SinkConfig,
     sink: Option<Box<dyn Sink>>,
     attempts: u32,
+    /// World ← camera of a lone source (see [`open_sink`]).
+    camera_extrinsic: Option<[f64; 16]>,
 }
 
 /// The sink actor: turns every finished frame into a tag and gives it to
@@ -246,7 +248,7 @@ fn sink_actor(
                             slot.attempts += 1;
                             c.sink_restarts.fetch_add(1, Ordering::Relaxed);
                             wait_unless_stopped(backoff, &stop);
-                            match open_sink(&slot.cfg, slot.attempts) {
+                            match open_sink(&slot.cfg, slot.attempts, slot.camera_extrinsic) {
                                 Ok(s) => slot.sink = Some(s),
                                 Err(e2) => {
                                     tracing::error!(error = %e2, "reopening a sink failed");
@@ -328,14 +330,21 @@ pub fn run(cfg: &PipelineConfig, stop: Arc<AtomicBool>, status: bool) -> Result<
     let t0 = Instant::now();
     let encoder = Encoder::load(&cfg.model)?;
     let retriever = cfg.gallery.as_ref().map(Retriever::open).transpose()?;
+    // A lone source's frames reach the sinks with their camera-frame depth
+    // image; fused booth frames carry only their world-frame cloud.
+    let camera_extrinsic = match cfg.sources.as_slice() {
+        [one] => one.extrinsic,
+        _ => None,
+    };
     let slots = cfg
         .sinks
         .iter()
         .map(|s| {
             Ok(SinkSlot {
                 cfg: s.clone(),
-                sink: Some(open_sink(s, 0)?),
+                sink: Some(open_sink(s, 0, camera_extrinsic)?),
                 attempts: 0,
+                camera_extrinsic,
             })
         })
         .collect::<Result<Vec<_>>>()?;

@@ -42,9 +42,17 @@ pub trait Sink: Send {
 /// lines append to the same file; MCAP, which cannot be appended to,
 /// continues in `<name>.<attempt>.mcap`).
 ///
+/// `camera_extrinsic` is the world ← camera transform of a lone source: the
+/// MCAP sink declares it for the depth images it writes (the pipeline moved
+/// their clouds into the world frame, not the images).
+///
 /// # Errors
 /// When the file cannot be created or the token variable is unset.
-pub fn open_sink(cfg: &SinkConfig, attempt: u32) -> Result<Box<dyn Sink>> {
+pub fn open_sink(
+    cfg: &SinkConfig,
+    attempt: u32,
+    camera_extrinsic: Option<[f64; 16]>,
+) -> Result<Box<dyn Sink>> {
     Ok(match cfg {
         SinkConfig::Jsonl { path, no_timing } => {
             Box::new(JsonlSink::open(path, *no_timing, attempt)?)
@@ -58,6 +66,7 @@ pub fn open_sink(cfg: &SinkConfig, attempt: u32) -> Result<Box<dyn Sink>> {
             Box::new(McapSink {
                 writer: RecordingWriter::create(&path)?,
                 declared: HashSet::new(),
+                camera_extrinsic: camera_extrinsic.unwrap_or(IDENTITY),
             })
         }
         SinkConfig::Daemon {
@@ -139,11 +148,14 @@ impl Sink for JsonlSink {
     }
 }
 
-/// MCAP: the frame (depth image when it came with one, else the
-/// preprocessed cloud) and its tag.
+/// MCAP: the frame (depth image when it came with one, else the cloud as
+/// the source delivered it) and its tag.
 struct McapSink {
     writer: RecordingWriter,
     declared: HashSet<String>,
+    /// World ← camera of the depth images written (the pipeline moved the
+    /// clouds, not the images); clouds are written in the world frame.
+    camera_extrinsic: [f64; 16],
 }
 
 impl Sink for McapSink {
@@ -151,7 +163,11 @@ impl Sink for McapSink {
         if self.declared.insert(frame.sensor.clone()) {
             self.writer.add_sensor(SensorMeta {
                 id: frame.sensor.clone(),
-                extrinsic: IDENTITY,
+                extrinsic: if frame.depth.is_some() {
+                    self.camera_extrinsic
+                } else {
+                    IDENTITY
+                },
                 intrinsics: frame.intrinsics,
             })?;
         }
