@@ -41,7 +41,7 @@ def criterion_median(name):
 
 
 def main():
-    subprocess.run(["cargo", "build", "--release", "--bin", "scantag"], cwd=ROOT, check=True)
+    subprocess.run(["cargo", "build", "--release", "--no-default-features", "--bin", "scantag"], cwd=ROOT, check=True)
     with tempfile.TemporaryDirectory() as tmp:
         path = os.path.join(tmp, "cloud.ply")
         subprocess.run(
@@ -53,7 +53,7 @@ def main():
         pc = o3d.io.read_point_cloud(path)
     pts = np.asarray(pc.points)
     assert len(pts) == 300000, len(pts)
-    subprocess.run(["cargo", "bench", "--bench", "preprocess", "--", "--noplot"], cwd=ROOT, check=True)
+    subprocess.run(["cargo", "bench", "--no-default-features", "--bench", "preprocess", "--", "--noplot"], cwd=ROOT, check=True)
     rows = []
     for s in [0.003, 0.01]:
         theirs = median_time(lambda: pc.voxel_down_sample(s), 20)
