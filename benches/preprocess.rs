@@ -63,7 +63,9 @@ fn bench(c: &mut Criterion) {
 fn frames(cfg: &PipelineConfig, n: usize) -> Vec<PointCloud> {
     let mut src =
         ReplaySource::open(Path::new("recordings/front-640x400.mcap"), false).expect("recording");
-    let extrinsic = cfg.sources[0].extrinsic.expect("replay.toml has an extrinsic");
+    let extrinsic = cfg.sources[0]
+        .extrinsic
+        .expect("replay.toml has an extrinsic");
     (0..n)
         .map(|_| {
             let mut f = src.next_frame().expect("frame").expect("enough frames");
