@@ -1,7 +1,7 @@
 //! Exact all-points k-nearest-neighbour distances on a uniform grid: for
-//! every point of a cloud, the sorted distances to its `k` nearest points
-//! (itself included), reduced to their mean — what statistical outlier
-//! removal needs.
+//! every point of a cloud, the distances to its `k` nearest points (itself
+//! included), reduced to their mean — what statistical outlier removal
+//! needs.
 //!
 //! Hand-written because the general kd-tree query is the wrong shape for
 //! this job: kiddo's `nearest_n` (k = 20, f64) costs ≈ 2.2 µs per query on
@@ -10,12 +10,14 @@
 //! of near-uniform density, and the queries can run cell by cell: points
 //! are sorted by cell (radix sort), each cell looks up the point ranges of
 //! its 3×3×3 block once (nine z-columns, each one contiguous slice of the
-//! sorted points), and its points scan only those. A point whose k-th
-//! distance is not yet inside the searched block widens its own search
-//! ring by ring, and past three rings (a point far from the rest) asks a
-//! kiddo kd-tree built on first need; so the result is exact for any
-//! cloud and the cell size only changes the speed. kiddo is also the
-//! reference in the tests.
+//! sorted points, found through a dense table of column starts), and its
+//! points scan only those. A point whose k-th distance is not yet inside
+//! the searched block widens its own search ring by ring, and past three
+//! rings (a point far from the rest) asks a kiddo kd-tree built on first
+//! need; so the result is exact for any cloud and the cell size only
+//! changes the speed. kiddo is also the
+//! reference in the tests. Measured: 1.96× faster than one kiddo query per
+//! point on 640×400 frames (`cargo bench --bench preprocess -- frame_640x400`).
 
 use std::num::NonZeroUsize;
 use std::sync::OnceLock;

@@ -4,7 +4,7 @@
 //! - each point's mean distance to its `k` nearest neighbours, the point
 //!   itself included (so its zero distance counts), exact kNN in f64 from
 //!   the f32 input, as Open3D's FLANN search does (on a uniform grid,
-//!   `knn_grid`, ~5× faster here than a kd-tree query per point);
+//!   `knn_grid`, ~2× faster here than a kd-tree query per point);
 //! - the cloud mean and *sample* standard deviation (Bessel) of those means;
 //!   means of exactly zero (points whose k neighbours all coincide with
 //!   them) are left out of both sums but not of the count, as in Open3D;
