@@ -2,7 +2,9 @@
 //! mass, shift-invert Lanczos), 40 eigenvalues after λ₀, on one thread —
 //! the issue #3 target is under 50 ms. Also the forward pass of the body
 //! model (phenotype + pose → posed vertices), which dataset generation runs
-//! once per shape.
+//! once per shape, and the self-intersection check of the crossing-free pose
+//! sampler (`benches/compare_open3d_mesh.py` times Open3D's
+//! `get_self_intersecting_triangles` on the same mesh).
 
 #![allow(clippy::unwrap_used, clippy::expect_used)] // bench code
 
@@ -25,6 +27,18 @@ fn bench(c: &mut Criterion) {
         b.iter(|| lbo_spectrum(&mesh, 40, MassKind::Voronoi).expect("spectrum"))
     });
     g.bench_function("forward_pass", |b| b.iter(|| model.forward(&phen, &pose)));
+    let posed = model.forward(&phen, &pose).vertices;
+    g.bench_function("self_intersections_2454f", |b| {
+        b.iter(|| scantag::cloud::self_intersecting_triangles(&posed, model.faces()))
+    });
+    if let Ok(path) = std::env::var("SCANTAG_BENCH_WRITE_MESH") {
+        scantag::cloud::write_mesh(
+            Path::new(&path),
+            &model.mesh(&posed),
+            scantag::cloud::CloudFormat::Obj,
+        )
+        .expect("write mesh");
+    }
     g.finish();
 }
 

@@ -6,7 +6,7 @@
 
 use std::path::Path;
 
-use scantag::body::DEFAULT_MODEL_PATH;
+use scantag::body::{DEFAULT_MODEL_PATH, POSE_SAMPLER_VERSION};
 use scantag::train::dataset::{generate, Dataset, DatasetKind, Params, ShapeSource, Split};
 use scantag::train::spectrum::{lbo_spectrum, MassKind};
 
@@ -20,6 +20,7 @@ fn params(count: usize) -> Params {
         test_fraction: 0.25,
         pose_amplitude: 0.8,
         min_age_years: 16.0,
+        reject_crossings: true,
     }
 }
 
@@ -130,4 +131,42 @@ fn digits_from_a_package_folder_with_bad_files_reported() {
     )
     .unwrap_err();
     assert!(e.to_string().contains("3.json"), "{e}");
+}
+
+#[test]
+fn pose_sampler_version_follows_reject_crossings_and_old_manifests_resume() {
+    let d = tempfile::tempdir().unwrap();
+    let model = Path::new(DEFAULT_MODEL_PATH);
+    let (v2, v1) = (d.path().join("v2"), d.path().join("v1"));
+    let old = Params {
+        reject_crossings: false,
+        ..params(12)
+    };
+    generate(DatasetKind::Bodies, params(12), model, &v2, false).unwrap();
+    generate(DatasetKind::Bodies, old.clone(), model, &v1, false).unwrap();
+    let (a, b) = (Dataset::open(&v2).unwrap(), Dataset::open(&v1).unwrap());
+    assert_eq!(
+        a.manifest.generator.pose_sampler_version,
+        POSE_SAMPLER_VERSION
+    );
+    assert_eq!(b.manifest.generator.pose_sampler_version, 1);
+    for (x, y) in a.shapes.iter().zip(&b.shapes) {
+        assert_eq!(y.pose_draws, None);
+        match x.pose_draws {
+            // An accepted first draw is sampler 1's pose.
+            Some(1) => assert_eq!(x.pose, y.pose, "shape {}", x.id),
+            Some(_) => assert_ne!(x.pose, y.pose, "shape {}", x.id),
+            None => panic!("shape {}: no pose_draws with reject_crossings", x.id),
+        }
+        assert_eq!(x.phenotype, y.phenotype);
+    }
+    // A manifest written before `reject_crossings` existed resumes as sampler 1.
+    let mpath = v1.join("manifest.json");
+    let mut json: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(&mpath).unwrap()).unwrap();
+    let params = json["params"].as_object_mut().unwrap();
+    assert_eq!(params.remove("reject_crossings"), Some(false.into()));
+    std::fs::write(&mpath, serde_json::to_string_pretty(&json).unwrap()).unwrap();
+    let s = generate(DatasetKind::Bodies, old, model, &v1, false).unwrap();
+    assert_eq!((s.resumed, s.generated), (12, 0));
 }

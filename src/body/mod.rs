@@ -7,6 +7,7 @@
 //! Apache-2.0) to Rust. It lives outside `train` because the firmware
 //! simulator renders posed bodies too, and neither should link the ML stack.
 
+pub mod collision;
 mod forward;
 mod phenotype;
 mod pose;
@@ -19,7 +20,8 @@ use nalgebra::Matrix3;
 pub use forward::{BodyOutput, RestState};
 pub use phenotype::sample_phenotype;
 pub use pose::{
-    euler_xyz_deg, sample_pose, BodyFrame, BodySequence, Pose, PoseSpec, POSE_SAMPLER_VERSION,
+    euler_xyz_deg, sample_pose, sample_pose_without_crossings, BodyFrame, BodySequence, Pose,
+    PoseDraw, PoseSpec, MAX_POSE_DRAWS, POSE_SAMPLER_VERSION,
 };
 
 use crate::cloud::TriangleMesh;

@@ -23,12 +23,19 @@ use nalgebra::{Matrix3, Matrix4, Rotation3, Vector3};
 use rand::Rng;
 use serde::{Deserialize, Serialize};
 
-use super::{BodyModel, Phenotype};
+use super::collision::CollisionCheck;
+use super::{BodyModel, BodyOutput, Phenotype, RestState};
 use crate::error::Location;
 use crate::{Error, Result};
 
-/// Version of the pose sampler's table; datasets record it.
-pub const POSE_SAMPLER_VERSION: u32 = 1;
+/// Version of the pose sampler; datasets record it. 1: the §7.4 table.
+/// 2: the same draws, redrawn while the body crosses itself
+/// ([`sample_pose_without_crossings`]).
+pub const POSE_SAMPLER_VERSION: u32 = 2;
+
+/// Draws [`sample_pose_without_crossings`] makes before it settles for the
+/// reference pose.
+pub const MAX_POSE_DRAWS: usize = 16;
 
 /// Per-bone pose deltas Δ_j (4×4, top 3×4 used), one per bone.
 #[derive(Debug, Clone, PartialEq)]
@@ -204,6 +211,62 @@ pub fn sample_pose<R: Rng + ?Sized>(
         }
     }
     (pose, angles)
+}
+
+/// What [`sample_pose_without_crossings`] settled on.
+#[derive(Debug, Clone)]
+pub struct PoseDraw {
+    /// The pose.
+    pub pose: Pose,
+    /// Per bone, the bone-local angles (degrees); all zero for the fallback.
+    pub angles: Vec<[f64; 3]>,
+    /// Draws made, this one included (1 = the first was accepted);
+    /// `MAX_POSE_DRAWS + 1` when every draw crossed and the reference
+    /// pose was taken.
+    pub draws: usize,
+    /// The posed body.
+    pub body: BodyOutput,
+}
+
+/// [`sample_pose`] for body `rest`, redrawn while the posed body crosses
+/// itself (see [`super::collision`]): after every four rejected draws the
+/// amplitude shrinks by a quarter, and after [`MAX_POSE_DRAWS`] the
+/// reference pose (which never crosses, by definition) is taken. The first
+/// draw is exactly [`sample_pose`]'s, so bodies that did not cross keep
+/// their pose of sampler version 1.
+pub fn sample_pose_without_crossings<R: Rng + ?Sized>(
+    model: &BodyModel,
+    check: &CollisionCheck,
+    rest: &RestState,
+    rng: &mut R,
+    amplitude: f64,
+) -> PoseDraw {
+    let reference = model.pose(rest.clone(), &Pose::identity(model.bone_count()));
+    let mut amplitude = amplitude;
+    for draw in 1..=MAX_POSE_DRAWS {
+        let (pose, angles) = sample_pose(model, rng, amplitude);
+        let body = model.pose(rest.clone(), &pose);
+        if check
+            .pose_crossings(&reference.vertices, &body.vertices)
+            .is_empty()
+        {
+            return PoseDraw {
+                pose,
+                angles,
+                draws: draw,
+                body,
+            };
+        }
+        if draw % 4 == 0 {
+            amplitude *= 0.75;
+        }
+    }
+    PoseDraw {
+        pose: Pose::identity(model.bone_count()),
+        angles: vec![[0.0; 3]; model.bone_count()],
+        draws: MAX_POSE_DRAWS + 1,
+        body: reference,
+    }
 }
 
 /// One frame of a body sequence: who, and how they stand.

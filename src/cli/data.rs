@@ -79,6 +79,11 @@ pub struct BodiesArgs {
     /// Youngest body, years (16: adolescents and adults).
     #[arg(long, default_value_t = 16.0)]
     pub min_age: f64,
+    /// Keep poses whose body crosses itself (a hand in the chest, a thigh
+    /// through the other) instead of redrawing them: pose sampler 1, as
+    /// datasets made before scantag recorded `reject_crossings`.
+    #[arg(long)]
+    pub allow_crossings: bool,
     /// The Anny model file.
     #[arg(long, default_value = DEFAULT_MODEL_PATH)]
     pub model: PathBuf,
@@ -137,6 +142,7 @@ pub fn run_data(a: DataArgs) -> anyhow::Result<()> {
                 test_fraction: b.common.test_fraction,
                 pose_amplitude: b.amplitude,
                 min_age_years: b.min_age,
+                reject_crossings: !b.allow_crossings,
             },
             b.model,
             b.common.out,
@@ -153,6 +159,7 @@ pub fn run_data(a: DataArgs) -> anyhow::Result<()> {
                 test_fraction: d.common.test_fraction,
                 pose_amplitude: 0.0,
                 min_age_years: 0.0,
+                reject_crossings: false,
             },
             d.mnist,
             d.common.out,

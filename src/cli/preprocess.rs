@@ -175,6 +175,11 @@ pub fn run_preprocess(a: PreprocessArgs) -> anyhow::Result<()> {
 pub struct InfoArgs {
     /// A cloud or mesh file.
     pub input: PathBuf,
+    /// Meshes: also list, as `self_intersecting`, the pairs of faces
+    /// (0-based, i < j) that share no vertex and cross each other (what
+    /// Open3D's `get_self_intersecting_triangles` returns).
+    #[arg(long)]
+    pub self_intersections: bool,
 }
 
 pub fn run_info(a: InfoArgs) -> anyhow::Result<()> {
@@ -183,21 +188,31 @@ pub fn run_info(a: InfoArgs) -> anyhow::Result<()> {
         CloudFormat::Obj | CloudFormat::Off
     );
     // Meshes are read once: their vertices are the cloud.
-    let (faces, c) = if ext_is_mesh {
+    if a.self_intersections && !ext_is_mesh {
+        anyhow::bail!(
+            "--self-intersections needs a mesh (.obj, .off); {} is a point cloud",
+            a.input.display()
+        );
+    }
+    let (faces, crossings, c) = if ext_is_mesh {
         let m = cloud::read_mesh(&a.input)?;
+        let crossings = a
+            .self_intersections
+            .then(|| m.self_intersecting_triangles());
         (
             Some(m.faces.len()),
+            crossings,
             cloud::PointCloud::from_points(m.vertices),
         )
     } else {
-        (None, cloud::read_cloud(&a.input)?)
+        (None, None, cloud::read_cloud(&a.input)?)
     };
     let finite = c
         .points
         .iter()
         .filter(|p| p.iter().all(|v| v.is_finite()))
         .count();
-    let info = serde_json::json!({
+    let mut info = serde_json::json!({
         "path": a.input,
         "points": c.len(),
         "finite": finite,
@@ -206,6 +221,9 @@ pub fn run_info(a: InfoArgs) -> anyhow::Result<()> {
         "colors": c.colors.is_some(),
         "normals": c.normals.is_some(),
     });
+    if let Some(pairs) = crossings {
+        info["self_intersecting"] = serde_json::json!(pairs);
+    }
     println!("{info}");
     Ok(())
 }

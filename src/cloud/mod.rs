@@ -14,10 +14,12 @@ pub mod pcd;
 pub mod ply;
 pub mod render;
 mod sample;
+pub mod self_intersection;
 
 pub use atomic::write_atomically;
 pub use io::{read_cloud, read_mesh, write_cloud, write_mesh, CloudFormat};
 pub use sample::sample_surface;
+pub use self_intersection::self_intersecting_triangles;
 
 /// A point cloud: xyz positions with optional per-point colour and normals.
 ///
@@ -142,6 +144,13 @@ impl TriangleMesh {
     /// Total surface area (f64 accumulation).
     pub fn area(&self) -> f64 {
         self.faces.iter().map(|f| triangle_area(self, f)).sum()
+    }
+
+    /// Pairs `(i, j)`, `i < j`, of faces that share no vertex and cross
+    /// (Open3D's `get_self_intersecting_triangles`); see [`self_intersection`].
+    pub fn self_intersecting_triangles(&self) -> Vec<(u32, u32)> {
+        let v: Vec<[f64; 3]> = self.vertices.iter().map(|p| p.map(f64::from)).collect();
+        self_intersecting_triangles(&v, &self.faces)
     }
 }
 

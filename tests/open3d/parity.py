@@ -14,13 +14,17 @@ coordinates offset by 1e4, heavy duplicates, a single voxel, a thin slab, a
   `farthest_point_down_sample(N)` points (as a set: Open3D returns them in
   index order, scantag in pick order);
 - where Open3D refuses a voxel too small for its 32-bit grid, scantag still
-  works and matches a direct numpy computation of the same semantics.
+  works and matches a direct numpy computation of the same semantics;
+- `scantag info MESH --self-intersections` lists exactly the face pairs
+  Open3D's `get_self_intersecting_triangles()` lists, on posed Anny bodies
+  (`scantag body --pose-seed S`) and random triangle soups.
 
 Fails (exit 1) if Open3D is missing: it never skips.
 
     python3 tests/open3d/parity.py [--bin target/debug/scantag]
 """
 import argparse
+import json
 import os
 import struct
 import subprocess
@@ -110,6 +114,58 @@ def run(binary, *args):
     r = subprocess.run([binary, "preprocess", *args], capture_output=True, text=True)
     if r.returncode != 0:
         raise RuntimeError(f"scantag preprocess {' '.join(args)} failed: {r.stderr}")
+
+
+def write_obj(path, v, f):
+    with open(path, "w") as out:
+        for p in v:
+            out.write("v %r %r %r\n" % tuple(float(x) for x in p))
+        for t in f:
+            out.write("f %d %d %d\n" % tuple(int(i) + 1 for i in t))
+
+
+def self_intersection_meshes(binary, tmp):
+    """Posed Anny bodies (some cross themselves) and random triangle soups."""
+    out = {}
+    for seed in [None, 1, 4, 7, 11, 19, 23, 42]:
+        path = os.path.join(tmp, f"body-{seed}.obj")
+        extra = [] if seed is None else ["--pose-seed", str(seed)]
+        r = subprocess.run([binary, "body", path, *extra], capture_output=True, text=True)
+        if r.returncode != 0:
+            raise RuntimeError(f"scantag body failed: {r.stderr}")
+        out[f"body-{'rest' if seed is None else seed}"] = path
+    rng = np.random.default_rng(5)
+    for n in [30, 200]:
+        v = rng.uniform(-1, 1, (n * 3 // 2, 3)).astype(np.float32)
+        f = np.array([rng.choice(len(v), 3, replace=False) for _ in range(n)])
+        path = os.path.join(tmp, f"soup-{n}.obj")
+        write_obj(path, v, f)
+        out[f"soup-{n}"] = path
+    return out
+
+
+def check_self_intersections(binary, tmp):
+    """scantag info --self-intersections vs Open3D get_self_intersecting_triangles."""
+    failures, checks = [], 0
+    for name, path in self_intersection_meshes(binary, tmp).items():
+        r = subprocess.run([binary, "info", path, "--self-intersections"], capture_output=True, text=True)
+        if r.returncode != 0:
+            raise RuntimeError(f"scantag info failed: {r.stderr}")
+        ours = {tuple(p) for p in json.loads(r.stdout)["self_intersecting"]}
+        v, f = read_obj(path)
+        # Both read the same decimal text; scantag keeps f32, so give
+        # Open3D the same f32 values.
+        mesh = o3d.geometry.TriangleMesh(
+            o3d.utility.Vector3dVector(v.astype(np.float32).astype(np.float64)),
+            o3d.utility.Vector3iVector(f.astype(np.int32)),
+        )
+        theirs = {tuple(sorted(map(int, p))) for p in np.asarray(mesh.get_self_intersecting_triangles())}
+        checks += 1
+        same = ours == theirs
+        print(f"selfx    {name:18s} faces={len(f):5d} pairs {len(ours):5d} (open3d {len(theirs):5d}) {'ok' if same else 'FAIL'}")
+        if not same:
+            failures.append(f"self-intersections {name}: only ours {sorted(ours - theirs)[:5]}, only open3d {sorted(theirs - ours)[:5]}")
+    return failures, checks
 
 
 def match_sets(ours, theirs):
@@ -202,6 +258,9 @@ def main():
         print(f"voxel    tiny-grid s=1e-9: open3d {'refuses' if refused else 'accepts'}; scantag vs numpy {'ok' if m is not None else 'FAIL ' + why}")
         if m is None:
             failures.append(f"tiny voxel: {why}")
+        f, c = check_self_intersections(args.bin, tmp)
+        failures += f
+        checks += c
     passed = checks - len(failures)
     print(f"open3d parity: {passed} passed, {len(failures)} failed")
     for f in failures:

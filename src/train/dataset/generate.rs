@@ -10,7 +10,11 @@ use super::{
     read_records, shape_rng, shape_seed, DatasetKind, Generator, Manifest, Params, ShapeRecord,
     Split, FORMAT, VERSION,
 };
-use crate::body::{sample_phenotype, sample_pose, BodyModel, PoseSpec, POSE_SAMPLER_VERSION};
+use crate::body::collision::CollisionCheck;
+use crate::body::{
+    sample_phenotype, sample_pose, sample_pose_without_crossings, BodyModel, PoseSpec,
+    POSE_SAMPLER_VERSION,
+};
 use crate::cloud::write_atomically;
 use crate::error::Location;
 use crate::train::digits::{height_field_mesh, load_mnist, Digit};
@@ -32,19 +36,29 @@ pub struct GenerateSummary {
     pub train: usize,
     /// Held-out count.
     pub test: usize,
+    /// Bodies: records (all runs) whose first pose draw crossed itself
+    /// and was redrawn.
+    pub pose_redrawn: usize,
     /// Wall time of this run, seconds.
     pub seconds: f64,
 }
 
 enum Source {
-    Bodies(Box<BodyModel>),
+    Bodies(Box<BodyModel>, Box<CollisionCheck>),
     Digits(Vec<Digit>, BTreeMap<u8, usize>),
 }
 
-fn body_record(model: &BodyModel, p: &Params, id: usize) -> ShapeRecord {
+fn body_record(model: &BodyModel, check: &CollisionCheck, p: &Params, id: usize) -> ShapeRecord {
     let mut rng = shape_rng(p.seed, id, 1);
     let phenotype = sample_phenotype(&mut rng, p.min_age_years);
-    let (pose, angles) = sample_pose(model, &mut rng, p.pose_amplitude);
+    let (body, angles, draws) = if p.reject_crossings {
+        let rest = model.rest(&phenotype);
+        let d = sample_pose_without_crossings(model, check, &rest, &mut rng, p.pose_amplitude);
+        (d.body, d.angles, Some(d.draws))
+    } else {
+        let (pose, angles) = sample_pose(model, &mut rng, p.pose_amplitude);
+        (model.forward(&phenotype, &pose), angles, None)
+    };
     let spec = PoseSpec::from_angles(model, &angles);
     let test_from = p.count - (p.count as f64 * p.test_fraction).round() as usize;
     let mut rec = ShapeRecord {
@@ -60,12 +74,13 @@ fn body_record(model: &BodyModel, p: &Params, id: usize) -> ShapeRecord {
         pose: Some(spec),
         digit: None,
         mnist_index: None,
+        pose_draws: draws,
         sample_seed: shape_seed(p.seed, id, 2),
         vertices: model.vertex_count(),
         area: 0.0,
         spectrum: Vec::new(),
     };
-    let mesh = model.mesh(&model.forward(&phenotype, &pose).vertices);
+    let mesh = model.mesh(&body.vertices);
     match lbo_spectrum(&mesh, p.spectrum_len, p.mass) {
         Ok(s) => {
             rec.area = s.area;
@@ -98,6 +113,7 @@ fn digit_record(
         pose: None,
         digit: Some(d.label),
         mnist_index: Some(d.index),
+        pose_draws: None,
         sample_seed: shape_seed(p.seed, id, 2),
         vertices: 0,
         area: 0.0,
@@ -134,7 +150,11 @@ pub fn generate(
         return Err(Error::invalid("test-fraction", "must be in [0, 1)"));
     }
     let src = match kind {
-        DatasetKind::Bodies => Source::Bodies(Box::new(BodyModel::load(source)?)),
+        DatasetKind::Bodies => {
+            let model = BodyModel::load(source)?;
+            let check = CollisionCheck::new(&model);
+            Source::Bodies(Box::new(model), Box::new(check))
+        }
         DatasetKind::Digits => {
             let digits = load_mnist(source)?;
             let mut per_class = BTreeMap::new();
@@ -155,7 +175,11 @@ pub fn generate(
         generator: Generator {
             name: "scantag".into(),
             version: env!("CARGO_PKG_VERSION").into(),
-            pose_sampler_version: POSE_SAMPLER_VERSION,
+            pose_sampler_version: if params.reject_crossings {
+                POSE_SAMPLER_VERSION
+            } else {
+                1
+            },
             spectrum: "cotangent Laplacian, lumped mass, λ₀ dropped, raw eigenvalues (× area for the target)".into(),
         },
         params: params.clone(),
@@ -224,7 +248,7 @@ pub fn generate(
                     for (k, slot) in part.iter_mut().enumerate() {
                         let id = next + ci * chunk + k;
                         *slot = Some(match src {
-                            Source::Bodies(m) => body_record(m, params, id),
+                            Source::Bodies(m, c) => body_record(m, c, params, id),
                             Source::Digits(d, per) => digit_record(d, per, params, id),
                         });
                     }
@@ -255,6 +279,10 @@ pub fn generate(
         generated: records.len() - resumed,
         resumed,
         skipped: records.iter().filter(|r| r.skipped.is_some()).count(),
+        pose_redrawn: records
+            .iter()
+            .filter(|r| r.pose_draws.is_some_and(|d| d > 1))
+            .count(),
         train: ok(Split::Train),
         test: ok(Split::Test),
         seconds: t0.elapsed().as_secs_f64(),

@@ -62,6 +62,11 @@ pub struct Params {
     pub pose_amplitude: f64,
     /// Bodies: youngest age, years.
     pub min_age_years: f64,
+    /// Bodies: redraw poses whose body crosses itself
+    /// ([`crate::body::sample_pose_without_crossings`], pose sampler 2).
+    /// Absent in manifests of sampler 1, which did not.
+    #[serde(default)]
+    pub reject_crossings: bool,
 }
 
 /// Who made the data.
@@ -131,6 +136,10 @@ pub struct ShapeRecord {
     /// Digits: index within the class file of the MNIST package.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub mnist_index: Option<usize>,
+    /// Bodies with `reject_crossings`: pose draws made (1 = first accepted;
+    /// see [`crate::body::PoseDraw::draws`]).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub pose_draws: Option<usize>,
     /// Seed of the surface sampling.
     pub sample_seed: u64,
     /// Mesh vertex count.
