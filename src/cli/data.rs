@@ -194,12 +194,13 @@ pub fn run_data(a: DataArgs) -> anyhow::Result<()> {
     let summary = generate(kind, params, &source, &out, !quiet)
         .with_context(|| format!("generating the dataset in {}", out.display()))?;
     eprintln!(
-        "{}: {} shapes ({} train, {} test, {} skipped), {} made now, {} resumed, {:.1} s",
+        "{}: {} shapes ({} train, {} test, {} skipped, {} poses redrawn for crossing the body), {} made now, {} resumed, {:.1} s",
         out.display(),
         summary.total,
         summary.train,
         summary.test,
         summary.skipped,
+        summary.pose_redrawn,
         summary.generated,
         summary.resumed,
         summary.seconds
