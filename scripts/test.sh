@@ -4,7 +4,7 @@
 # (`.ci/run` installs them). Every step must pass; nothing is skipped.
 set -euo pipefail
 cd "$(dirname "$0")/.."
-step() { printf '\n== %s\n' "$*"; }
+step() { printf '\n== [%s, %ds in] %s\n' "$(date +%T)" "$SECONDS" "$*"; }
 
 step "cargo fmt --check"
 cargo fmt --all -- --check
@@ -15,8 +15,10 @@ cargo test --workspace --no-run
 cargo test --workspace
 step "the embedded build: no training framework, no HTTP stack"
 cargo check --no-default-features
-step "cargo bench --no-run (benches compile; they need neither burn nor the daemon)"
-cargo bench --workspace --no-run --no-default-features
+step "benches type-check without burn or the daemon (clippy above checked them with both)"
+# `cargo check`, not `cargo bench --no-run`: that made a release build of
+# every dependency (CI's slowest step) and proves nothing the check does not.
+cargo check --workspace --benches --no-default-features
 step "DepthAI source type-checks (bindings only, no DepthAI-Core)"
 cargo check --no-default-features --features depthai-no-native
 step "cargo doc (warnings denied)"
@@ -38,3 +40,4 @@ step "encoder.onnx / decoder.onnx: onnx.checker + onnxruntime vs tract (tests/mo
 python3 tests/model/onnx_check.py --bin target/debug/scantag
 step "recordings in the standard MCAP readers (tests/recording/check_mcap.py)"
 python3 tests/recording/check_mcap.py --bin=target/debug/scantag recordings/*.mcap
+step "all checks passed"
