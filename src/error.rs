@@ -41,13 +41,16 @@ impl std::fmt::Display for Location {
 #[non_exhaustive]
 pub enum Error {
     /// An I/O operation on a named file failed.
-    #[error("{}: {source}", path.display())]
+    ///
+    /// The message already holds the I/O error, so it is not also given as
+    /// [`std::error::Error::source`] (a field named `source` would be):
+    /// `anyhow`'s `{:#}` would print it twice.
+    #[error("{}: {error}", path.display())]
     Io {
         /// The file.
         path: PathBuf,
         /// The underlying error.
-        #[source]
-        source: std::io::Error,
+        error: std::io::Error,
     },
     /// A file's content is malformed.
     #[error("{}: {location}: {message}", path.display())]
@@ -116,7 +119,7 @@ impl Error {
     pub fn io(path: impl Into<PathBuf>, source: std::io::Error) -> Self {
         Error::Io {
             path: path.into(),
-            source,
+            error: source,
         }
     }
 
