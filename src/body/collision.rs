@@ -92,7 +92,22 @@ impl CollisionCheck {
     /// triangle pairs; `reference` is the same body in the reference
     /// (identity) pose.
     pub fn pose_crossings(&self, reference: &[[f64; 3]], posed: &[[f64; 3]]) -> Vec<(u32, u32)> {
-        let at_rest: HashSet<(u32, u32)> = self.part_crossings(reference).into_iter().collect();
+        self.crossings_beyond(&self.reference_crossings(reference), posed)
+    }
+
+    /// The far-apart crossings a body has in its reference pose; give them
+    /// to [`CollisionCheck::crossings_beyond`] to judge many poses of it.
+    pub fn reference_crossings(&self, reference: &[[f64; 3]]) -> HashSet<(u32, u32)> {
+        self.part_crossings(reference).into_iter().collect()
+    }
+
+    /// [`CollisionCheck::pose_crossings`] with the reference pose's
+    /// crossings already found.
+    pub fn crossings_beyond(
+        &self,
+        at_rest: &HashSet<(u32, u32)>,
+        posed: &[[f64; 3]],
+    ) -> Vec<(u32, u32)> {
         self.part_crossings(posed)
             .into_iter()
             .filter(|p| !at_rest.contains(p))

@@ -242,14 +242,12 @@ pub fn sample_pose_without_crossings<R: Rng + ?Sized>(
     amplitude: f64,
 ) -> PoseDraw {
     let reference = model.pose(rest.clone(), &Pose::identity(model.bone_count()));
+    let at_rest = check.reference_crossings(&reference.vertices);
     let mut amplitude = amplitude;
     for draw in 1..=MAX_POSE_DRAWS {
         let (pose, angles) = sample_pose(model, rng, amplitude);
         let body = model.pose(rest.clone(), &pose);
-        if check
-            .pose_crossings(&reference.vertices, &body.vertices)
-            .is_empty()
-        {
+        if check.crossings_beyond(&at_rest, &body.vertices).is_empty() {
             return PoseDraw {
                 pose,
                 angles,
