@@ -137,9 +137,10 @@ fn train_resume_export_and_refusals() {
     let vae_log: serde_json::Value =
         serde_json::from_str(&std::fs::read_to_string(m.join("metrics.json")).unwrap()).unwrap();
     assert_eq!(vae_log["rows"].as_array().unwrap().len(), 2);
-    // The exported epoch is the best by validation score, recorded in model.json.
+    // The exported epoch is the best by held-out l_v (configs/small.toml's
+    // unsupervised `select = "validation_loss"`, #12), recorded in model.json.
     let cols: Vec<String> = serde_json::from_value(vae_log["columns"].clone()).unwrap();
-    let at = cols.iter().position(|c| c == "val_score").unwrap();
+    let at = cols.iter().position(|c| c == "val_l_v").unwrap();
     let scores: Vec<f64> = vae_log["rows"]
         .as_array()
         .unwrap()

@@ -104,28 +104,34 @@ fn hfvae_terms_match_a_direct_computation_and_sum_to_the_kl() {
         .collect();
     let n_data = 1000usize;
     let h = hfvae_terms(t2(&z, b, d), t2(&mu, b, d), t2(&lv, b, d), &groups, n_data);
-    // Direct: log q(z_n,d | x_m) table, then the minibatch-weighted marginals.
+    // Direct: log q(z_n,d | x_m) table, then the stratified marginals (the
+    // own posterior weighted 1/N, the B−1 others (N−1)/(N(B−1)) each).
     let lq = |n: usize, m: usize, k: usize| log_n(z[n * d + k], mu[m * d + k], lv[m * d + k]);
-    let c = ((n_data * b) as f64).ln();
+    let nf = n_data as f64;
+    let w = |n: usize, m: usize| {
+        if n == m {
+            (1.0 / nf).ln()
+        } else {
+            ((nf - 1.0) / (nf * (b as f64 - 1.0))).ln()
+        }
+    };
     let (mut tc_intra, mut kl, mut mi, mut tc) = (0.0, 0.0, 0.0, 0.0);
     let mut plain_kl = 0.0;
     for n in 0..b {
         let own: f64 = (0..d).map(|k| lq(n, n, k)).sum();
         let prior: f64 = (0..d).map(|k| log_n(z[n * d + k], 0.0, 0.0)).sum();
         let joint = lse(&(0..b)
-            .map(|m| (0..d).map(|k| lq(n, m, k)).sum())
-            .collect::<Vec<f64>>())
-            - c;
+            .map(|m| (0..d).map(|k| lq(n, m, k)).sum::<f64>() + w(n, m))
+            .collect::<Vec<f64>>());
         let dim: Vec<f64> = (0..d)
-            .map(|k| lse(&(0..b).map(|m| lq(n, m, k)).collect::<Vec<f64>>()) - c)
+            .map(|k| lse(&(0..b).map(|m| lq(n, m, k) + w(n, m)).collect::<Vec<f64>>()))
             .collect();
         let mut start = 0;
         let mut sum_groups = 0.0;
         for &g in &groups {
             let lg = lse(&(0..b)
-                .map(|m| (start..start + g).map(|k| lq(n, m, k)).sum())
-                .collect::<Vec<f64>>())
-                - c;
+                .map(|m| (start..start + g).map(|k| lq(n, m, k)).sum::<f64>() + w(n, m))
+                .collect::<Vec<f64>>());
             sum_groups += lg;
             tc_intra += lg - dim[start..start + g].iter().sum::<f64>();
             start += g;
@@ -165,6 +171,80 @@ fn hfvae_terms_match_a_direct_computation_and_sum_to_the_kl() {
     // β₄ weights only the inter-group TC.
     let w = vals(h.weighted([1.0, 1.0, 1.0, 3.0]))[0];
     close(w, plain_kl / bf + 2.0 * tc / bf, 1e-4, "β₄");
+}
+
+/// Random posteriors `q(z | x_n) = N(μ_n, σ_n²)` and one draw from each.
+fn posteriors(rng: &mut ChaCha8Rng, b: usize, d: usize, spread: f64) -> [Vec<f64>; 3] {
+    let mu = rand_vec(rng, b * d, spread);
+    let lv: Vec<f64> = rand_vec(rng, b * d, 0.5).iter().map(|v| v - 1.5).collect();
+    let z = (0..b * d)
+        .map(|k| mu[k] + (0.5 * lv[k]).exp() * rng.random_range(-1.0..1.0))
+        .collect();
+    [z, mu, lv]
+}
+
+#[test]
+fn stratified_estimator_is_the_exact_marginal_when_the_batch_is_the_dataset() {
+    // #12: with B = N the estimator must be log q(z) = lse_m log q(z|x_m) − log N.
+    let mut rng = ChaCha8Rng::seed_from_u64(12);
+    let (n, groups) = (7usize, [2usize, 3]);
+    let d: usize = groups.iter().sum();
+    let [z, mu, lv] = posteriors(&mut rng, n, d, 1.0);
+    let h = hfvae_terms(t2(&z, n, d), t2(&mu, n, d), t2(&lv, n, d), &groups, n);
+    let lq = |i: usize, m: usize, ks: std::ops::Range<usize>| -> f64 {
+        ks.map(|k| log_n(z[i * d + k], mu[m * d + k], lv[m * d + k]))
+            .sum()
+    };
+    let exact = |i: usize, ks: std::ops::Range<usize>| -> f64 {
+        lse(&(0..n).map(|m| lq(i, m, ks.clone())).collect::<Vec<_>>()) - (n as f64).ln()
+    };
+    let (mut mi, mut tc, mut kl) = (0.0, 0.0, 0.0);
+    for i in 0..n {
+        let joint = exact(i, 0..d);
+        mi += lq(i, i, 0..d) - joint;
+        tc += joint - exact(i, 0..2) - exact(i, 2..5);
+        kl += (0..d)
+            .map(|k| exact(i, k..k + 1) - log_n(z[i * d + k], 0.0, 0.0))
+            .sum::<f64>();
+    }
+    let nf = n as f64;
+    close(vals(h.mutual_info)[0], mi / nf, 1e-4, "I(x; z), exact");
+    close(
+        vals(h.tc_inter)[0],
+        tc / nf,
+        1e-4,
+        "TC between groups, exact",
+    );
+    close(vals(h.kl_dim)[0], kl / nf, 1e-4, "dimension-wise KL, exact");
+}
+
+#[test]
+fn logged_hfvae_terms_respect_their_bounds() {
+    // #12: the minibatch-weighted estimator logged I = 14.65 > log N = 9.68
+    // and a dimension-wise KL of −188. For the stratified one, I ≤ log N holds
+    // for every batch (the own term alone bounds the joint), and TC and the
+    // KLs are ≥ 0 up to estimator noise (means over batches of a dataset
+    // whose aggregate posterior is far from the prior).
+    let mut rng = ChaCha8Rng::seed_from_u64(121);
+    let (n_data, b, groups) = (16_000usize, 64usize, [4usize, 12, 5]);
+    let d: usize = groups.iter().sum();
+    let log_n_data = (n_data as f64).ln();
+    let (mut kl, mut tc, mut intra) = (0.0, 0.0, 0.0);
+    let batches = 20;
+    for _ in 0..batches {
+        let [z, mu, lv] = posteriors(&mut rng, b, d, 2.0);
+        let h = hfvae_terms(t2(&z, b, d), t2(&mu, b, d), t2(&lv, b, d), &groups, n_data);
+        let mi = vals(h.mutual_info)[0];
+        assert!(
+            mi <= log_n_data + 1e-4,
+            "I(x; z) = {mi} > log N = {log_n_data}"
+        );
+        kl += vals(h.kl_dim)[0] / batches as f64;
+        tc += vals(h.tc_inter)[0] / batches as f64;
+        intra += vals(h.tc_intra)[0] / batches as f64;
+    }
+    assert!(kl > 0.0, "dimension-wise KL {kl}");
+    assert!(tc > -0.5 && intra > -0.5, "TC between {tc}, within {intra}");
 }
 
 #[test]

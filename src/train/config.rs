@@ -93,6 +93,13 @@ pub struct VaeConfig {
     pub rotation_deg: f64,
     /// Augmented AE encodings per training shape (rotations × subsets).
     pub augment_copies: usize,
+    /// Re-encode the training shapes before every epoch, each copy with a
+    /// fresh random rotation and a fresh `N_S`-point subset (AE forward pass
+    /// only), instead of encoding them once: 16,000 codes reused for 60
+    /// epochs were over-fitted (held-out `l_v` rose after epoch 12, #12).
+    /// Off when absent, so configs written before it reproduce their runs.
+    #[serde(default)]
+    pub fresh_codes: bool,
     /// Fixed output scale of the spectral predictor, `λ̂ = c · f_S(z_I)`:
     /// area-scaled eigenvalues reach the hundreds, far from where a freshly
     /// initialised MLP's outputs start; the loss itself is unchanged.
@@ -118,9 +125,17 @@ pub enum EpochSelect {
     /// The last epoch.
     #[default]
     Last,
+    /// The epoch with the lowest VAE loss `l_v` on the held-out validation
+    /// codes: unsupervised, as the paper's method is (#12). Needs
+    /// `validation_shapes`.
+    #[serde(rename = "validation_loss")]
+    ValidationLoss,
     /// The epoch with the best validation disentanglement score
     /// `E_β(z_I)/E_β(z_E) + E_θ(z_E)/E_θ(z_I)` (lower is better; needs
-    /// `validation_shapes` of bodies). The test split is never looked at.
+    /// `validation_shapes` of bodies). A diagnostic only: it picks by
+    /// ground-truth labels, the very score reported afterwards, so no
+    /// shipped model or README figure may use it (#12). The test split is
+    /// never looked at.
     Disentanglement,
 }
 
@@ -193,10 +208,10 @@ impl TrainConfig {
                 return Err(Error::invalid(n, "must be a positive number"));
             }
         }
-        if self.vae.select == EpochSelect::Disentanglement && self.vae.validation_shapes < 10 {
+        if self.vae.select != EpochSelect::Last && self.vae.validation_shapes < 10 {
             return Err(Error::invalid(
                 "vae.validation_shapes",
-                "select = \"disentanglement\" needs at least 10 validation shapes",
+                "select = \"validation_loss\" or \"disentanglement\" needs at least 10 validation shapes",
             ));
         }
         if self.ae.batch < 2 || self.vae.batch < 2 {

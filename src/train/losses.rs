@@ -1,6 +1,6 @@
 //! Every loss term of the paper, on burn tensors: the AE's max-average
 //! Chamfer and Hausdorff terms (§3.1), the quaternion metric (§3.2), the
-//! HFVAE decomposed KL with the minibatch-weighted estimator, the
+//! HFVAE decomposed KL with the stratified minibatch estimator, the
 //! hierarchical covariance penalty, the pairwise Jacobian penalty (§4.1),
 //! the spectral loss (§4.2) and the VAE reconstruction loss (§4.3).
 //! Tests in `tests/losses.rs` hold each to an independent computation.
@@ -100,14 +100,24 @@ impl HfTerms {
 }
 
 /// The hierarchically factorised KL decomposition of Esmaeili et al. (2018)
-/// with the minibatch-weighted estimator of the aggregate posterior
-/// (`log q(z_S) ≈ logsumexp_m log q(z_S(n) | x_m) − log(N·B)` for every
-/// subset `S` whose marginal is needed: the whole code, each group, each
-/// dimension — the dataset-size correction is applied once per estimated
-/// marginal, never once per dimension inside a group's joint).
+/// with the stratified minibatch estimator of the aggregate posterior that
+/// their HFVAE uses (ProbTorch; Chen et al. 2018, "minibatch stratified
+/// sampling"): for `z_n` drawn from `q(z | x_n)`,
+/// `log q(z_S(n)) ≈ logsumexp_m [log q(z_S(n) | x_m) + log w_nm]` with
+/// `w_nn = 1/N` (its own posterior) and `w_nm = (N−1)/(N(B−1))` for the
+/// `B−1` others, for every subset `S` whose marginal is needed: the whole
+/// code, each group, each dimension. With the whole dataset in one batch
+/// (`B = N`) it is the exact `logsumexp_m log q(z | x_m) − log N`.
+///
+/// The minibatch-weighted estimator used before (`w = 1/(N·B)` for every
+/// term, #12) gave the own posterior a weight B times too small, so the
+/// logged mutual information exceeded its bound `log N` (14.65 > 9.68) and
+/// the dimension-wise KL went negative. Here the own term alone bounds the
+/// joint below by `log q(z_n | x_n) − log N`: the estimated I(x; z) ≤ log N
+/// for every batch.
 ///
 /// `z, mu, logvar`: `[B, D]`; `groups`: widths in column order; prior N(0, I);
-/// `dataset_size`: N.
+/// `dataset_size`: N (taken as at least B).
 pub fn hfvae_terms(
     z: Tensor<2>,
     mu: Tensor<2>,
@@ -125,23 +135,25 @@ pub fn hfvae_terms(
     let lq = (diff.clone() * diff * lm.clone().neg().exp() + lm)
         .mul_scalar(-0.5)
         .sub_scalar(half_log_2pi);
-    let log_nb = ((dataset_size.max(1) * b) as f64).ln();
+    let lw = Tensor::<1>::from_floats(
+        stratified_log_weights(b, dataset_size).as_slice(),
+        &z.device(),
+    )
+    .reshape([b, b, 1]);
     // Σ_all log q(z_n | x_n) and Σ_all log p(z_n).
     let lq_own = log_normal(z.clone(), mu, logvar).sum_dim(1).reshape([b]);
     let lp = log_normal(z.clone(), z.zeros_like(), z.zeros_like())
         .sum_dim(1)
         .reshape([b]);
     // Marginals.
-    let lq_joint = logsumexp(lq.clone().sum_dim(2), 1)
-        .reshape([b])
-        .sub_scalar(log_nb);
-    let lq_dims = logsumexp(lq.clone(), 1).reshape([b, d]).sub_scalar(log_nb); // [B, D]
+    let lq_joint = logsumexp(lq.clone().sum_dim(2) + lw.clone(), 1).reshape([b]);
+    let lq_dims = logsumexp(lq.clone() + lw.clone(), 1).reshape([b, d]); // [B, D]
     let mut lq_groups = Vec::new();
     let mut lq_dims_by_group = Vec::new();
     let mut start = 0;
     for &g in groups {
         let slab = lq.clone().narrow(2, start, g).sum_dim(2); // [B, B, 1]
-        lq_groups.push(logsumexp(slab, 1).reshape([b]).sub_scalar(log_nb));
+        lq_groups.push(logsumexp(slab + lw.clone(), 1).reshape([b]));
         lq_dims_by_group.push(lq_dims.clone().narrow(1, start, g).sum_dim(1).reshape([b]));
         start += g;
     }
@@ -163,6 +175,23 @@ pub fn hfvae_terms(
         mutual_info: (lq_own - lq_joint.clone()).mean(),
         tc_inter: (lq_joint - sum_groups).mean(),
     }
+}
+
+/// `log w_nm` of the stratified estimator, row-major `[B, B]`: `log(1/N)`
+/// on the diagonal, `log((N−1)/(N(B−1)))` off it (`N` taken as at least
+/// `B`; a batch of one has only its own term).
+pub fn stratified_log_weights(b: usize, dataset_size: usize) -> Vec<f32> {
+    let n = dataset_size.max(b).max(1) as f64;
+    let own = (1.0 / n).ln();
+    // exp(-1e30) is 0 without the NaN risk of −∞ in the max-shift.
+    let other = if b > 1 {
+        ((n - 1.0) / (n * (b as f64 - 1.0))).ln().max(-1e30)
+    } else {
+        -1e30
+    };
+    (0..b * b)
+        .map(|k| (if k / b == k % b { own } else { other }) as f32)
+        .collect()
 }
 
 /// The hierarchical covariance penalty (without γ_I):

@@ -283,16 +283,21 @@ pub fn train_vae(run: &VaeRun) -> Result<VaeSummary> {
         copies = cfg.vae.augment_copies,
         "encoding AE codes"
     );
-    let codes = encode_codes(
-        &ae,
-        &train,
-        cfg,
-        cfg.vae.augment_copies,
-        cfg.vae.rotation_deg,
-        cfg.seed ^ 0xc0de,
-        &device,
-    )?;
-    let mut codes = codes;
+    // Epoch e's encoding (`fresh_codes`) is seeded by e; epoch 0's is the
+    // one-off encoding, so the standardisation below and a resumed run see
+    // the same codes as an uninterrupted one.
+    let encode_epoch = |epoch: usize| {
+        encode_codes(
+            &ae,
+            &train,
+            cfg,
+            cfg.vae.augment_copies,
+            cfg.vae.rotation_deg,
+            cfg.seed ^ 0xc0de ^ (epoch as u64).wrapping_mul(0x9e37_79b9_7f4a_7c15),
+            &device,
+        )
+    };
+    let mut codes = encode_epoch(0)?;
     let mut val_codes = encode_codes(&ae, &val, cfg, 1, 0.0, cfg.seed ^ 0x7e57, &device)?;
     // The GDVAE works on standardised X (folded back into the graphs on export).
     let x_norm = XNorm::of(&codes.x, cfg.arch.latent);
@@ -333,8 +338,20 @@ pub fn train_vae(run: &VaeRun) -> Result<VaeSummary> {
     )?;
     let (mut vae, mut optim, mut log) = (st.model, st.optim, st.log);
     let (mut done, mut steps) = (st.epochs_done, st.steps);
-    // The best validation epoch so far (its weights are kept as `vae-best`).
-    let score_col = columns.len() - 2;
+    // The best validation epoch so far by the selection criterion (its
+    // weights are kept as `vae-best`): held-out l_v unless the labelled
+    // diagnostic was asked for.
+    let score_col = match cfg.vae.select {
+        EpochSelect::Disentanglement => columns.len() - 2,
+        EpochSelect::ValidationLoss | EpochSelect::Last => columns
+            .iter()
+            .position(|c| *c == "val_l_v")
+            .unwrap_or(columns.len() - 2),
+    };
+    let criterion = |v: &crate::train::validation::ValidationRow| match cfg.vae.select {
+        EpochSelect::Disentanglement => v.score(),
+        EpochSelect::ValidationLoss | EpochSelect::Last => v.l_v,
+    };
     let mut best: Option<(usize, f64)> = log
         .rows
         .iter()
@@ -346,6 +363,10 @@ pub fn train_vae(run: &VaeRun) -> Result<VaeSummary> {
     let bsz = cfg.vae.batch;
     let first = done;
     for epoch in first..cfg.vae.epochs {
+        if cfg.vae.fresh_codes && epoch > 0 {
+            codes = encode_epoch(epoch)?;
+            x_norm.apply(&mut codes.x);
+        }
         let mut rng = ChaCha8Rng::seed_from_u64(cfg.seed.wrapping_add(977 * epoch as u64 + 5));
         let mut order: Vec<usize> = (0..codes.len).collect();
         order.shuffle(&mut rng);
@@ -408,8 +429,9 @@ pub fn train_vae(run: &VaeRun) -> Result<VaeSummary> {
         );
         log.push(epoch + 1, row);
         done = epoch + 1;
-        if val.score().is_finite() && best.is_none_or(|(_, b)| val.score() < b) {
-            best = Some((done, val.score()));
+        let c = criterion(&val);
+        if c.is_finite() && best.is_none_or(|(_, b)| c < b) {
+            best = Some((done, c));
             checkpoint::save_weights(&run.out, "vae-best", &vae)?;
         }
         checkpoint::save(
@@ -428,11 +450,11 @@ pub fn train_vae(run: &VaeRun) -> Result<VaeSummary> {
     let exported = !stopped && done == cfg.vae.epochs;
     let mut selected = done;
     if exported {
-        if cfg.vae.select == EpochSelect::Disentanglement {
+        if cfg.vae.select != EpochSelect::Last {
             let (epoch, score) = best.ok_or_else(|| {
                 Error::invalid(
                     "vae.select",
-                    "no epoch had a finite validation score (are the shapes bodies?)",
+                    "no epoch had a finite validation criterion (are the shapes bodies?)",
                 )
             })?;
             tracing::info!(epoch, score, "exporting the best validation epoch");
