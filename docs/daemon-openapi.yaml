@@ -8,10 +8,22 @@ info:
     `Authorization: Bearer <token>` when a token is configured (--token or
     $SCANTAG_TOKEN). A write is acknowledged (201/200) only after it is in the
     write-ahead log `G.wal` and fsynced; on start the log is replayed onto `G`
-    (a torn tail from a crash is cut at the last good record); on SIGTERM or
+    (a torn tail from a crash is cut; a damaged record inside the log is
+    skipped and reported, the records after it replayed); on SIGTERM or
     Ctrl-C the daemon drains requests, saves `G` atomically and empties the log.
-    Every 4xx/5xx body is `{"error": "<what and where>"}` (413 from the body
-    limit is plain text).
+    Every 4xx/5xx body is `{"error": "<what and where>"}`, axum's own
+    refusals included (bad query strings, body limit, unknown routes and
+    methods).
+
+    Limits (#14): a request head must arrive within --header-timeout-ms
+    (default 10 s; the connection is closed otherwise) and fit in 64 KiB; a
+    whole request, body read included, within --request-timeout-ms (default
+    30 s; answered 408); bodies up to --max-body (413); at most
+    --max-connections connections at once. An entry's id, label and source
+    are at most 1024 bytes; its metadata nests at most 32 levels and is at
+    most 64 KiB as stored (re-serialised); its logvar arrays are empty or as
+    wide as their means (422 otherwise), so every acknowledged write can be
+    replayed from the log.
 servers:
   - url: http://127.0.0.1:7878
 paths:
@@ -42,7 +54,8 @@ paths:
                   matches: {type: array, items: {$ref: '#/components/schemas/Match'}}
                   codes: {$ref: '#/components/schemas/Codes', nullable: true, description: "codes of the query cloud (null for vector/codes queries)"}
         "400": {description: "malformed JSON or PLY, unknown field", content: {application/json: {schema: {$ref: '#/components/schemas/Error'}}}}
-        "413": {description: body larger than --max-body}
+        "408": {description: "request not completed within --request-timeout-ms", content: {application/json: {schema: {$ref: '#/components/schemas/Error'}}}}
+        "413": {description: body larger than --max-body, content: {application/json: {schema: {$ref: '#/components/schemas/Error'}}}}
         "422": {description: "wrong vector width, non-finite value, empty cloud, bad space or k, not exactly one of points/vector/codes", content: {application/json: {schema: {$ref: '#/components/schemas/Error'}}}}
   /v1/entries:
     post:
@@ -55,9 +68,12 @@ paths:
             schema: {$ref: '#/components/schemas/AddRequest'}
       responses:
         "201": {description: Added, content: {application/json: {schema: {type: object, properties: {id: {type: string}}}}}}
-        "401": {description: missing or wrong bearer token}
-        "409": {description: an entry with this id exists}
-        "422": {description: invalid codes or points}
+        "400": {description: "malformed JSON, unknown field", content: {application/json: {schema: {$ref: '#/components/schemas/Error'}}}}
+        "401": {description: missing or wrong bearer token, content: {application/json: {schema: {$ref: '#/components/schemas/Error'}}}}
+        "408": {description: request not completed within --request-timeout-ms, content: {application/json: {schema: {$ref: '#/components/schemas/Error'}}}}
+        "409": {description: an entry with this id exists, content: {application/json: {schema: {$ref: '#/components/schemas/Error'}}}}
+        "413": {description: body larger than --max-body, content: {application/json: {schema: {$ref: '#/components/schemas/Error'}}}}
+        "422": {description: "invalid codes or points; names, metadata or logvar widths over the limits", content: {application/json: {schema: {$ref: '#/components/schemas/Error'}}}}
   /v1/entries/{id}:
     parameters:
       - {name: id, in: path, required: true, schema: {type: string}}
@@ -65,14 +81,14 @@ paths:
       summary: One entry with its codes.
       responses:
         "200": {description: The entry, content: {application/json: {schema: {$ref: '#/components/schemas/Entry'}}}}
-        "404": {description: no such entry}
+        "404": {description: no such entry, content: {application/json: {schema: {$ref: '#/components/schemas/Error'}}}}
     delete:
       summary: Remove an entry. Durable when acknowledged.
       security: [{bearer: []}]
       responses:
         "200": {description: Removed, content: {application/json: {schema: {type: object, properties: {removed: {type: string}}}}}}
-        "401": {description: missing or wrong bearer token}
-        "404": {description: no such entry}
+        "401": {description: missing or wrong bearer token, content: {application/json: {schema: {$ref: '#/components/schemas/Error'}}}}
+        "404": {description: no such entry, content: {application/json: {schema: {$ref: '#/components/schemas/Error'}}}}
   /v1/health:
     get:
       summary: Liveness and gallery size.
@@ -100,6 +116,7 @@ components:
   schemas:
     Error:
       type: object
+      required: [error]
       properties: {error: {type: string}}
     QueryRequest:
       type: object

@@ -13,6 +13,13 @@ cargo clippy --workspace --all-targets -- -D warnings
 step "cargo test --workspace (builds firmware-sim too: the serial tests drive it)"
 cargo test --workspace --no-run
 cargo test --workspace
+step "fuzzing the parsers (tests/fuzz_parsers.rs: 20 s a target, address space capped at 1 GiB)"
+# The cap makes an oversized reservation abort the binary instead of
+# succeeding quietly (#14). `cargo test` above built the binary: only the
+# prebuilt test runs under the cap, cargo itself stays outside it.
+fuzz_bin=$(cargo test --test fuzz_parsers --no-run --message-format=json 2>/dev/null \
+  | python3 -c 'import json,sys; print([m["executable"] for m in map(json.loads, sys.stdin) if m.get("executable")][-1])')
+FUZZ_SECONDS=20 prlimit --as=$((1 << 30)) -- "$fuzz_bin" --test-threads=2
 step "the embedded build: no training framework, no HTTP stack"
 cargo check --no-default-features
 step "benches type-check without burn or the daemon (clippy above checked them with both)"
@@ -38,6 +45,8 @@ python3 tests/spectrum/libigl_check.py --bin target/debug/scantag --digits "$dig
 rm -rf "$digits"
 step "encoder.onnx / decoder.onnx: onnx.checker + onnxruntime vs tract (tests/model/onnx_check.py)"
 python3 tests/model/onnx_check.py --bin target/debug/scantag
+step "daemon responses vs docs/daemon-openapi.yaml (openapi-core; tests/daemon/openapi_check.py)"
+python3 tests/daemon/openapi_check.py --bin target/debug/scantag
 step "recordings in the standard MCAP readers (tests/recording/check_mcap.py)"
 python3 tests/recording/check_mcap.py --bin=target/debug/scantag recordings/*.mcap
 step "all checks passed"

@@ -4,124 +4,15 @@
 #![cfg(feature = "daemon")]
 #![allow(clippy::unwrap_used, clippy::expect_used)]
 
-use std::io::{BufRead, BufReader};
-use std::path::{Path, PathBuf};
-use std::process::{Child, Command, Stdio};
+use std::path::Path;
+use std::process::Command;
 use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
 
 use serde_json::{json, Value};
 
-const BIN: &str = env!("CARGO_BIN_EXE_scantag");
-
-fn model() -> PathBuf {
-    Path::new(env!("CARGO_MANIFEST_DIR")).join("models/untrained-small")
-}
-
-struct Daemon {
-    child: Child,
-    url: String,
-}
-
-impl Drop for Daemon {
-    fn drop(&mut self) {
-        let _ = self.child.kill();
-        let _ = self.child.wait();
-    }
-}
-
-fn spawn(gallery: &Path, extra: &[&str]) -> Daemon {
-    let mut child = Command::new(BIN)
-        .args(["serve", "--model"])
-        .arg(model())
-        .arg("--gallery")
-        .arg(gallery)
-        .args(["--listen", "127.0.0.1:0", "--threads", "2"])
-        .args(extra)
-        .env_remove("SCANTAG_TOKEN")
-        .stdout(Stdio::piped())
-        .stderr(Stdio::null())
-        .spawn()
-        .unwrap();
-    let mut line = String::new();
-    BufReader::new(child.stdout.take().unwrap())
-        .read_line(&mut line)
-        .unwrap();
-    let addr = line
-        .trim()
-        .strip_prefix("LISTEN ")
-        .unwrap_or_else(|| panic!("no LISTEN line: {line:?}"))
-        .to_string();
-    Daemon {
-        child,
-        url: format!("http://{addr}"),
-    }
-}
-
-fn agent() -> ureq::Agent {
-    ureq::Agent::config_builder()
-        .http_status_as_error(false)
-        .timeout_global(Some(Duration::from_secs(30)))
-        .build()
-        .into()
-}
-
-fn post(a: &ureq::Agent, url: &str, body: &Value, token: Option<&str>) -> (u16, Value) {
-    let mut r = a.post(url);
-    if let Some(t) = token {
-        r = r.header("Authorization", &format!("Bearer {t}"));
-    }
-    let mut resp = r.send_json(body).unwrap();
-    let s = resp.status().as_u16();
-    let v = resp.body_mut().read_json::<Value>().unwrap_or(Value::Null);
-    (s, v)
-}
-
-fn post_raw(a: &ureq::Agent, url: &str, ct: &str, body: &[u8]) -> (u16, String) {
-    let mut resp = a.post(url).header("Content-Type", ct).send(body).unwrap();
-    (
-        resp.status().as_u16(),
-        resp.body_mut().read_to_string().unwrap_or_default(),
-    )
-}
-
-fn get(a: &ureq::Agent, url: &str) -> (u16, String) {
-    let mut resp = a.get(url).call().unwrap();
-    (
-        resp.status().as_u16(),
-        resp.body_mut().read_to_string().unwrap_or_default(),
-    )
-}
-
-fn cloud(seed: u64, n: usize) -> Vec<[f32; 3]> {
-    let mut s = seed
-        .wrapping_mul(6364136223846793005)
-        .wrapping_add(1442695040888963407);
-    (0..n)
-        .map(|_| {
-            let mut v = [0f32; 3];
-            for x in v.iter_mut() {
-                s = s.wrapping_mul(6364136223846793005).wrapping_add(1);
-                *x = ((s >> 33) as f32 / (1u64 << 31) as f32 - 0.5) * (1.0 + (seed % 5) as f32);
-            }
-            v
-        })
-        .collect()
-}
-
-fn ply(points: &[[f32; 3]]) -> Vec<u8> {
-    let mut b = format!(
-        "ply\nformat binary_little_endian 1.0\nelement vertex {}\nproperty float x\nproperty float y\nproperty float z\nend_header\n",
-        points.len()
-    )
-    .into_bytes();
-    for p in points {
-        for v in p {
-            b.extend_from_slice(&v.to_le_bytes());
-        }
-    }
-    b
-}
+mod common;
+use common::daemon::*;
 
 #[test]
 fn every_endpoint_over_http() {
@@ -505,7 +396,7 @@ fn a_pipeline_pushes_its_tags_into_the_daemon_and_queries_it() {
         ),
     )
     .unwrap();
-    let run = |file: &Path, token: Option<&str>| -> Value {
+    let run_expecting = |file: &Path, token: Option<&str>, ok: bool| -> Value {
         let mut c = Command::new(BIN);
         c.args(["run", &file.to_string_lossy()])
             .env_remove("PIPE_TOKEN");
@@ -514,13 +405,14 @@ fn a_pipeline_pushes_its_tags_into_the_daemon_and_queries_it() {
         }
         let out = c.output().unwrap();
         let err = String::from_utf8_lossy(&out.stderr).to_string();
-        assert!(out.status.success(), "{err}");
+        assert_eq!(out.status.success(), ok, "{err}");
         let line = err
             .lines()
             .find_map(|l| l.strip_prefix("summary: "))
             .unwrap();
         serde_json::from_str(line).unwrap()
     };
+    let run = |file: &Path, token: Option<&str>| -> Value { run_expecting(file, token, true) };
     let a = agent();
     let s = run(&push, Some("p1pe"));
     assert_eq!(s["tags"], 24, "{s}");
@@ -536,8 +428,9 @@ fn a_pipeline_pushes_its_tags_into_the_daemon_and_queries_it() {
         e.contains("person-0"),
         "labelled with the ground truth: {e}"
     );
-    // A wrong token: every push refused (401), counted, and the run stops with the reason.
-    let s = run(&push, Some("wrong"));
+    // A wrong token: every push refused (401), counted, and the run stops
+    // with the reason and a non-zero exit (#14).
+    let s = run_expecting(&push, Some("wrong"), false);
     assert_eq!(s["tags"], 0, "{s}");
     assert!(s["sink_error"].as_str().unwrap().contains("401"), "{s}");
     // Retrieval through the daemon: each frame finds its own entry at distance 0.
@@ -562,9 +455,10 @@ fn a_pipeline_pushes_its_tags_into_the_daemon_and_queries_it() {
         assert_eq!(m["id"], format!("front-{}", t["seq"]), "{t}");
         assert!(m["distance"].as_f64().unwrap() < 1e-5, "{t}");
     }
-    // The daemon gone: every frame is still tagged, each failed lookup counted.
+    // The daemon gone: every frame is still tagged, each failed lookup
+    // counted, and the run exits non-zero: no lookup succeeded (#14).
     drop(srv);
-    let s = run(&query, None);
+    let s = run_expecting(&query, None, false);
     assert_eq!(s["tags"], 24, "{s}");
     assert_eq!(s["lookup_failures"], 48, "two spaces × 24 frames: {s}");
 }

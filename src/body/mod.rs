@@ -32,8 +32,15 @@ use crate::{Error, Result};
 pub const PHENOTYPE_LABELS: [&str; 6] =
     ["gender", "age", "muscle", "weight", "height", "proportions"];
 
-/// The committed model file, relative to the repository root.
+/// The committed model file, relative to the repository root. Loading this
+/// path reads the copy built into the binary ([`EMBEDDED_MODEL`]), so the
+/// binary finds its body model wherever it runs (#14); any other path is
+/// read from disk.
 pub const DEFAULT_MODEL_PATH: &str = "assets/anny/anny_anny_notoes_collapse10pc_f32.safetensors";
+
+/// The committed model, embedded at build time (3.3 MB).
+pub const EMBEDDED_MODEL: &[u8] =
+    include_bytes!("../../assets/anny/anny_anny_notoes_collapse10pc_f32.safetensors");
 
 /// A phenotype β: gender, age, muscle, weight, height, proportions, each
 /// nominally in [0, 1] (age down to −1/3 for newborns); clamped by the model.
@@ -76,7 +83,18 @@ impl BodyModel {
     /// [`Error::Io`] or [`Error::Parse`] naming the file and the tensor
     /// that is missing or has the wrong shape or type.
     pub fn load(path: &Path) -> Result<BodyModel> {
-        let bytes = std::fs::read(path).map_err(|e| Error::io(path, e))?;
+        if path == Path::new(DEFAULT_MODEL_PATH) {
+            return BodyModel::from_bytes(path, EMBEDDED_MODEL);
+        }
+        let bytes = crate::cloud::io::read_input(path, crate::cloud::io::MAX_INPUT_BYTES)?;
+        BodyModel::from_bytes(path, &bytes)
+    }
+
+    /// Parses an exported model from memory; `path` names it in errors.
+    ///
+    /// # Errors
+    /// As [`BodyModel::load`], without the I/O.
+    pub fn from_bytes(path: &Path, bytes: &[u8]) -> Result<BodyModel> {
         let meta = tensors::metadata(path, &bytes)?;
         let t = tensors::TensorFile::parse(path, &bytes)?;
         let bad = |m: String| Error::parse(path, Location::Header, m);

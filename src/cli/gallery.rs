@@ -261,6 +261,13 @@ fn build(a: BuildArgs) -> anyhow::Result<()> {
         );
     }
     bar.finish_and_clear();
+    if g.is_empty() {
+        bail!(
+            "{}: no entry could be made; {} not written",
+            a.from.display(),
+            a.out.display()
+        );
+    }
     store::save(&g, &a.out)?;
     println!("{}", serde_json::json!({"out": a.out, "entries": g.len()}));
     Ok(())

@@ -148,6 +148,15 @@ pub fn run_preprocess(a: PreprocessArgs) -> anyhow::Result<()> {
     let (out, report) = steps
         .run(&input)
         .with_context(|| format!("preprocessing {}", a.input.display()))?;
+    if out.is_empty() {
+        // Nothing is written: an empty OUT would look like a result (#14).
+        anyhow::bail!(
+            "preprocessing {} left no points ({} in; {report:?}); {} not written",
+            a.input.display(),
+            input.len(),
+            a.output.display()
+        );
+    }
     cloud::write_cloud(&a.output, &out, format).context("writing output")?;
     let elapsed = t0.elapsed();
     tracing::info!(?report, ms = elapsed.as_secs_f64() * 1e3, "preprocess done");

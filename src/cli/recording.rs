@@ -93,8 +93,10 @@ pub struct InspectArgs {
 pub fn run_inspect(a: InspectArgs) -> anyhow::Result<()> {
     let info = inspect(&a.input)?;
     println!("{}", serde_json::to_string_pretty(&info)?);
-    if let Some(d) = &info.damage {
-        eprintln!("warning: {}: {d}", a.input.display());
+    match &info.damage {
+        Some(d) if info.data_lost => anyhow::bail!("{}: {d}", a.input.display()),
+        Some(d) => eprintln!("warning: {}: {d}", a.input.display()),
+        None => {}
     }
     Ok(())
 }

@@ -67,5 +67,49 @@ pub fn run_pipeline(a: RunArgs) -> anyhow::Result<()> {
     );
     // One machine-readable line (scripts and tests parse it).
     eprintln!("summary: {}", serde_json::to_string(&summary)?);
+    let spaces = cfg.gallery.as_ref().map_or(0, |g| g.spaces.len()) as u64;
+    if let Some(why) = run_failure(&summary, spaces) {
+        anyhow::bail!("{why}");
+    }
     Ok(())
+}
+
+/// Why a finished run must exit non-zero (#14: runs that tagged nothing,
+/// lost their source or sink, or failed every lookup exited 0), or `None`.
+/// `spaces`: gallery spaces queried per tag (each a lookup).
+fn run_failure(s: &scantag::pipeline::RunSummary, spaces: u64) -> Option<String> {
+    if let Some(e) = &s.source_error {
+        return Some(format!("the source failed: {e}"));
+    }
+    if let Some(e) = &s.sink_error {
+        return Some(format!("a sink failed: {e}"));
+    }
+    if s.tags == 0 {
+        if s.frames_in == 0 {
+            return Some("the source gave no frames".into());
+        }
+        let failed: Vec<String> = s
+            .failed
+            .iter()
+            .filter(|(_, n)| **n > 0)
+            .map(|(stage, n)| format!("{stage}: {n}"))
+            .collect();
+        return Some(format!(
+            "{} frames in, no tag out (failed per stage: {}; dropped: {:?})",
+            s.frames_in,
+            if failed.is_empty() {
+                "none".into()
+            } else {
+                failed.join(", ")
+            },
+            s.dropped
+        ));
+    }
+    if s.lookup_failures > 0 && s.lookup_failures >= s.tags * spaces {
+        return Some(format!(
+            "every gallery lookup failed ({} lookups for {} tags)",
+            s.lookup_failures, s.tags
+        ));
+    }
+    None
 }

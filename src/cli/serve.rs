@@ -26,6 +26,17 @@ pub struct ServeArgs {
     /// Worker threads (0: one per core).
     #[arg(long, default_value_t = 0)]
     pub threads: usize,
+    /// Time a client has to send a request's head, ms (slow-header clients
+    /// are dropped after it).
+    #[arg(long, default_value_t = 10_000)]
+    pub header_timeout_ms: u64,
+    /// Time one request may take, reading its body included, ms (answered
+    /// 408 after it).
+    #[arg(long, default_value_t = 30_000)]
+    pub request_timeout_ms: u64,
+    /// Connections served at once (more wait in the listen backlog).
+    #[arg(long, default_value_t = 512)]
+    pub max_connections: usize,
 }
 
 pub fn run_serve(a: ServeArgs) -> anyhow::Result<()> {
@@ -39,6 +50,12 @@ pub fn run_serve(a: ServeArgs) -> anyhow::Result<()> {
         token: a.token,
         max_body: a.max_body,
         threads: a.threads,
+        limits: scantag::daemon::http::ConnLimits {
+            header_timeout: std::time::Duration::from_millis(a.header_timeout_ms.max(1)),
+            request_timeout: std::time::Duration::from_millis(a.request_timeout_ms.max(1)),
+            max_connections: a.max_connections.max(1),
+            ..Default::default()
+        },
     })?;
     Ok(())
 }

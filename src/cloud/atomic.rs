@@ -1,6 +1,9 @@
 //! Atomic writes of durable files: write a temporary sibling, fsync it,
 //! rename it over the target, fsync the directory. A crash leaves either
-//! the old file or the new one, never a torn one.
+//! the old file or the new one, never a torn one. The sibling is made by
+//! `tempfile` (`O_EXCL`, a random name: no symlink is followed and two
+//! threads never share it, #14); it is named `.NAME.tmp*` so a sibling left
+//! by a killed process is recognisable.
 
 use std::io::Write;
 use std::path::Path;
@@ -24,23 +27,22 @@ pub fn write_atomically(
         .file_name()
         .map(|n| n.to_string_lossy().into_owned())
         .unwrap_or_else(|| "out".into());
-    let tmp = dir.join(format!(".{name}.tmp-{}", std::process::id()));
     let result = (|| -> std::io::Result<()> {
-        let file = std::fs::File::create(&tmp)?;
-        let mut w = std::io::BufWriter::new(file);
+        let tmp = tempfile::Builder::new()
+            .prefix(&format!(".{name}.tmp"))
+            .tempfile_in(&dir)?;
+        let mut w = std::io::BufWriter::new(tmp);
         fill(&mut w)?;
-        let file = w.into_inner().map_err(|e| e.into_error())?;
-        file.sync_all()?;
-        std::fs::rename(&tmp, path)?;
+        let tmp = w.into_inner().map_err(|e| e.into_error())?;
+        tmp.as_file().sync_all()?;
+        // On failure the temporary file is removed when dropped.
+        tmp.persist(path).map_err(|e| e.error)?;
         // Persist the rename itself; not all platforms allow opening a dir.
         if let Ok(d) = std::fs::File::open(&dir) {
             let _ = d.sync_all();
         }
         Ok(())
     })();
-    if let Err(e) = result {
-        let _ = std::fs::remove_file(&tmp);
-        return Err(Error::io(path, e));
-    }
+    result.map_err(|e| Error::io(path, e))?;
     Ok(())
 }

@@ -58,8 +58,56 @@ impl CloudFormat {
     }
 }
 
+/// Largest input file read whole (clouds, meshes, recordings, galleries).
+/// Far above any scan we handle (a 640×400 depth frame is 0.5 MB, a 10M-point
+/// binary PLY 120 MB), and below what would take a small board's memory.
+pub const MAX_INPUT_BYTES: u64 = 2 << 30;
+
+/// Reads a whole input file, refusing what cannot be a file of ours before
+/// allocating: devices (`/dev/zero` would never end, #14) and files over
+/// `cap` bytes. FIFOs are read up to `cap`.
+///
+/// # Errors
+/// [`Error::Io`] for a missing or unreadable path, a device, or a file over `cap`.
+pub fn read_input(path: &Path, cap: u64) -> Result<Vec<u8>> {
+    use std::io::Read;
+    let meta = std::fs::metadata(path).map_err(|e| Error::io(path, e))?;
+    let too_big = |n: u64| {
+        Error::io(
+            path,
+            std::io::Error::other(format!("{n} bytes or more; inputs are capped at {cap}")),
+        )
+    };
+    let ft = meta.file_type();
+    if ft.is_dir() {
+        return Err(Error::io(path, std::io::Error::other("is a directory")));
+    }
+    #[cfg(unix)]
+    {
+        use std::os::unix::fs::FileTypeExt;
+        if ft.is_char_device() || ft.is_block_device() || ft.is_socket() {
+            return Err(Error::io(
+                path,
+                std::io::Error::other("is a device or socket, not a file"),
+            ));
+        }
+    }
+    if ft.is_file() && meta.len() > cap {
+        return Err(too_big(meta.len()));
+    }
+    let f = std::fs::File::open(path).map_err(|e| Error::io(path, e))?;
+    let mut out = Vec::with_capacity(if ft.is_file() { meta.len() as usize } else { 0 });
+    f.take(cap + 1)
+        .read_to_end(&mut out)
+        .map_err(|e| Error::io(path, e))?;
+    if out.len() as u64 > cap {
+        return Err(too_big(out.len() as u64));
+    }
+    Ok(out)
+}
+
 fn read_bytes(path: &Path) -> Result<Vec<u8>> {
-    std::fs::read(path).map_err(|e| Error::io(path, e))
+    read_input(path, MAX_INPUT_BYTES)
 }
 
 fn read_text(path: &Path) -> Result<String> {

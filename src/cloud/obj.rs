@@ -8,28 +8,35 @@ use super::TriangleMesh;
 use crate::{Error, Result};
 
 /// Reads every model of an OBJ file into one mesh (indices offset per
-/// model). Materials are ignored.
+/// model). Materials are ignored, and `mtllib` lines are never followed: a
+/// mesh file must not make us read any other file (`mtllib /dev/zero` once
+/// took 23 GB, #14).
 ///
 /// # Errors
-/// [`Error::Parse`] naming the file when `tobj` rejects it, or a face index
-/// is out of range.
+/// [`Error::Io`] when the file cannot be read (or is a device, or over
+/// [`super::io::MAX_INPUT_BYTES`]); [`Error::Parse`] naming the file when
+/// `tobj` rejects it, or a face index is out of range.
 pub fn read_mesh(path: &Path) -> Result<TriangleMesh> {
+    let bytes = super::io::read_input(path, super::io::MAX_INPUT_BYTES)?;
+    parse_mesh(path, &bytes)
+}
+
+/// Parses OBJ bytes into one mesh, as [`read_mesh`]; `path` names the
+/// source in errors.
+///
+/// # Errors
+/// As [`read_mesh`], without the I/O.
+pub fn parse_mesh(path: &Path, bytes: &[u8]) -> Result<TriangleMesh> {
     let opts = tobj::LoadOptions {
         triangulate: true,
         single_index: true,
         ignore_points: true,
         ignore_lines: true,
     };
-    let (models, _materials) = tobj::load_obj(path, &opts).map_err(|e| match e {
-        tobj::LoadError::OpenFileFailed | tobj::LoadError::ReadError => {
-            Error::io(path, std::io::Error::other(e.to_string()))
-        }
-        other => Error::parse(
-            path,
-            crate::error::Location::Header,
-            format!("OBJ: {other}"),
-        ),
-    })?;
+    let no_materials = |_: &Path| -> tobj::MTLLoadResult { Err(tobj::LoadError::OpenFileFailed) };
+    let mut reader = bytes;
+    let (models, _materials) = tobj::load_obj_buf(&mut reader, &opts, no_materials)
+        .map_err(|e| Error::parse(path, crate::error::Location::Header, format!("OBJ: {e}")))?;
     let mut mesh = TriangleMesh::default();
     for m in models {
         let base = mesh.vertices.len() as u32;

@@ -27,7 +27,10 @@ struct Field {
     count: usize,
 }
 
+/// One value of a field; `None` for a TYPE/SIZE pair PCL does not define or
+/// a slice shorter than `size`.
 fn read_value(b: &[u8], size: usize, ty: u8) -> Option<f64> {
+    let b = b.get(..size)?;
     Some(match (ty, size) {
         (b'F', 4) => f32::from_le_bytes(b[..4].try_into().ok()?) as f64,
         (b'F', 8) => f64::from_le_bytes(b[..8].try_into().ok()?),
@@ -51,9 +54,21 @@ fn unpack_rgb(bits: u32) -> [f32; 3] {
     ]
 }
 
+/// Most bytes LZF can produce per input byte: a 3-byte back-reference
+/// expands to at most 264 bytes.
+const LZF_MAX_RATIO: usize = 88;
+
 /// LZF decompression (the codec PCL uses for `binary_compressed`).
-/// Hand-written: ~30 lines, and the `lzf` crate binds C.
+/// Hand-written: ~30 lines, and the `lzf` crate binds C. Refuses an
+/// `out_len` the input cannot expand to before reserving it (a 200-byte
+/// header used to reserve 4 GiB, #14).
 fn lzf_decompress(input: &[u8], out_len: usize) -> std::result::Result<Vec<u8>, String> {
+    if out_len > input.len().saturating_mul(LZF_MAX_RATIO) {
+        return Err(format!(
+            "{} compressed bytes cannot expand to the {out_len} promised",
+            input.len()
+        ));
+    }
     let mut out = Vec::with_capacity(out_len);
     let mut i = 0;
     while i < input.len() {
@@ -93,6 +108,24 @@ fn lzf_decompress(input: &[u8], out_len: usize) -> std::result::Result<Vec<u8>, 
         ));
     }
     Ok(out)
+}
+
+/// The packed colour bits of an ascii `rgb`/`rgba` token. PCL writes a TYPE
+/// F colour as the decimal of its uint32 bits (`pcd_io.cpp`, `writeASCII`)
+/// and reads it back the same way; Open3D and older writers print the float
+/// itself (a tiny or NaN-pattern value, never a bare integer of 10 digits).
+/// A token of digits only is therefore PCL's uint32; anything else is parsed
+/// as the f32 whose bits are the colour (as f32 itself: going through f64
+/// could round the pattern).
+fn ascii_packed_rgb(token: &str, ty: u8) -> u32 {
+    if ty != b'F' || token.bytes().all(|b| b.is_ascii_digit()) {
+        return token
+            .parse::<u64>()
+            .ok()
+            .or_else(|| token.parse::<f64>().ok().map(|v| v as u64))
+            .map_or(0, |v| v as u32);
+    }
+    token.parse::<f32>().map(f32::to_bits).unwrap_or(0)
 }
 
 /// Parses PCD bytes. `path` is used in messages only.
@@ -189,6 +222,13 @@ pub fn parse_cloud(path: &Path, bytes: &[u8]) -> Result<PointCloud> {
         })
         .collect();
     for f in &fields {
+        if f.count == 0 {
+            return Err(Error::parse(
+                path,
+                Location::Header,
+                format!("field `{}` has COUNT 0 (PCL needs 1 or more)", f.name),
+            ));
+        }
         if read_value(&[0u8; 8], f.size, f.ty).is_none() {
             return Err(Error::UnsupportedFormat {
                 path: path.into(),
@@ -235,14 +275,46 @@ pub fn parse_cloud(path: &Path, bytes: &[u8]) -> Result<PointCloud> {
         _ => None,
     };
     let rgb = find("rgb").or_else(|| find("rgba"));
+    if let Some(r) = rgb {
+        if fields[r].size != 4 {
+            return Err(Error::parse(
+                path,
+                Location::Header,
+                format!(
+                    "field `{}` has SIZE {}; PCL packs a colour in 4 bytes",
+                    fields[r].name, fields[r].size
+                ),
+            ));
+        }
+    }
     // Offsets of each field's first component within a row.
+    // COUNT comes from the file: bound the row by the file before any
+    // arithmetic can overflow or `vals` below is allocated (#14).
     let mut offsets = Vec::with_capacity(fields.len());
     let mut row = 0usize;
+    let mut values_per_row = 0usize;
     for f in &fields {
         offsets.push(row);
-        row += f.size * f.count;
+        row = f
+            .size
+            .checked_mul(f.count)
+            .and_then(|b| row.checked_add(b))
+            .filter(|&r| r <= bytes.len())
+            .ok_or_else(|| {
+                Error::parse(
+                    path,
+                    Location::Header,
+                    format!(
+                        "field `{}` (SIZE {} COUNT {}) cannot fit in a {}-byte file",
+                        f.name,
+                        f.size,
+                        f.count,
+                        bytes.len()
+                    ),
+                )
+            })?;
+        values_per_row += f.count;
     }
-    let values_per_row: usize = fields.iter().map(|f| f.count).sum();
     let mut col_index = Vec::with_capacity(fields.len());
     let mut acc = 0;
     for f in &fields {
@@ -300,14 +372,7 @@ pub fn parse_cloud(path: &Path, bytes: &[u8]) -> Result<PointCloud> {
                         .map_err(|_| perr(ln, format!("`{t}` is not a number")))?;
                 }
                 if let Some(r) = rgb {
-                    let t = toks[col_index[r]];
-                    // A packed float colour must be parsed as f32 itself: going
-                    // through f64 could round its bit pattern differently.
-                    raw = Some(if fields[r].ty == b'F' {
-                        t.parse::<f32>().map(f32::to_bits).unwrap_or(0)
-                    } else {
-                        vals[col_index[r]] as u32
-                    });
+                    raw = Some(ascii_packed_rgb(toks[col_index[r]], fields[r].ty));
                 }
                 push_row(&|f| vals[col_index[f]], raw);
             }

@@ -219,6 +219,22 @@ fn parse_header(path: &Path, bytes: &[u8]) -> Result<Header> {
     }
     let encoding =
         encoding.ok_or_else(|| Error::parse(path, Location::Header, "no `format` line"))?;
+    // A row with no properties occupies no bytes, so nothing in the body can
+    // bound its count: 2^31 such rows would be a 2^31-step loop on a 70-byte
+    // request (#14). No writer emits them; refuse them up front.
+    if let Some(el) = elements
+        .iter()
+        .find(|e| e.count > 0 && e.properties.is_empty())
+    {
+        return Err(Error::parse(
+            path,
+            Location::Header,
+            format!(
+                "element `{}` declares {} rows but no properties",
+                el.name, el.count
+            ),
+        ));
+    }
     Ok(Header {
         encoding,
         elements,
@@ -485,8 +501,11 @@ fn parse_binary(path: &Path, header: &Header, bytes: &[u8], le: bool) -> Result<
                 Property::List { count, .. } => count.size(),
             })
             .sum();
+        // Checked before anything is reserved for the element (#14: the
+        // vertex reservation used to come first).
+        let mut c = Collector::new(path, el)?;
         let remaining = bytes.len() - pos;
-        if min_row > 0 && el.count > remaining / min_row {
+        if el.count > remaining / min_row.max(1) {
             return Err(Error::parse(
                 path,
                 Location::Byte(pos as u64),
@@ -501,7 +520,6 @@ fn parse_binary(path: &Path, header: &Header, bytes: &[u8], le: bool) -> Result<
         if el.name == "vertex" {
             out.points.reserve(el.count);
         }
-        let mut c = Collector::new(path, el)?;
         for row in 0..el.count {
             c.list.clear();
             for (pi, p) in el.properties.iter().enumerate() {

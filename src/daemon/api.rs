@@ -1,6 +1,9 @@
 //! The HTTP API (documented in `docs/daemon-openapi.yaml`): routes, request
 //! validation and JSON error bodies. Every 4xx carries `{"error": "..."}`
-//! saying what was wrong.
+//! saying what was wrong, including axum's own rejections (bad query
+//! strings, oversized bodies, unknown routes): [`json_errors`] rewrites them.
+//! Each request has a deadline (body read included, answered 408);
+//! parsing and encoding run on the blocking pool, never on the executor.
 
 use std::sync::Arc;
 use std::time::Instant;
@@ -117,6 +120,14 @@ pub struct QueryParams {
 
 const MAX_K: usize = 1000;
 
+async fn blocking<T: Send + 'static>(
+    f: impl FnOnce() -> Result<T, ApiError> + Send + 'static,
+) -> Result<T, ApiError> {
+    tokio::task::spawn_blocking(f)
+        .await
+        .map_err(|e| ApiError::new(StatusCode::INTERNAL_SERVER_ERROR, e.to_string()))?
+}
+
 fn json_body<T: serde::de::DeserializeOwned>(body: &Bytes) -> Result<T, ApiError> {
     serde_json::from_slice(body).map_err(|e| ApiError::bad(format!("malformed JSON: {e}")))
 }
@@ -192,15 +203,18 @@ async fn query(
 ) -> Result<Json<Value>, ApiError> {
     let t0 = Instant::now();
     let (space, k, source) = if is_ply(&headers, &body) {
-        let cloud = crate::cloud::ply::parse_cloud(std::path::Path::new("<request body>"), &body)
-            .map_err(|e| ApiError::bad(format!("bad PLY body: {e}")))?;
+        let cloud = blocking(move || {
+            crate::cloud::ply::parse_cloud(std::path::Path::new("<request body>"), &body)
+                .map_err(|e| ApiError::bad(format!("bad PLY body: {e}")))
+        })
+        .await?;
         (
             params.space,
             params.k,
             Source::Points(cloud.points, params.seed.unwrap_or(0)),
         )
     } else {
-        let r: QueryRequest = json_body(&body)?;
+        let r: QueryRequest = blocking(move || json_body(&body)).await?;
         let src = match (r.points, r.vector, r.codes) {
             (Some(p), None, None) => Source::Points(p, r.seed.unwrap_or(0)),
             (None, Some(v), None) => Source::Vector(v),
@@ -251,7 +265,7 @@ async fn add_entry(
     body: Bytes,
 ) -> Result<(StatusCode, Json<Value>), ApiError> {
     authorize(&st, &headers)?;
-    let r: AddRequest = json_body(&body)?;
+    let r: AddRequest = blocking(move || json_body(&body)).await?;
     let codes = match (r.points, r.codes) {
         (Some(p), None) => {
             check_points(&p)?;
@@ -349,18 +363,71 @@ async fn count_requests(
     resp
 }
 
-/// The router over shared state, with a request-body limit of `max_body` bytes.
-pub fn router(state: Shared, max_body: usize) -> Router {
+/// Rewrites a 4xx/5xx response whose body is not JSON (axum's rejections:
+/// query strings, body limits, unknown routes and methods) into
+/// `{"error": "<its text>"}`, as the OpenAPI document promises.
+async fn json_errors(req: axum::extract::Request, next: axum::middleware::Next) -> Response {
+    let resp = next.run(req).await;
+    let status = resp.status();
+    let is_json = resp
+        .headers()
+        .get(header::CONTENT_TYPE)
+        .and_then(|v| v.to_str().ok())
+        .is_some_and(|v| v.starts_with("application/json"));
+    if !(status.is_client_error() || status.is_server_error()) || is_json {
+        return resp;
+    }
+    let text = match axum::body::to_bytes(resp.into_body(), 64 << 10).await {
+        Ok(b) if !b.is_empty() => String::from_utf8_lossy(&b).into_owned(),
+        _ => status
+            .canonical_reason()
+            .unwrap_or("request refused")
+            .to_string(),
+    };
+    ApiError::new(status, text).into_response()
+}
+
+async fn not_found(uri: axum::http::Uri) -> ApiError {
+    ApiError::new(StatusCode::NOT_FOUND, format!("no route `{}`", uri.path()))
+}
+
+/// Answers 408 when a request (body read included) takes longer than the
+/// router's request timeout.
+async fn deadline(
+    AxState(limit): AxState<std::time::Duration>,
+    req: axum::extract::Request,
+    next: axum::middleware::Next,
+) -> Response {
+    match tokio::time::timeout(limit, next.run(req)).await {
+        Ok(r) => r,
+        Err(_) => ApiError::new(
+            StatusCode::REQUEST_TIMEOUT,
+            format!("request not completed within {} ms", limit.as_millis()),
+        )
+        .into_response(),
+    }
+}
+
+/// The router over shared state, with a request-body limit of `max_body`
+/// bytes and a deadline of `request_timeout` per request (body read
+/// included).
+pub fn router(state: Shared, max_body: usize, request_timeout: std::time::Duration) -> Router {
     Router::new()
         .route("/v1/query", post(query))
         .route("/v1/entries", post(add_entry))
         .route("/v1/entries/{id}", get(get_entry).delete(delete_entry))
         .route("/v1/health", get(health))
         .route("/metrics", get(metrics))
+        .fallback(not_found)
         .layer(axum::middleware::from_fn_with_state(
             state.clone(),
             count_requests,
         ))
         .layer(DefaultBodyLimit::max(max_body))
+        .layer(axum::middleware::from_fn_with_state(
+            request_timeout,
+            deadline,
+        ))
+        .layer(axum::middleware::from_fn(json_errors))
         .with_state(state)
 }

@@ -5,6 +5,7 @@
 //! requests and saves the gallery. API: `docs/daemon-openapi.yaml`.
 
 pub mod api;
+pub mod http;
 pub mod metrics;
 pub mod state;
 pub mod wal;
@@ -33,6 +34,8 @@ pub struct ServeConfig {
     pub max_body: usize,
     /// Worker threads (0: one per core).
     pub threads: usize,
+    /// Connection and request limits.
+    pub limits: http::ConnLimits,
 }
 
 /// Serves until Ctrl-C or SIGTERM; prints `LISTEN <addr>` on stdout once bound.
@@ -51,7 +54,7 @@ pub fn serve(cfg: &ServeConfig) -> Result<()> {
         .enable_all()
         .build()
         .map_err(|e| Error::invalid("runtime", e.to_string()))?;
-    let app = api::router(state.clone(), cfg.max_body);
+    let app = api::router(state.clone(), cfg.max_body, cfg.limits.request_timeout);
     rt.block_on(async {
         let listener = tokio::net::TcpListener::bind(cfg.listen)
             .await
@@ -61,10 +64,8 @@ pub fn serve(cfg: &ServeConfig) -> Result<()> {
             .map_err(|e| Error::invalid("listen", e.to_string()))?;
         println!("LISTEN {addr}");
         tracing::info!(%addr, entries = state.len(), "serving");
-        axum::serve(listener, app)
-            .with_graceful_shutdown(shutdown_signal())
-            .await
-            .map_err(|e| Error::invalid("serve", e.to_string()))
+        http::serve_http(listener, app, cfg.limits, shutdown_signal()).await;
+        Ok::<(), Error>(())
     })?;
     state.persist()?;
     tracing::info!(entries = state.len(), gallery = %cfg.gallery.display(), "saved; bye");

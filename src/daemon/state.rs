@@ -98,7 +98,10 @@ impl State {
         let wp = wal_path(gallery_path);
         let r = wal::replay(&wp)?;
         if let Some(d) = &r.damage {
-            tracing::warn!(wal = %wp.display(), dropped_bytes = r.dropped_bytes, damage = %d, "cut the log's damaged tail (unacknowledged writes)");
+            tracing::warn!(wal = %wp.display(), dropped_bytes = r.dropped_bytes, damage = %d, "cut the log's torn tail (an unacknowledged write)");
+        }
+        for s in &r.skipped {
+            tracing::error!(wal = %wp.display(), record = %s, "skipped a damaged log record; the records after it are replayed");
         }
         for op in &r.ops {
             // A record that no longer applies (e.g. re-adding after an
@@ -141,6 +144,7 @@ impl State {
                         ));
                     }
                     g.dims().check(&entry.codes)?;
+                    entry.check_limits()?;
                 }
                 Op::Remove { id } => {
                     if !g.contains(id) {

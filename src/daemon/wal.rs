@@ -1,8 +1,13 @@
 //! The daemon's write-ahead log: one line per gallery change,
 //! `<crc32 hex> <json>\n`, appended and fsynced before a write is
-//! acknowledged. On start the log is replayed onto the gallery file; a torn
-//! or corrupt tail (a crash mid-append) is cut off at the last good record
-//! and reported. Compaction saves the gallery atomically, then empties the log.
+//! acknowledged. On start the log is replayed onto the gallery file. A torn
+//! tail (a crash mid-append leaves a last line without its newline) is cut
+//! off and reported: that write was never acknowledged. A complete line
+//! that fails its checksum or does not parse is skipped and reported, and
+//! replay goes on: one bad record never hides the acknowledged ones after
+//! it (#14). What is logged is checked at the request ([`crate::gallery::Entry::check_limits`]),
+//! so every record this build writes, it reads back. Compaction saves the
+//! gallery atomically, then empties the log.
 
 use std::fs::{File, OpenOptions};
 use std::io::{BufRead, BufReader, Write};
@@ -42,10 +47,13 @@ pub struct Wal {
 pub struct Replay {
     /// Good records, in order.
     pub ops: Vec<Op>,
-    /// Bytes of torn/corrupt tail dropped (0 when the log was clean).
+    /// Bytes of torn tail dropped (0 when the log ended cleanly).
     pub dropped_bytes: u64,
     /// Why the tail was dropped.
     pub damage: Option<String>,
+    /// Complete records that were skipped (bad checksum, unreadable), each
+    /// with its place and reason.
+    pub skipped: Vec<String>,
 }
 
 fn encode(op: &Op) -> Result<String> {
@@ -53,8 +61,20 @@ fn encode(op: &Op) -> Result<String> {
     Ok(format!("{:08x} {json}\n", crc32fast::hash(json.as_bytes())))
 }
 
-/// Reads `path` (missing = empty) and returns its good prefix; truncates the
-/// file to that prefix so later appends follow good data.
+/// One complete line (without its newline) as an op, or why not.
+fn decode(line: &[u8]) -> std::result::Result<Op, String> {
+    let text = std::str::from_utf8(line).map_err(|_| "not UTF-8".to_string())?;
+    let (crc, json) = text
+        .split_once(' ')
+        .ok_or_else(|| "no checksum".to_string())?;
+    if u32::from_str_radix(crc, 16).ok() != Some(crc32fast::hash(json.as_bytes())) {
+        return Err("checksum mismatch".into());
+    }
+    serde_json::from_str::<Op>(json).map_err(|e| format!("bad record: {e}"))
+}
+
+/// Reads `path` (missing = empty) and returns its good records; truncates a
+/// torn last line so later appends follow good data.
 ///
 /// # Errors
 /// [`Error::Io`] when the file cannot be read or truncated.
@@ -79,34 +99,17 @@ pub fn replay(path: &Path) -> Result<Replay> {
             break;
         }
         n += 1;
-        let bad = |why: &str| format!("record {n} (byte {good}): {why}");
+        let at = good;
+        let bad = |why: &str| format!("record {n} (byte {at}): {why}");
         if line.last() != Some(&b'\n') {
             out.damage = Some(bad("torn (no newline)"));
             break;
         }
-        let text = match std::str::from_utf8(&line[..line.len() - 1]) {
-            Ok(t) => t,
-            Err(_) => {
-                out.damage = Some(bad("not UTF-8"));
-                break;
-            }
-        };
-        let Some((crc, json)) = text.split_once(' ') else {
-            out.damage = Some(bad("no checksum"));
-            break;
-        };
-        if u32::from_str_radix(crc, 16).ok() != Some(crc32fast::hash(json.as_bytes())) {
-            out.damage = Some(bad("checksum mismatch"));
-            break;
-        }
-        match serde_json::from_str::<Op>(json) {
-            Ok(op) => out.ops.push(op),
-            Err(e) => {
-                out.damage = Some(bad(&format!("bad record: {e}")));
-                break;
-            }
-        }
         good += read as u64;
+        match decode(&line[..line.len() - 1]) {
+            Ok(op) => out.ops.push(op),
+            Err(why) => out.skipped.push(bad(&why)),
+        }
     }
     out.dropped_bytes = total - good;
     if out.dropped_bytes > 0 {
@@ -200,7 +203,6 @@ mod tests {
         assert_eq!(r.ops.len(), 5);
         assert!(r.damage.unwrap().contains("record 6"));
         assert_eq!(std::fs::metadata(&p).unwrap().len() as usize, good);
-        // A flipped byte inside record 3 keeps records 1-2 only.
         let mut bytes = std::fs::read(&p).unwrap();
         let third = bytes
             .iter()
@@ -212,8 +214,11 @@ mod tests {
             + 12;
         bytes[third] ^= 0x20;
         std::fs::write(&p, &bytes).unwrap();
+        // A flipped byte inside record 3 loses record 3 only (#14).
         let r = replay(&p).unwrap();
-        assert_eq!(r.ops.len(), 2);
-        assert!(r.damage.unwrap().contains("checksum"));
+        assert_eq!(r.ops, [0, 1, 3, 4].map(op).to_vec());
+        assert_eq!(r.skipped.len(), 1, "{:?}", r.skipped);
+        assert!(r.skipped[0].contains("record 3") && r.skipped[0].contains("checksum"));
+        assert!(r.damage.is_none());
     }
 }

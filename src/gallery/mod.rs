@@ -125,6 +125,94 @@ impl Dims {
                 ));
             }
         }
+        // log σ² is optional (codes typed by hand leave it out) but, when
+        // given, as wide as its mean (#14: any width was accepted).
+        for (name, v, want) in [
+            ("logvar_r", &c.logvar_r, self.z_r),
+            ("logvar_e", &c.logvar_e, self.z_e),
+            ("logvar_i", &c.logvar_i, self.z_i),
+        ] {
+            if !v.is_empty() && v.len() != want {
+                return Err(Error::invalid(
+                    "codes",
+                    format!(
+                        "{name} has {} values, the gallery's model has {want} (or leave it empty)",
+                        v.len()
+                    ),
+                ));
+            }
+            if v.iter().any(|x| !x.is_finite()) {
+                return Err(Error::invalid(
+                    "codes",
+                    format!("{name} holds a non-finite value"),
+                ));
+            }
+        }
+        if c.r.iter().any(|x| !x.is_finite()) {
+            return Err(Error::invalid("codes", "r holds a non-finite value"));
+        }
+        Ok(())
+    }
+}
+
+/// Longest entry id, label or source, bytes.
+pub const MAX_NAME_BYTES: usize = 1024;
+/// Largest entry metadata, bytes of its stored (re-serialised) JSON.
+pub const MAX_METADATA_BYTES: usize = 64 << 10;
+/// Deepest nesting of entry metadata (arrays and objects). serde_json reads
+/// 128 levels; the WAL record wraps an entry in two more, so the limit sits
+/// well below (#14: 126 levels were accepted and then refused on replay).
+pub const MAX_METADATA_DEPTH: usize = 32;
+
+fn json_depth(v: &serde_json::Value) -> usize {
+    // Iterative: the input may be deep.
+    let mut deepest = 0;
+    let mut stack = vec![(v, 1usize)];
+    while let Some((v, d)) = stack.pop() {
+        deepest = deepest.max(d);
+        match v {
+            serde_json::Value::Array(a) => stack.extend(a.iter().map(|x| (x, d + 1))),
+            serde_json::Value::Object(o) => stack.extend(o.values().map(|x| (x, d + 1))),
+            _ => {}
+        }
+    }
+    deepest
+}
+
+impl Entry {
+    /// Checks what every stored entry must satisfy for its record to be
+    /// read back: names and metadata within the limits above. Run before a
+    /// write is logged or acknowledged.
+    ///
+    /// # Errors
+    /// [`Error::InvalidParameter`] naming the field and the limit.
+    pub fn check_limits(&self) -> Result<()> {
+        for (name, v) in [
+            ("id", &self.id),
+            ("label", &self.label),
+            ("source", &self.source),
+        ] {
+            if v.len() > MAX_NAME_BYTES {
+                return Err(Error::invalid(
+                    "entry",
+                    format!("`{name}` has {} bytes, at most {MAX_NAME_BYTES}", v.len()),
+                ));
+            }
+        }
+        let depth = json_depth(&self.metadata);
+        if depth > MAX_METADATA_DEPTH {
+            return Err(Error::invalid(
+                "metadata",
+                format!("nests {depth} levels, at most {MAX_METADATA_DEPTH}"),
+            ));
+        }
+        let bytes = serde_json::to_vec(&self.metadata).map_or(usize::MAX, |b| b.len());
+        if bytes > MAX_METADATA_BYTES {
+            return Err(Error::invalid(
+                "metadata",
+                format!("is {bytes} bytes as stored, at most {MAX_METADATA_BYTES}"),
+            ));
+        }
         Ok(())
     }
 }
@@ -203,11 +291,13 @@ impl Gallery {
     /// Adds an entry.
     ///
     /// # Errors
-    /// [`Error::InvalidParameter`] for a duplicate id, an empty id, or codes of the wrong size.
+    /// [`Error::InvalidParameter`] for a duplicate id, an empty id, codes
+    /// of the wrong size, or an entry over [`Entry::check_limits`].
     pub fn add(&mut self, e: Entry) -> Result<()> {
         if e.id.is_empty() {
             return Err(Error::invalid("id", "entry ids must not be empty"));
         }
+        e.check_limits()?;
         if self.by_id.contains_key(&e.id) {
             return Err(Error::invalid("id", format!("an entry `{}` exists", e.id)));
         }

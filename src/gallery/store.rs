@@ -3,8 +3,11 @@
 //! kind 1 the code sizes (JSON), kind 2 one entry (JSON), kind 0xFF the end
 //! (CRC-32 of every byte before it, u64 entry count). Unknown kinds are
 //! skipped, so later versions can add records; a missing end record, a CRC
-//! mismatch or a truncated record is a clear error. Written atomically
-//! (temp file, fsync, rename).
+//! mismatch, a truncated record or bytes after the end record is a clear
+//! error. An entry record that is intact (the CRC holds) but that this build
+//! will not take (over the entry limits, bad JSON from another writer) is
+//! skipped with a warning: one entry never makes the file unreadable (#14).
+//! Written atomically (temp file, fsync, rename).
 
 use std::path::Path;
 
@@ -83,6 +86,7 @@ pub fn from_bytes(path: &Path, b: &[u8]) -> Result<Gallery> {
     }
     let mut pos = 12;
     let mut gallery: Option<Gallery> = None;
+    let mut skipped = 0u64;
     loop {
         if pos + 5 > b.len() {
             return Err(perr(
@@ -109,9 +113,13 @@ pub fn from_bytes(path: &Path, b: &[u8]) -> Result<Gallery> {
                 let g = gallery
                     .as_mut()
                     .ok_or_else(|| perr(pos, "entry before the dims record".into()))?;
-                let e: Entry = serde_json::from_slice(body)
-                    .map_err(|e| perr(pos, format!("entry record: {e}")))?;
-                g.add(e).map_err(|e| perr(pos, e.to_string()))?;
+                let added = serde_json::from_slice::<Entry>(body)
+                    .map_err(|e| e.to_string())
+                    .and_then(|e| g.add(e).map_err(|e| e.to_string()));
+                if let Err(why) = added {
+                    skipped += 1;
+                    tracing::warn!(gallery = %path.display(), byte = pos, %why, "skipping an entry record this build does not take");
+                }
             }
             KIND_END => {
                 if len < 12 {
@@ -124,10 +132,20 @@ pub fn from_bytes(path: &Path, b: &[u8]) -> Result<Gallery> {
                 }
                 let n = u64::from_le_bytes(body[4..12].try_into().unwrap_or([0; 8]));
                 let g = gallery.ok_or_else(|| perr(pos, "no dims record".into()))?;
-                if n != g.len() as u64 {
+                if n != g.len() as u64 + skipped {
                     return Err(perr(
                         pos,
-                        format!("end record counts {n} entries, found {}", g.len()),
+                        format!(
+                            "end record counts {n} entries, found {}",
+                            g.len() as u64 + skipped
+                        ),
+                    ));
+                }
+                let after = b.len() - (pos + 5 + len);
+                if after > 0 {
+                    return Err(perr(
+                        pos + 5 + len,
+                        format!("{after} bytes after the end record: the file is damaged or was appended to"),
                     ));
                 }
                 return Ok(g);
@@ -143,6 +161,6 @@ pub fn from_bytes(path: &Path, b: &[u8]) -> Result<Gallery> {
 /// # Errors
 /// As [`from_bytes`], plus [`Error::Io`].
 pub fn load(path: &Path) -> Result<Gallery> {
-    let b = std::fs::read(path).map_err(|e| Error::io(path, e))?;
+    let b = crate::cloud::io::read_input(path, crate::cloud::io::MAX_INPUT_BYTES)?;
     from_bytes(path, &b)
 }

@@ -42,6 +42,39 @@ struct RawPipeline {
     sink_flush_timeout_ms: Option<u64>,
 }
 
+/// Deepest channel queue accepted (frames; each may hold a full cloud).
+pub const MAX_QUEUE: usize = 1024;
+/// Most outlier neighbours accepted.
+pub const MAX_NEIGHBORS: usize = 1000;
+/// Largest voxel edge accepted, metres.
+pub const MAX_VOXEL_M: f64 = 10.0;
+
+/// A world ← sensor extrinsic must be a rigid motion: finite, last row
+/// `0 0 0 1`, rotation part orthonormal with determinant +1 (to 1e-3).
+/// A NaN, zero or scaled matrix would fail every frame (#14).
+///
+/// # Errors
+/// Says which property fails.
+pub fn check_extrinsic(m: &[f64; 16]) -> std::result::Result<(), String> {
+    if m.iter().any(|v| !v.is_finite()) {
+        return Err("holds a non-finite value".into());
+    }
+    if m[12..] != [0.0, 0.0, 0.0, 1.0] {
+        return Err(format!("last row must be 0 0 0 1, got {:?}", &m[12..]));
+    }
+    let r = nalgebra::Matrix3::new(m[0], m[1], m[2], m[4], m[5], m[6], m[8], m[9], m[10]);
+    let err = (r.transpose() * r - nalgebra::Matrix3::identity())
+        .abs()
+        .max();
+    if err > 1e-3 || (r.determinant() - 1.0).abs() > 1e-3 {
+        return Err(format!(
+            "rotation part is not a rotation (‖RᵀR − I‖max = {err:.3e}, det = {:.4})",
+            r.determinant()
+        ));
+    }
+    Ok(())
+}
+
 fn default_queue() -> Spanned<usize> {
     Spanned::new(0..0, 4)
 }
@@ -306,10 +339,13 @@ impl PipelineConfig {
             restart_backoff_ms: None,
             sink_flush_timeout_ms: None,
         });
-        if *p.queue.get_ref() == 0 {
+        if !(1..=MAX_QUEUE).contains(p.queue.get_ref()) {
             return Err(bad_at(
                 p.queue.span(),
-                "pipeline.queue must be at least 1".into(),
+                format!(
+                    "pipeline.queue must be in 1..={MAX_QUEUE}, got {}",
+                    p.queue.get_ref()
+                ),
             ));
         }
         let on_failure = match p
@@ -333,6 +369,13 @@ impl PipelineConfig {
             .source
             .iter()
             .all(|s| s.url.ends_with(".mcap") || s.url.starts_with("replay://"));
+        for s in &raw.source {
+            if let Some(m) = &s.extrinsic {
+                check_extrinsic(m).map_err(|why| {
+                    Error::invalid("extrinsic", format!("source `{}`: {why}", s.url))
+                })?;
+            }
+        }
         let sources = raw
             .source
             .into_iter()
@@ -376,10 +419,16 @@ impl PipelineConfig {
             Some(o) => {
                 let span = o.span();
                 let o = o.into_inner();
-                if o.neighbors == 0 || o.std_ratio.is_nan() || o.std_ratio <= 0.0 {
+                // std_ratio = inf passed once and then failed every frame (#14).
+                if !(1..=MAX_NEIGHBORS).contains(&o.neighbors)
+                    || !(o.std_ratio.is_finite() && o.std_ratio > 0.0)
+                {
                     return Err(bad_at(
                         span,
-                        "preprocess.outliers needs neighbors ≥ 1 and std_ratio > 0".into(),
+                        format!(
+                            "preprocess.outliers needs neighbors in 1..={MAX_NEIGHBORS} and a finite std_ratio > 0, got {} and {}",
+                            o.neighbors, o.std_ratio
+                        ),
                     ));
                 }
                 Some(OutlierParams {
@@ -392,10 +441,10 @@ impl PipelineConfig {
         let voxel = match raw.preprocess.voxel {
             Some(v) => {
                 let x = *v.get_ref();
-                if !(x.is_finite() && x > 0.0) {
+                if !(x.is_finite() && x > 0.0 && x <= MAX_VOXEL_M) {
                     return Err(bad_at(
                         v.span(),
-                        format!("preprocess.voxel must be positive, got {x}"),
+                        format!("preprocess.voxel must be in (0, {MAX_VOXEL_M}] m, got {x}"),
                     ));
                 }
                 Some(x)

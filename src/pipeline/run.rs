@@ -19,7 +19,7 @@ use super::tag::Tag;
 use crate::model::Encoder;
 use crate::sensor::fusion::{BoothSensor, FusedSource, TimeBase};
 use crate::sensor::{open_source, Source, SourceStats};
-use crate::Result;
+use crate::{Error, Result};
 
 /// One sensor with an extrinsic: its clouds moved into the world frame
 /// (where the model's height axis is Z), as a booth does for each of its sensors.
@@ -330,6 +330,22 @@ pub fn run(cfg: &PipelineConfig, stop: Arc<AtomicBool>, status: bool) -> Result<
     let t0 = Instant::now();
     let encoder = Encoder::load(&cfg.model)?;
     let retriever = cfg.gallery.as_ref().map(Retriever::open).transpose()?;
+    if let Some(Retriever::Local(g)) = &retriever {
+        // `serve` refuses this pairing; so does `run` (#14): every lookup
+        // would fail.
+        let want = crate::gallery::Dims::of_model(&encoder.card.arch);
+        if g.dims() != want {
+            return Err(Error::invalid(
+                "gallery",
+                format!(
+                    "holds codes of sizes {:?}, the model {} makes {:?}",
+                    g.dims(),
+                    cfg.model.display(),
+                    want
+                ),
+            ));
+        }
+    }
     // A lone source's frames reach the sinks with their camera-frame depth
     // image; fused booth frames carry only their world-frame cloud.
     let camera_extrinsic = match cfg.sources.as_slice() {

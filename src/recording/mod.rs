@@ -19,6 +19,7 @@
 //! [`reader`] replays up to its last complete chunk, saying where it stopped.
 
 pub mod reader;
+pub mod scan;
 pub mod writer;
 
 pub use reader::{inspect, RecordingInfo, ReplaySource};

@@ -4,6 +4,7 @@
 //! where they stopped.
 
 use std::collections::{BTreeMap, HashMap};
+use std::ops::ControlFlow;
 use std::path::{Path, PathBuf};
 use std::sync::mpsc::{sync_channel, Receiver};
 use std::sync::Arc;
@@ -12,6 +13,7 @@ use std::time::{Duration, Instant};
 use foxglove::messages::{PointCloud, RawImage};
 use serde::Serialize;
 
+use super::scan::{scan, Event, Message};
 use super::SensorMeta;
 use crate::sensor::depth::{unproject, Intrinsics};
 use crate::sensor::protocol::DepthImage;
@@ -19,21 +21,15 @@ use crate::sensor::{SensorFrame, Source, SourceStats};
 use crate::{Error, Result};
 
 fn read_file(path: &Path) -> Result<Vec<u8>> {
-    std::fs::read(path).map_err(|e| Error::io(path, e))
+    crate::cloud::io::read_input(path, crate::cloud::io::MAX_INPUT_BYTES)
 }
 
 /// Sensor metadata records of a file, read until the end or the damage.
 fn sensors_of(bytes: &[u8]) -> BTreeMap<String, SensorMeta> {
     let mut out = BTreeMap::new();
-    let Ok(reader) = mcap::read::LinearReader::new_with_options(
-        bytes,
-        enumset::EnumSet::only(mcap::read::Options::IgnoreEndMagic),
-    ) else {
-        return out;
-    };
-    for rec in reader {
-        match rec {
-            Ok(mcap::records::Record::Metadata(m)) if m.name == "scantag.sensor" => {
+    scan(bytes, false, |ev| {
+        if let Event::Metadata(m) = ev {
+            if m.name == "scantag.sensor" {
                 if let Some(meta) = m
                     .metadata
                     .get("sensor")
@@ -42,10 +38,9 @@ fn sensors_of(bytes: &[u8]) -> BTreeMap<String, SensorMeta> {
                     out.insert(meta.id.clone(), meta);
                 }
             }
-            Ok(_) => {}
-            Err(_) => break,
         }
-    }
+        ControlFlow::Continue(())
+    });
     out
 }
 
@@ -57,161 +52,166 @@ fn topic_parts(topic: &str) -> Option<(&str, &str)> {
 type Item = std::result::Result<SensorFrame, String>;
 
 /// Decodes the file's messages into frames, in log-time order of writing.
+/// Damaged chunks are skipped (their frames are lost, the rest replayed);
+/// when the walk skipped or stopped at damage, the last item says where.
 fn decode_loop(
     path: PathBuf,
     bytes: Vec<u8>,
     sensors: BTreeMap<String, SensorMeta>,
     tx: std::sync::mpsc::SyncSender<Item>,
 ) {
-    let stream = match mcap::MessageStream::new_with_options(
-        &bytes,
-        enumset::EnumSet::only(mcap::read::Options::IgnoreEndMagic),
-    ) {
-        Ok(s) => s,
-        Err(e) => {
-            let _ = tx.send(Err(format!(
-                "{}: not a readable MCAP file: {e}",
-                path.display()
-            )));
-            return;
-        }
-    };
     let mut truth: HashMap<(String, u64), String> = HashMap::new();
     let (mut frames, mut last_ns) = (0u64, 0u64);
-    for msg in stream {
-        let msg = match msg {
-            Ok(m) => m,
+    let mut failed = false;
+    let report = scan(&bytes, true, |ev| {
+        let Event::Message(msg) = ev else {
+            return ControlFlow::Continue(());
+        };
+        match decode_message(&path, &msg, &sensors, &mut truth) {
+            Ok(None) => ControlFlow::Continue(()),
+            Ok(Some(frame)) => {
+                frames += 1;
+                last_ns = msg.log_time;
+                if tx.send(Ok(frame)).is_err() {
+                    failed = true;
+                    return ControlFlow::Break(());
+                }
+                ControlFlow::Continue(())
+            }
             Err(e) => {
-                let _ = tx.send(Err(format!(
-                    "{}: recording damaged after {frames} frames (last good capture time {:.3} s): {e}",
-                    path.display(),
-                    last_ns as f64 * 1e-9
-                )));
-                return;
+                let _ = tx.send(Err(e));
+                failed = true;
+                ControlFlow::Break(())
             }
-        };
-        let Some((sensor, kind)) = topic_parts(&msg.channel.topic) else {
-            continue;
-        };
-        let seq = msg.sequence as u64;
-        let frame = match kind {
-            "truth" => {
-                truth.insert(
-                    (sensor.to_string(), seq),
-                    String::from_utf8_lossy(&msg.data).into_owned(),
-                );
-                if truth.len() > 256 {
-                    truth.clear();
-                }
-                continue;
-            }
-            "depth" => {
-                let img: RawImage = match prost::Message::decode(&msg.data[..]) {
-                    Ok(i) => i,
-                    Err(e) => {
-                        let _ = tx.send(Err(format!(
-                            "{}: bad RawImage on {}: {e}",
-                            path.display(),
-                            msg.channel.topic
-                        )));
-                        return;
-                    }
-                };
-                let Some(k) = sensors.get(sensor).and_then(|m| m.intrinsics) else {
-                    let _ = tx.send(Err(format!(
-                        "{}: no intrinsics recorded for sensor `{sensor}`",
-                        path.display()
-                    )));
-                    return;
-                };
-                if img.encoding != "16UC1"
-                    || img.data.len() != img.width as usize * img.height as usize * 2
-                {
-                    let _ = tx.send(Err(format!(
-                        "{}: depth image on {} is not 16UC1 {}×{}",
-                        path.display(),
-                        msg.channel.topic,
-                        img.width,
-                        img.height
-                    )));
-                    return;
-                }
-                let depth = DepthImage {
-                    seq: seq as u32,
-                    device_time_us: msg.log_time / 1000,
-                    width: img.width as u16,
-                    height: img.height as u16,
-                    depth: img
-                        .data
-                        .chunks_exact(2)
-                        .map(|c| u16::from_le_bytes([c[0], c[1]]))
-                        .collect(),
-                };
-                SensorFrame {
-                    sensor: sensor.to_string(),
-                    seq,
-                    stamp_ns: msg.log_time,
-                    width: depth.width,
-                    height: depth.height,
-                    cloud: unproject(&depth, &k),
-                    ground_truth: truth.remove(&(sensor.to_string(), seq)),
-                    depth: Some(Arc::new(depth)),
-                    intrinsics: Some(k),
-                }
-            }
-            "points" => {
-                let pc: PointCloud = match prost::Message::decode(&msg.data[..]) {
-                    Ok(p) => p,
-                    Err(e) => {
-                        let _ = tx.send(Err(format!(
-                            "{}: bad PointCloud on {}: {e}",
-                            path.display(),
-                            msg.channel.topic
-                        )));
-                        return;
-                    }
-                };
-                let offset = |n: &str| {
-                    pc.fields
-                        .iter()
-                        .find(|f| f.name == n)
-                        .map(|f| f.offset as usize)
-                };
-                let (Some(ox), Some(oy), Some(oz)) = (offset("x"), offset("y"), offset("z")) else {
-                    let _ = tx.send(Err(format!("{}: PointCloud without x/y/z", path.display())));
-                    return;
-                };
-                let stride = pc.point_stride as usize;
-                let f =
-                    |b: &[u8], o: usize| f32::from_le_bytes([b[o], b[o + 1], b[o + 2], b[o + 3]]);
-                let points = if stride >= 12 && ox.max(oy).max(oz) + 4 <= stride {
-                    pc.data
-                        .chunks_exact(stride)
-                        .map(|b| [f(b, ox), f(b, oy), f(b, oz)])
-                        .collect()
-                } else {
-                    Vec::new()
-                };
-                SensorFrame {
-                    sensor: sensor.to_string(),
-                    seq,
-                    stamp_ns: msg.log_time,
-                    width: 0,
-                    height: 0,
-                    cloud: crate::cloud::PointCloud::from_points(points),
-                    ground_truth: truth.remove(&(sensor.to_string(), seq)),
-                    depth: None,
-                    intrinsics: None,
-                }
-            }
-            _ => continue,
-        };
-        frames += 1;
-        last_ns = msg.log_time;
-        if tx.send(Ok(frame)).is_err() {
-            return;
         }
+    });
+    if failed {
+        return;
     }
+    if let Some(d) = report.damage() {
+        let _ = tx.send(Err(format!(
+            "{}: recording damaged ({frames} frames replayed, last good capture time {:.3} s): {d}",
+            path.display(),
+            last_ns as f64 * 1e-9
+        )));
+    }
+}
+
+/// One message as a frame (`None` for topics that are not frames: ground
+/// truth is kept for the frame it belongs to).
+fn decode_message(
+    path: &Path,
+    msg: &Message<'_>,
+    sensors: &BTreeMap<String, SensorMeta>,
+    truth: &mut HashMap<(String, u64), String>,
+) -> std::result::Result<Option<SensorFrame>, String> {
+    let Some((sensor, kind)) = topic_parts(&msg.channel.topic) else {
+        return Ok(None);
+    };
+    let seq = msg.sequence as u64;
+    let frame = match kind {
+        "truth" => {
+            truth.insert(
+                (sensor.to_string(), seq),
+                String::from_utf8_lossy(&msg.data).into_owned(),
+            );
+            if truth.len() > 256 {
+                truth.clear();
+            }
+            return Ok(None);
+        }
+        "depth" => {
+            let img: RawImage = prost::Message::decode(&msg.data[..]).map_err(|e| {
+                format!(
+                    "{}: bad RawImage on {}: {e}",
+                    path.display(),
+                    msg.channel.topic
+                )
+            })?;
+            let Some(k) = sensors.get(sensor).and_then(|m| m.intrinsics) else {
+                return Err(format!(
+                    "{}: no intrinsics recorded for sensor `{sensor}`",
+                    path.display()
+                ));
+            };
+            if img.encoding != "16UC1"
+                || img.width > u16::MAX as u32
+                || img.height > u16::MAX as u32
+                || img.data.len() != img.width as usize * img.height as usize * 2
+            {
+                return Err(format!(
+                    "{}: depth image on {} is not 16UC1 {}×{}",
+                    path.display(),
+                    msg.channel.topic,
+                    img.width,
+                    img.height
+                ));
+            }
+            let depth = DepthImage {
+                seq: seq as u32,
+                device_time_us: msg.log_time / 1000,
+                width: img.width as u16,
+                height: img.height as u16,
+                depth: img
+                    .data
+                    .chunks_exact(2)
+                    .map(|c| u16::from_le_bytes([c[0], c[1]]))
+                    .collect(),
+            };
+            SensorFrame {
+                sensor: sensor.to_string(),
+                seq,
+                stamp_ns: msg.log_time,
+                width: depth.width,
+                height: depth.height,
+                cloud: unproject(&depth, &k),
+                ground_truth: truth.remove(&(sensor.to_string(), seq)),
+                depth: Some(Arc::new(depth)),
+                intrinsics: Some(k),
+            }
+        }
+        "points" => {
+            let pc: PointCloud = prost::Message::decode(&msg.data[..]).map_err(|e| {
+                format!(
+                    "{}: bad PointCloud on {}: {e}",
+                    path.display(),
+                    msg.channel.topic
+                )
+            })?;
+            let offset = |n: &str| {
+                pc.fields
+                    .iter()
+                    .find(|f| f.name == n)
+                    .map(|f| f.offset as usize)
+            };
+            let (Some(ox), Some(oy), Some(oz)) = (offset("x"), offset("y"), offset("z")) else {
+                return Err(format!("{}: PointCloud without x/y/z", path.display()));
+            };
+            let stride = pc.point_stride as usize;
+            let f = |b: &[u8], o: usize| f32::from_le_bytes([b[o], b[o + 1], b[o + 2], b[o + 3]]);
+            let points = if stride >= 12 && ox.max(oy).max(oz).saturating_add(4) <= stride {
+                pc.data
+                    .chunks_exact(stride)
+                    .map(|b| [f(b, ox), f(b, oy), f(b, oz)])
+                    .collect()
+            } else {
+                Vec::new()
+            };
+            SensorFrame {
+                sensor: sensor.to_string(),
+                seq,
+                stamp_ns: msg.log_time,
+                width: 0,
+                height: 0,
+                cloud: crate::cloud::PointCloud::from_points(points),
+                ground_truth: truth.remove(&(sensor.to_string(), seq)),
+                depth: None,
+                intrinsics: None,
+            }
+        }
+        _ => return Ok(None),
+    };
+    Ok(Some(frame))
 }
 
 /// Replays a recording. Frames are decoded on a helper thread into a small
@@ -335,6 +335,10 @@ pub struct RecordingInfo {
     pub finished: bool,
     /// `None` when the file reads to its end; else where and why it stopped.
     pub damage: Option<String>,
+    /// Whether messages were lost: damaged chunks skipped, or the walk
+    /// stopped before the data end (a file that merely lacks its footer
+    /// loses nothing).
+    pub data_lost: bool,
 }
 
 /// Summarises a recording: channels, counts, rates, time span, gaps, damage.
@@ -345,37 +349,17 @@ pub fn inspect(path: &Path) -> Result<RecordingInfo> {
     let bytes = read_file(path)?;
     let sensors = sensors_of(&bytes).into_values().collect();
     let mut per: BTreeMap<String, (String, Vec<u64>)> = BTreeMap::new();
-    let mut damage = None;
-    match mcap::MessageStream::new_with_options(
-        &bytes,
-        enumset::EnumSet::only(mcap::read::Options::IgnoreEndMagic),
-    ) {
-        Err(e) => damage = Some(format!("not a readable MCAP file: {e}")),
-        Ok(stream) => {
-            let mut n = 0u64;
-            for m in stream {
-                match m {
-                    Ok(m) => {
-                        n += 1;
-                        let schema = m
-                            .channel
-                            .schema
-                            .as_ref()
-                            .map(|s| s.name.clone())
-                            .unwrap_or_default();
-                        per.entry(m.channel.topic.clone())
-                            .or_insert_with(|| (schema, Vec::new()))
-                            .1
-                            .push(m.log_time);
-                    }
-                    Err(e) => {
-                        damage = Some(format!("stopped after {n} messages: {e}"));
-                        break;
-                    }
-                }
-            }
+    let report = scan(&bytes, true, |ev| {
+        if let Event::Message(m) = ev {
+            per.entry(m.channel.topic.clone())
+                .or_insert_with(|| (m.channel.schema.clone(), Vec::new()))
+                .1
+                .push(m.log_time);
         }
-    }
+        ControlFlow::Continue(())
+    });
+    let mut damage = report.damage();
+    let data_lost = damage.is_some();
     let (mut start, mut end) = (u64::MAX, 0u64);
     let channels = per
         .into_iter()
@@ -403,7 +387,7 @@ pub fn inspect(path: &Path) -> Result<RecordingInfo> {
             }
         })
         .collect::<Vec<_>>();
-    let finished = bytes.ends_with(mcap::MAGIC);
+    let finished = report.finished;
     if !finished && damage.is_none() {
         damage =
             Some("no footer: the recorder did not finish; every complete chunk was read".into());
@@ -421,6 +405,7 @@ pub fn inspect(path: &Path) -> Result<RecordingInfo> {
         },
         end_s: end as f64 * 1e-9,
         damage,
+        data_lost,
     })
 }
 

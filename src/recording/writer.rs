@@ -62,7 +62,10 @@ impl RecordingWriter {
             .compression(Some(mcap::Compression::Zstd))
             .profile("")
             .library(format!("scantag {}", env!("CARGO_PKG_VERSION")))
-            .chunk_size(Some(4 << 20))
+            // 1 MiB of uncompressed records (two 640×400 depth frames): a
+            // damaged chunk (its CRC is checked on read, #14) or a crash
+            // loses at most that much.
+            .chunk_size(Some(1 << 20))
             .create(BufWriter::new(file))
             .map_err(|e| mcap_err(path, e))?;
         Ok(RecordingWriter {

@@ -1,6 +1,9 @@
-//! Helpers shared by the integration tests that drive firmware-sim.
+//! Helpers shared by the integration tests that drive firmware-sim (and,
+//! in [`daemon`], a `scantag serve` process).
 
 #![allow(dead_code, clippy::unwrap_used, clippy::expect_used)] // shared test code: each binary uses a subset; a panic is the failure report
+
+pub mod daemon;
 
 use std::io::{BufRead, BufReader};
 use std::path::PathBuf;
