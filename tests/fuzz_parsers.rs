@@ -256,6 +256,7 @@ const K: Intrinsics = Intrinsics {
     fy: 20.0,
     cx: 7.5,
     cy: 5.5,
+    depth_scale_m: 0.001,
 };
 
 fn tiny_recording(dir: &Path) -> Vec<u8> {

@@ -196,6 +196,16 @@ fn issue_14_5_obj_material_libraries_are_never_opened() {
 }
 
 #[test]
+fn issue_14_fuzz_obj_normal_index_past_the_end_is_an_error_not_a_panic() {
+    // Found by tests/fuzz_parsers.rs: tobj 4.0.5 panicked on `3/1/-3`.
+    let obj = b"v 0 0 0\nv 1 0 0\nv 0 1 0\nvt 0 0\nvn 0 0 1\nf 1/1/1 2/1/1 3/1/-3\nf 1/99/99 2 3\n";
+    let mesh = cloud::obj::parse_mesh(Path::new("n.obj"), obj).unwrap();
+    assert_eq!(mesh.faces, [[0, 1, 2], [0, 1, 2]]);
+    let bad = b"v 0 0 0\nf 1 2 3\n";
+    assert!(cloud::obj::parse_mesh(Path::new("b.obj"), bad).is_err());
+}
+
+#[test]
 fn devices_are_not_read_as_files() {
     for f in ["/dev/zero", "/dev/urandom"] {
         let e = cloud::read_cloud(&PathBuf::from(format!("{f}.ply"))).unwrap_err();

@@ -34,7 +34,8 @@ pub fn parse_mesh(path: &Path, bytes: &[u8]) -> Result<TriangleMesh> {
         ignore_lines: true,
     };
     let no_materials = |_: &Path| -> tobj::MTLLoadResult { Err(tobj::LoadError::OpenFileFailed) };
-    let mut reader = bytes;
+    let positions_only = positions_only(bytes);
+    let mut reader = positions_only.as_slice();
     let (models, _materials) = tobj::load_obj_buf(&mut reader, &opts, no_materials)
         .map_err(|e| Error::parse(path, crate::error::Location::Header, format!("OBJ: {e}")))?;
     let mut mesh = TriangleMesh::default();
@@ -59,6 +60,33 @@ pub fn parse_mesh(path: &Path, bytes: &[u8]) -> Result<TriangleMesh> {
     }
     mesh.validate(path)?;
     Ok(mesh)
+}
+
+/// The OBJ text with every face corner reduced to its position index
+/// (`f 1/2/3 …` → `f 1 …`). We read positions only, and tobj 4.0.5 checks
+/// texture and normal indices with unchecked arithmetic (`vn * 3 + 2`): a
+/// corner like `3/1/-3` panics inside it (found by tests/fuzz_parsers.rs,
+/// #14). Without them it never looks at texture coordinates or normals.
+fn positions_only(bytes: &[u8]) -> Vec<u8> {
+    let mut out = Vec::with_capacity(bytes.len());
+    for line in bytes.split_inclusive(|&b| b == b'\n') {
+        let trimmed = line.trim_ascii_start();
+        if !(trimmed.starts_with(b"f ") || trimmed.starts_with(b"f\t")) {
+            out.extend_from_slice(line);
+            continue;
+        }
+        out.push(b'f');
+        for corner in trimmed[1..].split(|b| b.is_ascii_whitespace()) {
+            if corner.is_empty() {
+                continue;
+            }
+            let v = corner.split(|&b| b == b'/').next().unwrap_or(corner);
+            out.push(b' ');
+            out.extend_from_slice(v);
+        }
+        out.push(b'\n');
+    }
+    out
 }
 
 /// Writes a mesh as OBJ (1-based indices).
