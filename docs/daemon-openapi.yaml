@@ -52,7 +52,9 @@ paths:
                   space: {type: string}
                   k: {type: integer}
                   matches: {type: array, items: {$ref: '#/components/schemas/Match'}}
-                  codes: {$ref: '#/components/schemas/Codes', nullable: true, description: "codes of the query cloud (null for vector/codes queries)"}
+                  # OpenAPI 3.0 ignores siblings of $ref, and a nullable allOf still
+                  # checks null against Codes: null is its own branch.
+                  codes: {anyOf: [{$ref: '#/components/schemas/Codes'}, {type: object, nullable: true, enum: [null]}], description: "codes of the query cloud (null for vector/codes queries)"}
         "400": {description: "malformed JSON or PLY, unknown field", content: {application/json: {schema: {$ref: '#/components/schemas/Error'}}}}
         "408": {description: "request not completed within --request-timeout-ms", content: {application/json: {schema: {$ref: '#/components/schemas/Error'}}}}
         "413": {description: body larger than --max-body, content: {application/json: {schema: {$ref: '#/components/schemas/Error'}}}}

@@ -36,6 +36,8 @@ step "Open3D parity (tests/open3d/parity.py)"
 # dependencies: without dev-dependencies their features unify differently.
 test -x target/debug/scantag || cargo build --bin scantag
 python3 tests/open3d/parity.py --bin target/debug/scantag
+step "PLY/PCD files to and from Open3D (tests/open3d/interop.py)"
+python3 tests/open3d/interop.py --bin target/debug/scantag
 step "LBO spectra vs libigl + scipy (tests/spectrum/libigl_check.py)"
 digits=$(mktemp -d)
 mnist=$(bash scripts/fetch-mnist.sh)

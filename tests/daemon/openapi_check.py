@@ -24,6 +24,7 @@ try:
     from openapi_core import OpenAPI
     from openapi_core.testing import MockRequest, MockResponse
     import jsonschema
+    import yaml
 except ImportError as e:
     print(f"FAIL: pip install openapi-core ({e})", file=sys.stderr)
     sys.exit(1)
@@ -57,7 +58,8 @@ def main():
     ap.add_argument("--bin", default="target/debug/scantag")
     args = ap.parse_args()
     spec = OpenAPI.from_file_path(SPEC)
-    error_schema = spec.spec.contents()["components"]["schemas"]["Error"]
+    with open(SPEC) as f:
+        error_schema = yaml.safe_load(f)["components"]["schemas"]["Error"]
     model = os.path.join(ROOT, "models", "untrained-small")
     arch = json.load(open(os.path.join(model, "model.json")))["arch"]
     with tempfile.TemporaryDirectory() as tmp:
@@ -120,14 +122,17 @@ def run_checks(spec, error_schema, base, addr, arch):
         else:
             p, _, q = path.partition("?")
             args = dict(kv.split("=", 1) for kv in q.split("&")) if q else {}
-            req = MockRequest(base, method.lower(), p, args=args, data=raw,
+            # The document's server URL: the port here is a free one.
+            req = MockRequest("http://127.0.0.1:7878", method.lower(), p, args=args, data=raw,
                               content_type=ctype or "application/json",
                               headers={"Authorization": f"Bearer {token}"} if token else None)
             resp = MockResponse(data, status_code=status, content_type=rtype.split(";")[0])
             try:
                 spec.validate_response(req, resp)
             except Exception as e:  # openapi-core raises its own error types
-                problem = f"response does not match the document: {e!r}"
+                cause = getattr(e, "__cause__", None)
+                detail = "; ".join(str(x.message) for x in getattr(cause, "schema_errors", []) or []) or repr(cause)
+                problem = f"response does not match the document: {e!r} ({detail})"
         print(f"{'ok  ' if problem is None else 'FAIL'} {what}: {method} {path} -> {status}")
         if problem:
             print("     " + problem)

@@ -3,8 +3,9 @@
 binary, PCD ascii, binary and binary_compressed; points, colours, normals)
 read back through scantag with the same values, and clouds scantag writes
 (PLY ascii and binary, PCD ascii and binary) read by Open3D with the same
-values. Points are compared exactly (both sides store float32), colours to
-half an 8-bit step, normals to 1e-6.
+values. Points are compared exactly as float32 (against Open3D's own reading
+of a file Open3D wrote: its ascii PLY keeps 6 digits), colours to half an
+8-bit step, normals to 1e-6.
 
     python3 tests/open3d/interop.py [--bin target/debug/scantag]
 """
@@ -78,7 +79,11 @@ def main():
             checks += 1
             try:
                 scantag_convert(args.bin, src, dst, False)
-                problem = compare(f"Open3D {name} → scantag", ref, o3d.io.read_point_cloud(dst))
+                # Against Open3D's own reading of the file: its ascii PLY
+                # writer keeps 6 significant digits, so the file, not `ref`,
+                # is what both readers must agree on.
+                problem = compare(f"Open3D {name} → scantag", o3d.io.read_point_cloud(src),
+                                  o3d.io.read_point_cloud(dst))
             except RuntimeError as e:
                 problem = str(e)
             failures += [problem] if problem else []
