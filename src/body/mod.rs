@@ -95,8 +95,8 @@ impl BodyModel {
     /// # Errors
     /// As [`BodyModel::load`], without the I/O.
     pub fn from_bytes(path: &Path, bytes: &[u8]) -> Result<BodyModel> {
-        let meta = tensors::metadata(path, &bytes)?;
-        let t = tensors::TensorFile::parse(path, &bytes)?;
+        let meta = tensors::metadata(path, bytes)?;
+        let t = tensors::TensorFile::parse(path, bytes)?;
         let bad = |m: String| Error::parse(path, Location::Header, m);
         let v = t.shape("template_vertices")?.first().copied().unwrap_or(0);
         let j = t

@@ -420,9 +420,10 @@ impl PipelineConfig {
                 let span = o.span();
                 let o = o.into_inner();
                 // std_ratio = inf passed once and then failed every frame (#14).
-                if !(1..=MAX_NEIGHBORS).contains(&o.neighbors)
-                    || !(o.std_ratio.is_finite() && o.std_ratio > 0.0)
-                {
+                let valid = (1..=MAX_NEIGHBORS).contains(&o.neighbors)
+                    && o.std_ratio.is_finite()
+                    && o.std_ratio > 0.0;
+                if !valid {
                     return Err(bad_at(
                         span,
                         format!(
