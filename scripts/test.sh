@@ -17,8 +17,11 @@ step "fuzzing the parsers (tests/fuzz_parsers.rs: 20 s a target, address space c
 # The cap makes an oversized reservation abort the binary instead of
 # succeeding quietly (#14). `cargo test` above built the binary: only the
 # prebuilt test runs under the cap, cargo itself stays outside it.
-fuzz_bin=$(cargo test --test fuzz_parsers --no-run --message-format=json 2>/dev/null \
-  | python3 -c 'import json,sys; print([m["executable"] for m in map(json.loads, sys.stdin) if m.get("executable")][-1])')
+fuzz_bin=$(cargo test --test fuzz_parsers --no-run --message-format=json 2>/dev/null | python3 -c '
+import json, sys
+for m in map(json.loads, sys.stdin):
+    if m.get("executable") and m["target"]["name"] == "fuzz_parsers":
+        print(m["executable"])')
 FUZZ_SECONDS=20 prlimit --as=$((1 << 30)) -- "$fuzz_bin" --test-threads=2
 step "the embedded build: no training framework, no HTTP stack"
 cargo check --no-default-features

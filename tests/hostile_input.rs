@@ -270,6 +270,22 @@ fn issue_14_6_flipped_bits_in_a_recording_are_damage_not_an_abort() {
     let info = inspect(&p).unwrap();
     assert!(info.data_lost, "{info:?}");
     assert_clean_error(&capped(&["inspect", p.to_str().unwrap()]), "claims");
+    // A string length claiming 1 GiB inside an intact record (the mcap
+    // crate's parser reserved it before checking; found by the fuzzer under
+    // the memory cap): the record is skipped as damage.
+    let mut body = vec![1u8, 0, 0, 0];
+    body.extend_from_slice(&0x3fff_ffffu32.to_le_bytes());
+    body.extend_from_slice(b"abcd");
+    let mut b = mcap::MAGIC.to_vec();
+    b.push(0x04);
+    b.extend_from_slice(&(body.len() as u64).to_le_bytes());
+    b.extend_from_slice(&body);
+    b.extend_from_slice(mcap::MAGIC);
+    let p = write(d.path(), "string.mcap", &b);
+    assert_clean_error(
+        &capped(&["inspect", p.to_str().unwrap()]),
+        "1073741823 bytes claimed",
+    );
     // A truncated file keeps its prefix.
     let p = write(d.path(), "cut.mcap", &clean[..clean.len() / 2]);
     let (n, err) = frames_of(&p);

@@ -151,7 +151,7 @@ fn damaged_recording_replays_up_to_the_damage_and_says_where() {
     let (back, err) = replay_all(&cut);
     let err = err.expect("damage reported");
     assert!(
-        err.contains("damaged after") && err.contains("cut.mcap"),
+        err.contains("recording damaged") && err.contains("cut.mcap"),
         "{err}"
     );
     assert!(

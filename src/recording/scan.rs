@@ -20,13 +20,19 @@
 //!
 //! Messages outside chunks (unchunked writers) are read too; they carry no
 //! CRC in the format.
+//!
+//! The five record kinds we read (Schema, Channel, Message, Chunk,
+//! Metadata) are decoded here too, by [`Fields`]: the `mcap` crate's
+//! `parse_record` reserves a string's claimed length before checking it is
+//! there (a flipped length byte asked for 1 GiB; found by
+//! tests/fuzz_parsers.rs under a memory cap).
 
 use std::borrow::Cow;
-use std::collections::HashMap;
+use std::collections::{BTreeMap, HashMap};
 use std::ops::ControlFlow;
 use std::sync::Arc;
 
-use mcap::records::{op, Record};
+use mcap::records::op;
 
 /// Largest uncompressed chunk accepted (our writer makes 4 MiB chunks).
 pub const MAX_CHUNK_BYTES: u64 = 128 << 20;
@@ -109,6 +115,152 @@ impl ScanReport {
     }
 }
 
+/// A bounds-checked little-endian reader over one record body.
+struct Fields<'a> {
+    b: &'a [u8],
+}
+
+impl<'a> Fields<'a> {
+    fn take(&mut self, n: usize, what: &str) -> Result<&'a [u8], String> {
+        if n > self.b.len() {
+            return Err(format!(
+                "{what}: {n} bytes claimed, {} left in the record",
+                self.b.len()
+            ));
+        }
+        let (head, rest) = self.b.split_at(n);
+        self.b = rest;
+        Ok(head)
+    }
+    fn u16(&mut self, what: &str) -> Result<u16, String> {
+        let b = self.take(2, what)?;
+        Ok(u16::from_le_bytes([b[0], b[1]]))
+    }
+    fn u32(&mut self, what: &str) -> Result<u32, String> {
+        let b = self.take(4, what)?;
+        Ok(u32::from_le_bytes([b[0], b[1], b[2], b[3]]))
+    }
+    fn u64(&mut self, what: &str) -> Result<u64, String> {
+        let mut a = [0u8; 8];
+        a.copy_from_slice(self.take(8, what)?);
+        Ok(u64::from_le_bytes(a))
+    }
+    /// `u32` length + bytes.
+    fn bytes32(&mut self, what: &str) -> Result<&'a [u8], String> {
+        let n = self.u32(what)? as usize;
+        self.take(n, what)
+    }
+    fn string(&mut self, what: &str) -> Result<String, String> {
+        let b = self.bytes32(what)?;
+        String::from_utf8(b.to_vec()).map_err(|_| format!("{what}: not UTF-8"))
+    }
+    /// `u32` byte length, then key/value string pairs.
+    fn map(&mut self, what: &str) -> Result<BTreeMap<String, String>, String> {
+        let mut inner = Fields {
+            b: self.bytes32(what)?,
+        };
+        let mut out = BTreeMap::new();
+        while !inner.b.is_empty() {
+            let k = inner.string(what)?;
+            let v = inner.string(what)?;
+            out.insert(k, v);
+        }
+        Ok(out)
+    }
+    fn rest(self) -> &'a [u8] {
+        self.b
+    }
+}
+
+/// The records the walk uses, decoded by [`decode`].
+enum Record<'a> {
+    Schema {
+        id: u16,
+        name: String,
+    },
+    Channel {
+        id: u16,
+        schema_id: u16,
+        topic: String,
+    },
+    Message(Message<'a>),
+    Chunk(ChunkHeader<'a>),
+    Metadata(mcap::records::Metadata),
+    Other,
+}
+
+struct ChunkHeader<'a> {
+    uncompressed_size: u64,
+    uncompressed_crc: u32,
+    compression: String,
+    data: &'a [u8],
+}
+
+/// Decodes a record body (MCAP spec, "Records"); message channels are
+/// linked by the caller, so `Message.channel` is filled in there.
+fn decode<'a>(opcode: u8, body: &'a [u8], links: &Links) -> Result<Record<'a>, String> {
+    let mut f = Fields { b: body };
+    Ok(match opcode {
+        op::SCHEMA => {
+            let id = f.u16("schema id")?;
+            let name = f.string("schema name")?;
+            f.string("schema encoding")?;
+            f.bytes32("schema data")?;
+            Record::Schema { id, name }
+        }
+        op::CHANNEL => {
+            let id = f.u16("channel id")?;
+            let schema_id = f.u16("channel schema id")?;
+            let topic = f.string("channel topic")?;
+            f.string("channel message encoding")?;
+            f.map("channel metadata")?;
+            Record::Channel {
+                id,
+                schema_id,
+                topic,
+            }
+        }
+        op::MESSAGE => {
+            let channel_id = f.u16("message channel id")?;
+            let sequence = f.u32("message sequence")?;
+            let log_time = f.u64("message log time")?;
+            f.u64("message publish time")?;
+            let channel = links
+                .channels
+                .get(&channel_id)
+                .cloned()
+                .ok_or_else(|| format!("message on undeclared channel {channel_id}"))?;
+            Record::Message(Message {
+                channel,
+                sequence,
+                log_time,
+                data: Cow::Borrowed(f.rest()),
+            })
+        }
+        op::CHUNK => {
+            f.u64("chunk start time")?;
+            f.u64("chunk end time")?;
+            let uncompressed_size = f.u64("chunk uncompressed size")?;
+            let uncompressed_crc = f.u32("chunk CRC")?;
+            let compression = f.string("chunk compression")?;
+            let n = f.u64("chunk compressed size")?;
+            let data = f.take(usize::try_from(n).unwrap_or(usize::MAX), "chunk records")?;
+            Record::Chunk(ChunkHeader {
+                uncompressed_size,
+                uncompressed_crc,
+                compression,
+                data,
+            })
+        }
+        op::METADATA => {
+            let name = f.string("metadata name")?;
+            let metadata = f.map("metadata map")?;
+            Record::Metadata(mcap::records::Metadata { name, metadata })
+        }
+        _ => Record::Other,
+    })
+}
+
 #[derive(Default)]
 struct Links {
     schemas: HashMap<u16, String>,
@@ -160,54 +312,43 @@ fn decompress<'a>(compression: &str, data: &'a [u8], size: u64) -> Result<Cow<'a
     Ok(out)
 }
 
-/// Links and hands on one non-chunk record; `Err` for a record that frames
-/// but does not parse or refers to an unknown channel.
+/// Links and hands on one decoded non-chunk record.
 fn visit_record<'a, F>(
     record: Record<'a>,
     links: &mut Links,
     report: &mut ScanReport,
     visit: &mut F,
-) -> Result<ControlFlow<()>, String>
+) -> ControlFlow<()>
 where
     F: FnMut(Event<'a>) -> ControlFlow<()>,
 {
     match record {
-        Record::Schema { header, .. } => {
-            links.schemas.insert(header.id, header.name);
+        Record::Schema { id, name } => {
+            links.schemas.insert(id, name);
         }
-        Record::Channel(c) => {
-            let schema = links.schemas.get(&c.schema_id).cloned().unwrap_or_default();
-            links.channels.insert(
-                c.id,
-                Arc::new(ChannelMeta {
-                    topic: c.topic,
-                    schema,
-                }),
-            );
-        }
-        Record::Message { header, data } => {
-            let channel = links
+        Record::Channel {
+            id,
+            schema_id,
+            topic,
+        } => {
+            let schema = links.schemas.get(&schema_id).cloned().unwrap_or_default();
+            links
                 .channels
-                .get(&header.channel_id)
-                .cloned()
-                .ok_or_else(|| format!("message on undeclared channel {}", header.channel_id))?;
-            report.messages += 1;
-            return Ok(visit(Event::Message(Message {
-                channel,
-                sequence: header.sequence,
-                log_time: header.log_time,
-                data,
-            })));
+                .insert(id, Arc::new(ChannelMeta { topic, schema }));
         }
-        Record::Metadata(m) => return Ok(visit(Event::Metadata(m))),
-        _ => {}
+        Record::Message(m) => {
+            report.messages += 1;
+            return visit(Event::Message(m));
+        }
+        Record::Metadata(m) => return visit(Event::Metadata(m)),
+        Record::Chunk(_) | Record::Other => {}
     }
-    Ok(ControlFlow::Continue(()))
+    ControlFlow::Continue(())
 }
 
 /// Reads one chunk whole, checks it, then hands on its records.
 fn visit_chunk<'a, F>(
-    body: &'a [u8],
+    header: ChunkHeader<'a>,
     links: &mut Links,
     report: &mut ScanReport,
     visit: &mut F,
@@ -215,15 +356,7 @@ fn visit_chunk<'a, F>(
 where
     F: FnMut(Event<'a>) -> ControlFlow<()>,
 {
-    let (header, data) = match mcap::parse_record(op::CHUNK, body) {
-        Ok(Record::Chunk { header, data }) => (header, data),
-        Ok(_) => return Err("not a chunk".into()),
-        Err(e) => return Err(format!("chunk header: {e}")),
-    };
-    let Cow::Borrowed(data) = data else {
-        return Err("chunk data not borrowed from the file".into());
-    };
-    let records = decompress(&header.compression, data, header.uncompressed_size)?;
+    let records = decompress(&header.compression, header.data, header.uncompressed_size)?;
     if header.uncompressed_crc != 0 {
         let crc = crc32fast::hash(&records);
         if crc != header.uncompressed_crc {
@@ -237,15 +370,44 @@ where
     while pos < records.len() {
         let (opcode, rec, next) =
             frame(&records, pos).map_err(|e| format!("inside the chunk at {pos}: {e}"))?;
-        let record = mcap::parse_record(opcode, rec)
+        let record = match decode(opcode, rec, links)
             .map_err(|e| format!("record 0x{opcode:02x} inside the chunk at {pos}: {e}"))?
-            .into_owned();
-        if visit_record(record, links, report, visit)?.is_break() {
+        {
+            // A chunk's messages outlive its buffer: they are copied out.
+            Record::Message(m) => Record::Message(Message {
+                data: Cow::Owned(m.data.into_owned()),
+                ..m
+            }),
+            Record::Chunk(_) => return Err(format!("a chunk inside the chunk at {pos}")),
+            other => other.into_static(),
+        };
+        if visit_record(record, links, report, visit).is_break() {
             return Ok(ControlFlow::Break(()));
         }
         pos = next;
     }
     Ok(ControlFlow::Continue(()))
+}
+
+impl Record<'_> {
+    /// A record without borrowed data, for any lifetime (messages and
+    /// chunks are handled by the caller).
+    fn into_static<'b>(self) -> Record<'b> {
+        match self {
+            Record::Schema { id, name } => Record::Schema { id, name },
+            Record::Channel {
+                id,
+                schema_id,
+                topic,
+            } => Record::Channel {
+                id,
+                schema_id,
+                topic,
+            },
+            Record::Metadata(m) => Record::Metadata(m),
+            Record::Message(_) | Record::Chunk(_) | Record::Other => Record::Other,
+        }
+    }
 }
 
 /// Walks the data section of `bytes`, calling `visit` for each metadata
@@ -287,9 +449,9 @@ where
         let flow = match opcode {
             op::DATA_END | op::FOOTER => break,
             op::CHUNK if !open_chunks => Ok(ControlFlow::Continue(())),
-            op::CHUNK => visit_chunk(body, &mut links, &mut report, &mut visit),
-            _ => match mcap::parse_record(opcode, body) {
-                Ok(r) => visit_record(r, &mut links, &mut report, &mut visit),
+            _ => match decode(opcode, body, &links) {
+                Ok(Record::Chunk(h)) => visit_chunk(h, &mut links, &mut report, &mut visit),
+                Ok(r) => Ok(visit_record(r, &mut links, &mut report, &mut visit)),
                 Err(e) => Err(format!("record 0x{opcode:02x}: {e}")),
             },
         };
