@@ -1,7 +1,8 @@
 //! The HTTP API (documented in `docs/daemon-openapi.yaml`): routes, request
 //! validation and JSON error bodies. Every 4xx carries `{"error": "..."}`
 //! saying what was wrong, including axum's own rejections (bad query
-//! strings, oversized bodies, unknown routes): [`json_errors`] rewrites them.
+//! strings, oversized bodies, unknown routes): a middleware (`json_errors`)
+//! rewrites them.
 //! Each request has a deadline (body read included, answered 408);
 //! parsing and encoding run on the blocking pool, never on the executor.
 

@@ -22,7 +22,8 @@
 //! CRC in the format.
 //!
 //! The five record kinds we read (Schema, Channel, Message, Chunk,
-//! Metadata) are decoded here too, by [`Fields`]: the `mcap` crate's
+//! Metadata) are decoded here too, by a bounds-checked field reader: the
+//! `mcap` crate's
 //! `parse_record` reserves a string's claimed length before checking it is
 //! there (a flipped length byte asked for 1 GiB; found by
 //! tests/fuzz_parsers.rs under a memory cap).
