@@ -219,8 +219,15 @@ def main():
                     failures.append(f"voxel {name} s={s}: {why}")
             for k, std in [(10, 1.0), (20, 2.0), (30, 0.5)]:
                 dst = os.path.join(tmp, f"{name}_o.ply")
-                run(args.bin, src, dst, "--outliers", f"{k},{std}")
-                ours = read_ply(dst)
+                try:
+                    run(args.bin, src, dst, "--outliers", f"{k},{std}")
+                    ours = read_ply(dst)
+                except RuntimeError as e:
+                    # Every point removed: scantag refuses to write an empty
+                    # file (#14) and says so; Open3D must then keep none too.
+                    if "left no points" not in str(e):
+                        raise
+                    ours = np.zeros((0, 3), dtype=pts.dtype)
                 _, ind = pc.remove_statistical_outlier(k, std)
                 theirs = pts[np.asarray(ind, dtype=np.int64)]
                 same = ours.shape == theirs.shape and np.array_equal(ours, theirs)
