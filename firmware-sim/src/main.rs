@@ -3,8 +3,13 @@
 //! and speaks the scantag serial protocol (docs/serial-protocol.md) on it:
 //! HELLO → INFO, START/STOP/SET_RATE → ACK/NACK, then DEPTH frames rendered
 //! by ray casting the scene from the sensor pose with a ToF noise model,
-//! each preceded by a GROUND_TRUTH frame. Fault injection flags corrupt the
-//! link on purpose so hosts can be tested against a flaky cable.
+//! each preceded by a GROUND_TRUTH frame, STATUS once a second while
+//! streaming, ERROR after a stall. Every rule of the document is followed
+//! here and held by a test in tests/serial_sim.rs (#14): HELLO before
+//! START/SET_RATE, a NACK for every malformed or unknown command, `seq`
+//! continuing across link drops, `device_time_us` a monotonic device clock.
+//! Fault injection flags corrupt the link on purpose so hosts can be tested
+//! against a flaky cable.
 
 mod render;
 mod scene;
@@ -23,6 +28,14 @@ use render::{ray_cast, sensor_depth, Camera, Noise};
 use scantag::sensor::protocol::{
     code, encode, Decoded, Decoder, DepthImage, Frame, SensorInfo, PROTOCOL_VERSION,
 };
+
+/// NACK type for a frame that could not be read (bad COBS, CRC, length,
+/// version): its type is unknown, so the NACK names none (docs/serial-protocol.md).
+const NACK_UNREADABLE: u8 = 0x00;
+/// ERROR code: capture stalled (the message says for how long).
+const ERROR_STALL: u16 = 0x0001;
+/// STATUS cadence while streaming.
+const STATUS_PERIOD: Duration = Duration::from_secs(1);
 
 /// Simulated serial depth sensor.
 #[derive(Debug, Parser)]
@@ -279,30 +292,55 @@ fn run(a: Args) -> anyhow::Result<()> {
     let mut decoder = Decoder::default();
     let mut buf = [0u8; 4096];
     let (mut streaming, mut fps) = (false, a.fps);
+    // HELLO opens a session; START and SET_RATE are refused before it.
+    let mut greeted = false;
     let mut seq: u64 = 0;
+    // The device clock: µs since the device started. A frame's stamp is its
+    // scheduled capture instant, so it never goes back (not when the rate
+    // rises, not after a reconnect) and it moves on during a stall.
+    let booted = Instant::now();
     let mut next_at = Instant::now();
+    let (mut frames_sent, mut frames_dropped) = (0u32, 0u32);
+    let mut status_at = Instant::now();
     let cam_rows: Vec<f64> = (0..4)
         .flat_map(|r| (0..4).map(move |c| (r, c)))
         .map(|(r, c)| cam.camera_from_world[(r, c)])
         .collect();
     loop {
-        // Commands from the host.
+        // Commands from the host; anything that is not a well-formed
+        // command is answered with a NACK naming why.
         let mut cmds = Vec::new();
         match link.port.read(&mut buf) {
-            Ok(n) if n > 0 => decoder.push(&buf[..n], |d| {
-                if let Decoded::Frame(f) = d {
-                    cmds.push(f)
-                }
-            }),
+            Ok(n) if n > 0 => decoder.push(&buf[..n], |d| cmds.push(d)),
             _ => {}
         }
-        for c in cmds {
+        for d in cmds {
+            let c = match d {
+                Decoded::Frame(f) => f,
+                Decoded::Unknown(t) => {
+                    let nack = Frame::Nack(t, format!("unknown command type 0x{t:02x}"));
+                    let _ = send(&mut link, &encode(&nack), a.link_bps);
+                    continue;
+                }
+                Decoded::Bad(e) => {
+                    let nack = Frame::Nack(NACK_UNREADABLE, format!("unreadable frame: {e}"));
+                    let _ = send(&mut link, &encode(&nack), a.link_bps);
+                    continue;
+                }
+            };
             let reply = match c {
-                Frame::Hello(v) if v == PROTOCOL_VERSION => Frame::Info(info.clone()),
+                Frame::Hello(v) if v == PROTOCOL_VERSION => {
+                    greeted = true;
+                    Frame::Info(info.clone())
+                }
                 Frame::Hello(v) => Frame::Nack(code::HELLO, format!("protocol {v} unsupported")),
+                Frame::Start | Frame::SetRate(_) if !greeted => {
+                    Frame::Nack(c.code(), "send HELLO first".into())
+                }
                 Frame::Start => {
                     streaming = true;
                     next_at = Instant::now();
+                    status_at = Instant::now();
                     Frame::Ack(code::START)
                 }
                 Frame::Stop => {
@@ -321,9 +359,19 @@ fn run(a: Args) -> anyhow::Result<()> {
             };
             let _ = send(&mut link, &encode(&reply), a.link_bps);
         }
+        if streaming && status_at.elapsed() >= STATUS_PERIOD {
+            status_at += STATUS_PERIOD;
+            let status = Frame::Status {
+                temperature_c: 35.0 + 0.001 * (booted.elapsed().as_secs_f32()).min(5000.0),
+                frames_sent,
+                frames_dropped,
+            };
+            let _ = send(&mut link, &encode(&status), a.link_bps);
+        }
         if !streaming || Instant::now() < next_at {
             continue;
         }
+        let captured_at = next_at;
         next_at += Duration::from_secs_f64(1.0 / fps);
         let (mesh, mut truth) = scene.at(seq)?;
         let (depth, cosine) = ray_cast(&mesh, &cam);
@@ -332,7 +380,7 @@ fn run(a: Args) -> anyhow::Result<()> {
         );
         let img = DepthImage {
             seq: seq as u32,
-            device_time_us: (seq as f64 * 1e6 / fps) as u64,
+            device_time_us: captured_at.saturating_duration_since(booted).as_micros() as u64,
             width: a.width as u16,
             height: a.height as u16,
             depth: sensor_depth(&depth, &cosine, &cam, &noise, scale_m, &mut rng),
@@ -346,14 +394,23 @@ fn run(a: Args) -> anyhow::Result<()> {
         let mut bytes = encode(&Frame::GroundTruth(seq as u32, truth_text));
         bytes.extend(encode(&Frame::Depth(img)));
         let bytes = faults.apply(bytes, seq);
-        if let Err(e) = send(&mut link, &bytes, a.link_bps) {
-            tracing::warn!(error = %e, seq, "frame not sent");
+        match send(&mut link, &bytes, a.link_bps) {
+            Ok(()) => frames_sent = frames_sent.wrapping_add(1),
+            Err(e) => {
+                frames_dropped = frames_dropped.wrapping_add(1);
+                tracing::warn!(error = %e, seq, "frame not sent");
+            }
         }
         seq += 1;
         if let Some(n) = a.stall_every {
             if n > 0 && seq.is_multiple_of(n) {
                 std::thread::sleep(Duration::from_millis(a.stall_ms));
                 next_at = Instant::now();
+                let error = Frame::Error(
+                    ERROR_STALL,
+                    format!("capture stalled for {} ms", a.stall_ms),
+                );
+                let _ = send(&mut link, &encode(&error), a.link_bps);
             }
         }
         if let Some(n) = a.disconnect_every {

@@ -249,8 +249,11 @@ impl SerialSource {
             match self.connect() {
                 Ok(()) => {
                     self.stats.reconnects += 1;
-                    // The device restarts its sequence; do not count the jump as loss.
-                    self.last_seq = None;
+                    // `seq` continues across a link drop while the device
+                    // runs (frames captured meanwhile are a gap, counted as
+                    // lost); a device that restarted begins again at 0, a
+                    // backwards jump, which the gap test below never counts
+                    // (docs/serial-protocol.md, "Sequence and clock").
                     return Ok(());
                 }
                 Err(e) => {
@@ -319,6 +322,16 @@ impl Source for SerialSource {
                     }
                     Frame::Error(c, m) => {
                         tracing::warn!(sensor = %self.config.id, code = c, message = %m, "device error")
+                    }
+                    Frame::Status {
+                        temperature_c,
+                        frames_sent,
+                        frames_dropped,
+                    } => {
+                        tracing::debug!(sensor = %self.config.id, temperature_c, frames_sent, frames_dropped, "device status")
+                    }
+                    Frame::Nack(t, why) => {
+                        tracing::warn!(sensor = %self.config.id, command = t, reason = %why, "device refused a command")
                     }
                     _ => {}
                 }

@@ -2,20 +2,28 @@
 """Our recordings open in the standard MCAP readers with the standard schemas
 (issue #5): the `mcap` Python reader with `mcap-protobuf-support` decodes
 every message with the schema stored in the file, and the values agree with
-what scantag's own reader reports (counts, sizes, encodings).
+what scantag's own reader reports (counts, sizes, encodings). Ground-truth
+messages (`/<sensor>/truth`) validate against docs/ground-truth.schema.json
+(jsonschema, #14).
 
     python3 tests/recording/check_mcap.py recordings/*.mcap
 """
 import json
+import os
 import subprocess
 import sys
 
 try:
     from mcap.reader import make_reader
     from mcap_protobuf.decoder import DecoderFactory
+    import jsonschema
 except ImportError as e:
-    print(f"FAIL: pip install mcap mcap-protobuf-support ({e})", file=sys.stderr)
+    print(f"FAIL: pip install mcap mcap-protobuf-support jsonschema ({e})", file=sys.stderr)
     sys.exit(1)
+
+ROOT = os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
+with open(os.path.join(ROOT, "docs", "ground-truth.schema.json")) as f:
+    TRUTH = jsonschema.Draft202012Validator(json.load(f))
 
 
 class JsonDecoderFactory:
@@ -46,12 +54,15 @@ def check(path, scantag):
                 assert {f.name for f in decoded.fields} >= {"x", "y", "z"}
             elif channel.message_encoding == "json":
                 assert isinstance(decoded, dict) and decoded.get("seq") == message.sequence, decoded
+                if channel.topic.endswith("/truth"):
+                    TRUTH.validate(decoded)
         meta = [m for m in reader.iter_metadata() if m.name == "scantag.sensor"]
         assert meta, "no scantag.sensor metadata"
     ours = json.loads(subprocess.run([scantag, "inspect", path], check=True, capture_output=True, text=True).stdout)
     for ch in ours["channels"]:
         assert counts.get(ch["topic"]) == ch["count"], (ch["topic"], counts.get(ch["topic"]), ch["count"])
-    print(f"{path}: {sum(counts.values())} messages decoded by the mcap reader; counts match scantag inspect: ok")
+    truth = sum(n for t, n in counts.items() if t.endswith("/truth"))
+    print(f"{path}: {sum(counts.values())} messages decoded by the mcap reader ({truth} ground truths valid); counts match scantag inspect: ok")
 
 
 def main():
