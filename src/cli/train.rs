@@ -245,8 +245,14 @@ pub fn run_eval(a: EvalArgs) -> anyhow::Result<()> {
                     "| E_θ | {} |",
                     row(&|x| format!("{:.3} ± {:.3}", x.e_theta, x.e_theta_se))
                 );
+                for (d, name) in scantag::body::PHENOTYPE_LABELS.iter().enumerate() {
+                    println!(
+                        "| E_β {name} | {} |",
+                        row(&|x| format!("{:.3}", x.e_beta_params[d]))
+                    );
+                }
                 eprintln!(
-                    "{} held-out shapes, top-{}, {} encodings each; errors divided by the all-pairs mean",
+                    "{} held-out shapes, top-{}, {} encodings each; errors divided by the all-pairs mean; E_β on standardised phenotype parameters (per parameter below it)",
                     t.shapes, t.k, t.repeats
                 );
             }

@@ -56,8 +56,11 @@ pub fn space(c: &Codes, name: &str) -> Vec<f32> {
 pub struct RetrievalRow {
     /// Space name.
     pub space: String,
-    /// Normalised E_β (1 = random).
+    /// Normalised E_β (1 = random) on standardised phenotype parameters.
     pub e_beta: f64,
+    /// E_β of each phenotype parameter alone (gender, age, muscle, weight,
+    /// height, proportions), each normalised by its own all-pairs mean.
+    pub e_beta_params: [f64; 6],
     /// Normalised E_θ.
     pub e_theta: f64,
     /// Standard error of E_β over repeats (0 with one repeat).
@@ -96,8 +99,40 @@ fn joint_quaternions(s: &Sample, bones: &[String]) -> Result<Vec<UnitQuaternion<
         .collect())
 }
 
+/// Mean squared difference of two standardised phenotypes.
 fn e_beta(a: &[f64; 6], b: &[f64; 6]) -> f64 {
     a.iter().zip(b).map(|(x, y)| (x - y).powi(2)).sum::<f64>() / 6.0
+}
+
+/// Each phenotype dimension minus its mean over the set, divided by its
+/// standard deviation (a constant dimension is left at 0). On raw Anny
+/// parameters gender and proportions (variance 0.083) swamped height
+/// (0.0055) in E_β (#12); standardised, each counts alike.
+fn standardise(betas: &[[f64; 6]]) -> Vec<[f64; 6]> {
+    let n = betas.len().max(1) as f64;
+    let mut mean = [0.0; 6];
+    for b in betas {
+        for d in 0..6 {
+            mean[d] += b[d] / n;
+        }
+    }
+    let mut sd = [0.0; 6];
+    for b in betas {
+        for d in 0..6 {
+            sd[d] += (b[d] - mean[d]).powi(2) / n;
+        }
+    }
+    betas
+        .iter()
+        .map(|b| {
+            let mut z = [0.0; 6];
+            for d in 0..6 {
+                let s = sd[d].sqrt();
+                z[d] = if s > 1e-12 { (b[d] - mean[d]) / s } else { 0.0 };
+            }
+            z
+        })
+        .collect()
 }
 
 fn e_theta(a: &[UnitQuaternion<f64>], b: &[UnitQuaternion<f64>]) -> f64 {
@@ -134,14 +169,16 @@ fn top_k(codes: &[Vec<f32>], q: usize, k: usize) -> Vec<usize> {
 /// quaternions per shape, with the all-pairs means that normalise E_β and E_θ.
 #[derive(Debug, Clone)]
 pub struct RetrievalTruth {
+    /// Standardised β per shape.
     betas: Vec<[f64; 6]>,
     quats: Vec<Vec<UnitQuaternion<f64>>>,
     all_beta: f64,
+    all_beta_params: [f64; 6],
     all_theta: f64,
 }
 
 impl RetrievalTruth {
-    /// Reads β and the pose of every body in `samples`.
+    /// Reads β (standardised over `samples`) and the pose of every body.
     ///
     /// # Errors
     /// When a sample is not a posed body.
@@ -153,7 +190,7 @@ impl RetrievalTruth {
                     .phenotype
                     .ok_or_else(|| Error::invalid("data", "retrieval needs bodies (phenotype β)"))
             })
-            .collect::<Result<_>>()?;
+            .collect::<Result<Vec<_>>>()?;
         let bones: Vec<String> = samples
             .iter()
             .filter_map(|s| s.record.pose.as_ref())
@@ -165,23 +202,34 @@ impl RetrievalTruth {
             .iter()
             .map(|s| joint_quaternions(s, &bones))
             .collect::<Result<_>>()?;
-        let m = samples.len();
-        let (mut all_b, mut all_t) = (0.0, 0.0);
+        Ok(RetrievalTruth::from_parts(&betas, quats))
+    }
+
+    /// The truth of shapes with raw phenotypes `betas` (standardised here)
+    /// and joint quaternions `quats`, in the same order.
+    pub fn from_parts(betas: &[[f64; 6]], quats: Vec<Vec<UnitQuaternion<f64>>>) -> RetrievalTruth {
+        let betas = standardise(betas);
+        let m = betas.len();
+        let (mut all_b, mut all_t, mut all_p) = (0.0, 0.0, [0.0; 6]);
         for i in 0..m {
             for j in 0..m {
                 if i != j {
                     all_b += e_beta(&betas[i], &betas[j]);
                     all_t += e_theta(&quats[i], &quats[j]);
+                    for d in 0..6 {
+                        all_p[d] += (betas[i][d] - betas[j][d]).powi(2);
+                    }
                 }
             }
         }
         let pairs = (m * m.saturating_sub(1)).max(1) as f64;
-        Ok(RetrievalTruth {
+        RetrievalTruth {
             betas,
             quats,
             all_beta: all_b / pairs,
+            all_beta_params: all_p.map(|x| x / pairs),
             all_theta: all_t / pairs,
-        })
+        }
     }
 
     /// Shapes in the set.
@@ -197,28 +245,37 @@ impl RetrievalTruth {
     /// Normalised (E_β, E_θ) of top-`k` L2 retrieval with one vector per
     /// shape (leave-one-out: a query never retrieves itself).
     pub fn score(&self, vecs: &[Vec<f32>], k: usize) -> (f64, f64) {
+        let (b, t, _) = self.score_with_params(vecs, k);
+        (b, t)
+    }
+
+    /// As [`RetrievalTruth::score`], plus E_β of each phenotype parameter.
+    pub fn score_with_params(&self, vecs: &[Vec<f32>], k: usize) -> (f64, f64, [f64; 6]) {
         let m = self.len().min(vecs.len());
         if m <= k || k == 0 {
-            return (f64::NAN, f64::NAN);
+            return (f64::NAN, f64::NAN, [f64::NAN; 6]);
         }
-        let (mut eb, mut et) = (0.0, 0.0);
+        let (mut eb, mut et, mut ep) = (0.0, 0.0, [0.0; 6]);
         for q in 0..m {
             let nn = top_k(&vecs[..m], q, k);
-            eb += nn
-                .iter()
-                .map(|&r| e_beta(&self.betas[q], &self.betas[r]))
-                .sum::<f64>()
-                / k as f64;
-            et += nn
-                .iter()
-                .map(|&r| e_theta(&self.quats[q], &self.quats[r]))
-                .sum::<f64>()
-                / k as f64;
+            for &r in &nn {
+                eb += e_beta(&self.betas[q], &self.betas[r]) / k as f64;
+                et += e_theta(&self.quats[q], &self.quats[r]) / k as f64;
+                for d in 0..6 {
+                    ep[d] += (self.betas[q][d] - self.betas[r][d]).powi(2) / k as f64;
+                }
+            }
         }
-        (
-            eb / m as f64 / self.all_beta,
-            et / m as f64 / self.all_theta,
-        )
+        let mf = m as f64;
+        let mut params = [0.0; 6];
+        for d in 0..6 {
+            params[d] = if self.all_beta_params[d] > 0.0 {
+                ep[d] / mf / self.all_beta_params[d]
+            } else {
+                f64::NAN
+            };
+        }
+        (eb / mf / self.all_beta, et / mf / self.all_theta, params)
     }
 }
 
@@ -250,12 +307,12 @@ pub fn retrieval(
     let truth = RetrievalTruth::of(&samples)?;
     let m = samples.len();
     let spaces = ["X", "z", "z_E", "z_I"];
-    let mut per: Vec<Vec<(f64, f64)>> = vec![Vec::new(); spaces.len()];
+    let mut per: Vec<Vec<(f64, f64, [f64; 6])>> = vec![Vec::new(); spaces.len()];
     for rep in 0..repeats.max(1) {
         let codes = encode_samples(enc, &samples, 1 + rep as u64)?;
         for (si, sp) in spaces.iter().enumerate() {
             let vecs: Vec<Vec<f32>> = codes.iter().map(|c| space(c, sp)).collect();
-            per[si].push(truth.score(&vecs, k));
+            per[si].push(truth.score_with_params(&vecs, k));
         }
     }
     let stats = |v: &[f64]| {
@@ -274,9 +331,12 @@ pub fn retrieval(
         .map(|(sp, v)| {
             let (b, bse) = stats(&v.iter().map(|x| x.0).collect::<Vec<_>>());
             let (t, tse) = stats(&v.iter().map(|x| x.1).collect::<Vec<_>>());
+            let params =
+                std::array::from_fn(|d| stats(&v.iter().map(|x| x.2[d]).collect::<Vec<_>>()).0);
             RetrievalRow {
                 space: sp.to_string(),
                 e_beta: b,
+                e_beta_params: params,
                 e_theta: t,
                 e_beta_se: bse,
                 e_theta_se: tse,
@@ -409,4 +469,58 @@ pub fn classify(
         test: test.len(),
         rows,
     })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use rand::{Rng, SeedableRng};
+
+    /// 300 phenotypes whose dimensions have very different spreads (height
+    /// 40× narrower than gender, as in Anny's samplers), no pose.
+    fn truth(scale0: f64) -> (RetrievalTruth, Vec<[f64; 6]>) {
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(12);
+        let spread = [0.3 * scale0, 0.2, 0.15, 0.15, 0.0075, 0.3];
+        let betas: Vec<[f64; 6]> = (0..300)
+            .map(|_| std::array::from_fn(|d| 0.5 + spread[d] * rng.random_range(-1.0..1.0)))
+            .collect();
+        let quats = vec![Vec::new(); betas.len()];
+        (RetrievalTruth::from_parts(&betas, quats), betas)
+    }
+
+    #[test]
+    fn standardised_dimensions_have_zero_mean_and_unit_variance() {
+        let (_, betas) = truth(1.0);
+        let z = standardise(&betas);
+        for d in 0..6 {
+            let m: f64 = z.iter().map(|b| b[d]).sum::<f64>() / z.len() as f64;
+            let v: f64 = z.iter().map(|b| (b[d] - m).powi(2)).sum::<f64>() / z.len() as f64;
+            assert!(
+                m.abs() < 1e-12 && (v - 1.0).abs() < 1e-12,
+                "dim {d}: {m} {v}"
+            );
+        }
+        // A constant dimension stays at 0 instead of dividing by zero.
+        let flat = standardise(&[[0.5; 6], [0.5; 6]]);
+        assert_eq!(flat, vec![[0.0; 6]; 2]);
+    }
+
+    #[test]
+    fn retrieval_by_height_alone_shows_in_the_height_error_only() {
+        // #12: raw E_β let gender and proportions swamp height. Standardised,
+        // a code that is exactly the height finds height (its error ≈ 0) and
+        // nothing else (≈ 1), and the overall E_β is about 5/6.
+        let (t, betas) = truth(1.0);
+        let by_height: Vec<Vec<f32>> = betas.iter().map(|b| vec![b[4] as f32]).collect();
+        let (eb, _, p) = t.score_with_params(&by_height, 3);
+        assert!(p[4] < 0.01, "height error {}", p[4]);
+        for d in [0, 1, 2, 3, 5] {
+            assert!((0.75..1.25).contains(&p[d]), "dim {d}: {}", p[d]);
+        }
+        assert!((0.7..0.95).contains(&eb), "E_β {eb}");
+        // Rescaling a parameter does not change E_β.
+        let (t2, _) = truth(1000.0);
+        let (eb2, _, _) = t2.score_with_params(&by_height, 3);
+        assert!((eb - eb2).abs() < 1e-9, "{eb} vs {eb2}");
+    }
 }
