@@ -178,6 +178,28 @@ pub enum EvalTask {
     Retrieval(RetrievalArgs),
     /// Linear classification of digits from latent segments (paper Table 1).
     Classify(ClassifyArgs),
+    /// Pose transfer against the true Anny body of shape B in pose A (#12).
+    Transfer(TransferEvalArgs),
+}
+
+/// `scantag eval transfer`.
+#[derive(Debug, Args)]
+pub struct TransferEvalArgs {
+    /// Model folder (needs decoder.onnx).
+    #[arg(long)]
+    pub model: PathBuf,
+    /// Bodies dataset (consecutive test-split bodies are paired).
+    #[arg(long)]
+    pub data: PathBuf,
+    /// Pairs (A, B).
+    #[arg(long, default_value_t = 100)]
+    pub pairs: usize,
+    /// Seed of the point subsets and the true bodies' surface samples.
+    #[arg(long, default_value_t = 0)]
+    pub seed: u64,
+    /// JSON on stdout (default: a Markdown table).
+    #[arg(long)]
+    pub json: bool,
 }
 
 /// `scantag eval retrieval`.
@@ -254,6 +276,41 @@ pub fn run_eval(a: EvalArgs) -> anyhow::Result<()> {
                 eprintln!(
                     "{} held-out shapes, top-{}, {} encodings each; errors divided by the all-pairs mean; E_β on standardised phenotype parameters (per parameter below it)",
                     t.shapes, t.k, t.repeats
+                );
+            }
+            Ok(())
+        }
+        EvalTask::Transfer(t) => {
+            let enc = scantag::model::Encoder::load(&t.model)?;
+            let dec = scantag::model::Decoder::load(&t.model)?;
+            let data = scantag::train::dataset::Dataset::open(&t.data)?;
+            let r = scantag::train::transfer_eval::transfer_eval(
+                &enc, &dec, &data, t.pairs, t.seed, progress,
+            )?;
+            if t.json {
+                println!("{}", serde_json::to_string_pretty(&r)?);
+            } else {
+                let f = |m: scantag::train::transfer_eval::MeanSe| {
+                    format!("{:.4} ± {:.4}", m.mean, m.se)
+                };
+                println!(
+                    "| Chamfer of the transfer to | mean ± SEM |
+|---|---|"
+                );
+                println!("| the true body (β_B in θ_A) | {} |", f(r.to_truth));
+                println!("| A, the pose source | {} |", f(r.to_pose_source));
+                println!("| B, the shape source | {} |", f(r.to_shape_source));
+                println!(
+                    "| (B decoded from its own code, to B) | {} |",
+                    f(r.reconstruction)
+                );
+                println!(
+                    "| closer to the truth than to both sources | {:.0} % of pairs |",
+                    100.0 * r.closer_to_truth
+                );
+                eprintln!(
+                    "{} held-out pairs, {} points per true body; normalised model frame (unit radius)",
+                    r.pairs, r.points
                 );
             }
             Ok(())

@@ -30,6 +30,8 @@ pub mod progress;
 #[cfg(feature = "train")]
 pub mod samples;
 #[cfg(feature = "train")]
+pub mod transfer_eval;
+#[cfg(feature = "train")]
 pub mod vae;
 #[cfg(feature = "train")]
 pub mod validation;
