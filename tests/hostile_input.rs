@@ -452,3 +452,68 @@ fn issue_14_8_runs_that_tag_nothing_exit_non_zero() {
         .unwrap();
     assert_clean_error(&out, "codes of sizes");
 }
+
+#[test]
+fn issue_14_9_empty_results_are_errors_not_empty_files() {
+    let d = tempfile::tempdir().unwrap();
+    // Thirty copies of one point: the outlier pass (σ = 0) keeps none.
+    let mut ply = b"ply\nformat ascii 1.0\nelement vertex 30\nproperty float x\nproperty float y\nproperty float z\nend_header\n".to_vec();
+    for _ in 0..30 {
+        ply.extend_from_slice(b"1 2 3\n");
+    }
+    let input = write(d.path(), "same.ply", &ply);
+    let out = d.path().join("out.ply");
+    let o = Command::new(BIN)
+        .arg("preprocess")
+        .arg(&input)
+        .arg(&out)
+        .args(["--outliers", "10,1.0"])
+        .output()
+        .unwrap();
+    assert_clean_error(&o, "left no points");
+    assert!(!out.exists(), "no empty output written");
+    // A gallery built from a folder with nothing usable.
+    let empty = d.path().join("nothing");
+    std::fs::create_dir(&empty).unwrap();
+    let g = d.path().join("g.gallery");
+    let o = Command::new(BIN)
+        .args(["gallery", "build", "--model"])
+        .arg(root().join("models/untrained-small"))
+        .arg("--from")
+        .arg(&empty)
+        .arg("--out")
+        .arg(&g)
+        .output()
+        .unwrap();
+    assert_eq!(
+        o.status.code(),
+        Some(1),
+        "{}",
+        String::from_utf8_lossy(&o.stderr)
+    );
+    assert!(!g.exists());
+}
+
+#[test]
+fn issue_14_11_the_binary_finds_its_body_model_from_any_directory() {
+    let d = tempfile::tempdir().unwrap();
+    let out = Command::new(BIN)
+        .current_dir(d.path())
+        .args(["body", "rest.obj", "--rest"])
+        .output()
+        .unwrap();
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let mesh = cloud::read_mesh(&d.path().join("rest.obj")).unwrap();
+    assert!(mesh.vertices.len() > 1000 && !mesh.faces.is_empty());
+    // An explicit path that is not there is still an error naming it.
+    let out = Command::new(BIN)
+        .current_dir(d.path())
+        .args(["body", "x.obj", "--model", "missing.safetensors"])
+        .output()
+        .unwrap();
+    assert_clean_error(&out, "missing.safetensors");
+}
