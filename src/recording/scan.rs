@@ -38,6 +38,10 @@ use mcap::records::op;
 /// Largest uncompressed chunk accepted (our writer makes 4 MiB chunks).
 pub const MAX_CHUNK_BYTES: u64 = 128 << 20;
 
+/// Skipped records listed in a [`ScanReport`] (the rest are only counted:
+/// a crafted file of tiny bad records must not grow the report unbounded).
+pub const MAX_LISTED_DAMAGE: usize = 16;
+
 /// A channel as declared in the file.
 #[derive(Debug, Clone, PartialEq, Eq)]
 pub struct ChannelMeta {
@@ -87,8 +91,11 @@ impl std::fmt::Display for Damage {
 /// How the walk ended.
 #[derive(Debug, Clone, Default, PartialEq, Eq)]
 pub struct ScanReport {
-    /// Chunks or records skipped (the walk went on after each).
+    /// The first [`MAX_LISTED_DAMAGE`] chunks or records skipped (the walk
+    /// went on after each).
     pub skipped: Vec<Damage>,
+    /// How many were skipped in all.
+    pub skipped_count: u64,
     /// Where and why the walk stopped before the end of the data section
     /// (`None`: it read to the data end, or the visitor stopped it).
     pub stopped: Option<Damage>,
@@ -102,11 +109,10 @@ impl ScanReport {
     /// One line saying what was lost, or `None` when nothing was.
     pub fn damage(&self) -> Option<String> {
         let mut parts: Vec<String> = Vec::new();
-        if !self.skipped.is_empty() {
-            let first = &self.skipped[0];
+        if let Some(first) = self.skipped.first() {
             parts.push(format!(
                 "{} damaged record(s) skipped (first at {first})",
-                self.skipped.len()
+                self.skipped_count
             ));
         }
         if let Some(s) = &self.stopped {
@@ -459,10 +465,15 @@ where
         match flow {
             Ok(ControlFlow::Break(())) => break,
             Ok(ControlFlow::Continue(())) => {}
-            Err(what) => report.skipped.push(Damage {
-                offset: pos as u64,
-                what,
-            }),
+            Err(what) => {
+                report.skipped_count += 1;
+                if report.skipped.len() < MAX_LISTED_DAMAGE {
+                    report.skipped.push(Damage {
+                        offset: pos as u64,
+                        what,
+                    });
+                }
+            }
         }
         pos = next;
     }
