@@ -187,7 +187,7 @@ fn seq_and_device_clock_follow_the_document() {
         assert!(v["label"].as_str().is_some_and(|l| !l.is_empty()));
         // seq +1 per frame from 0; the clock 1e6/60 µs apart.
         assert_eq!(d.seq, last_seq.map_or(0, |s| s + 1));
-        if let Some(_) = last_seq {
+        if last_seq.is_some() {
             let dt = d.device_time_us - last_t;
             assert!((16_666..=16_667).contains(&dt), "frame {i}: {dt} µs");
         }
