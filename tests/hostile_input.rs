@@ -208,11 +208,21 @@ fn issue_14_fuzz_obj_normal_index_past_the_end_is_an_error_not_a_panic() {
 #[test]
 fn devices_are_not_read_as_files() {
     for f in ["/dev/zero", "/dev/urandom"] {
-        let e = cloud::read_cloud(&PathBuf::from(format!("{f}.ply"))).unwrap_err();
-        // Not found (no such file) is fine too: what matters is no endless read.
-        let _ = e;
         let e = cloud::io::read_input(Path::new(f), 1 << 20).unwrap_err();
         assert!(e.to_string().contains("device"), "{e}");
+    }
+}
+
+/// Offset of the first top-level record with `opcode`, walking the MCAP
+/// framing (opcode u8, length u64) from after the magic.
+fn first_record_of(b: &[u8], opcode: u8) -> usize {
+    let mut pos = mcap::MAGIC.len();
+    loop {
+        if b[pos] == opcode {
+            return pos;
+        }
+        let len = u64::from_le_bytes(b[pos + 1..pos + 9].try_into().unwrap()) as usize;
+        pos += 9 + len;
     }
 }
 
@@ -264,8 +274,8 @@ fn issue_14_6_flipped_bits_in_a_recording_are_damage_not_an_abort() {
     // A record length claiming exabytes (the old 2.9 EB allocation) stops
     // the walk there, with the frames before it kept.
     let mut b = clean.clone();
-    let first_chunk = b.windows(1).position(|w| w[0] == 0x06).unwrap();
-    b[first_chunk + 8] = 0x28;
+    let first_chunk = first_record_of(&b, 0x06);
+    b[first_chunk + 8] = 0x28; // the top byte of its u64 length
     let p = write(d.path(), "len.mcap", &b);
     let info = inspect(&p).unwrap();
     assert!(info.data_lost, "{info:?}");

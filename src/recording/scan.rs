@@ -320,14 +320,14 @@ fn decompress<'a>(compression: &str, data: &'a [u8], size: u64) -> Result<Cow<'a
 }
 
 /// Links and hands on one decoded non-chunk record.
-fn visit_record<'a, F>(
-    record: Record<'a>,
+fn visit_record<F>(
+    record: Record<'_>,
     links: &mut Links,
     report: &mut ScanReport,
     visit: &mut F,
 ) -> ControlFlow<()>
 where
-    F: FnMut(Event<'a>) -> ControlFlow<()>,
+    F: FnMut(Event<'_>) -> ControlFlow<()>,
 {
     match record {
         Record::Schema { id, name } => {
@@ -354,14 +354,14 @@ where
 }
 
 /// Reads one chunk whole, checks it, then hands on its records.
-fn visit_chunk<'a, F>(
-    header: ChunkHeader<'a>,
+fn visit_chunk<F>(
+    header: ChunkHeader<'_>,
     links: &mut Links,
     report: &mut ScanReport,
     visit: &mut F,
 ) -> Result<ControlFlow<()>, String>
 where
-    F: FnMut(Event<'a>) -> ControlFlow<()>,
+    F: FnMut(Event<'_>) -> ControlFlow<()>,
 {
     let records = decompress(&header.compression, header.data, header.uncompressed_size)?;
     if header.uncompressed_crc != 0 {
@@ -377,16 +377,13 @@ where
     while pos < records.len() {
         let (opcode, rec, next) =
             frame(&records, pos).map_err(|e| format!("inside the chunk at {pos}: {e}"))?;
+        // Messages borrow the decompressed chunk: the visitor sees them
+        // while it is alive, nothing is copied per frame.
         let record = match decode(opcode, rec, links)
             .map_err(|e| format!("record 0x{opcode:02x} inside the chunk at {pos}: {e}"))?
         {
-            // A chunk's messages outlive its buffer: they are copied out.
-            Record::Message(m) => Record::Message(Message {
-                data: Cow::Owned(m.data.into_owned()),
-                ..m
-            }),
             Record::Chunk(_) => return Err(format!("a chunk inside the chunk at {pos}")),
-            other => other.into_static(),
+            other => other,
         };
         if visit_record(record, links, report, visit).is_break() {
             return Ok(ControlFlow::Break(()));
@@ -396,34 +393,15 @@ where
     Ok(ControlFlow::Continue(()))
 }
 
-impl Record<'_> {
-    /// A record without borrowed data, for any lifetime (messages and
-    /// chunks are handled by the caller).
-    fn into_static<'b>(self) -> Record<'b> {
-        match self {
-            Record::Schema { id, name } => Record::Schema { id, name },
-            Record::Channel {
-                id,
-                schema_id,
-                topic,
-            } => Record::Channel {
-                id,
-                schema_id,
-                topic,
-            },
-            Record::Metadata(m) => Record::Metadata(m),
-            Record::Message(_) | Record::Chunk(_) | Record::Other => Record::Other,
-        }
-    }
-}
-
 /// Walks the data section of `bytes`, calling `visit` for each metadata
 /// record and message until the data end, the footer, the end of the file,
 /// broken framing, or `visit` returning `Break`. With `open_chunks` false,
 /// chunks are stepped over unread (metadata records sit outside chunks).
-pub fn scan<'a, F>(bytes: &'a [u8], open_chunks: bool, mut visit: F) -> ScanReport
+/// An event borrows the file or the decompressed chunk it came from, so it
+/// lives for the call only.
+pub fn scan<F>(bytes: &[u8], open_chunks: bool, mut visit: F) -> ScanReport
 where
-    F: FnMut(Event<'a>) -> ControlFlow<()>,
+    F: FnMut(Event<'_>) -> ControlFlow<()>,
 {
     let mut report = ScanReport {
         finished: bytes.len() >= 2 * mcap::MAGIC.len() && bytes.ends_with(mcap::MAGIC),
