@@ -213,6 +213,17 @@ fn devices_are_not_read_as_files() {
     }
 }
 
+/// `scantag run PIPELINE` from the repository root (the shipped
+/// pipelines' paths are relative to it).
+fn scantag_run(pipeline: &Path) -> Output {
+    Command::new(BIN)
+        .current_dir(root())
+        .arg("run")
+        .arg(pipeline)
+        .output()
+        .unwrap()
+}
+
 /// Offset of the first top-level record with `opcode`, walking the MCAP
 /// framing (opcode u8, length u64) from after the magic.
 fn first_record_of(b: &[u8], opcode: u8) -> usize {
@@ -411,13 +422,7 @@ fn issue_14_8_configs_that_would_fail_every_frame_are_refused() {
             &format!("p{i}.toml"),
             base.replace(from, to).as_bytes(),
         );
-        let out = Command::new(BIN)
-            .current_dir(root())
-            .arg("run")
-            .arg(&p)
-            .output()
-            .unwrap();
-        assert_clean_error(&out, needle);
+        assert_clean_error(&scantag_run(&p), needle);
     }
 }
 
@@ -433,13 +438,7 @@ fn issue_14_8_runs_that_tag_nothing_exit_non_zero() {
             "url = \"recordings/front-3people.mcap\"",
             &format!("url = {:?}", rec.display().to_string()),
         );
-        let p = write(d.path(), "p.toml", text.as_bytes());
-        Command::new(BIN)
-            .current_dir(root())
-            .arg("run")
-            .arg(&p)
-            .output()
-            .unwrap()
+        scantag_run(&write(d.path(), "p.toml", text.as_bytes()))
     };
     assert_clean_error(&run(&empty), "no frames");
     let mut b = recording();
@@ -454,13 +453,7 @@ fn issue_14_8_runs_that_tag_nothing_exit_non_zero() {
     // A gallery made for another model is refused before the run.
     let text = base.replace("models/small-bodies", "models/small-digits");
     let p = write(d.path(), "mismatch.toml", text.as_bytes());
-    let out = Command::new(BIN)
-        .current_dir(root())
-        .arg("run")
-        .arg(&p)
-        .output()
-        .unwrap();
-    assert_clean_error(&out, "codes of sizes");
+    assert_clean_error(&scantag_run(&p), "codes of sizes");
 }
 
 #[test]
