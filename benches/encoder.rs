@@ -56,7 +56,7 @@ fn gallery(c: &mut Criterion) {
                 .map(|_| (0..dim).map(|_| rng.random_range(-2.0..2.0)).collect())
                 .collect();
             let q: Vec<f32> = (0..dim).map(|_| rng.random_range(-2.0..2.0)).collect();
-            let idx = SpaceIndex::build(dim, rows.clone());
+            let idx = SpaceIndex::build(dim, rows.concat());
             g.bench_function(BenchmarkId::new(format!("{name}_index"), n), |b| {
                 b.iter(|| idx.nearest(&q, 5))
             });

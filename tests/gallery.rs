@@ -1,5 +1,7 @@
-//! Gallery (issue #6): queries equal brute-force exact kNN for every space
-//! (property test over random codes, kd-tree and brute-force paths), the
+//! Gallery (issues #6, #16): queries equal brute-force exact kNN for every
+//! space (property test over random codes, kd-tree and flat-scan paths),
+//! also while adds, removes and merges interleave — inline, and as the
+//! daemon runs them (a merge taken, writes landing, then installed) —; the
 //! file round-trips, and damaged files are clear errors.
 
 #![allow(clippy::unwrap_used, clippy::expect_used)] // test code: a panic is the failure report
@@ -55,10 +57,10 @@ proptest! {
     #[test]
     fn queries_equal_brute_force_in_every_space(seed in any::<u64>(), n in 1usize..600, k in 1usize..12, ze in 1usize..10, zi in 1usize..8, clustered in any::<bool>()) {
         let d = Dims { x: 24, z_r: 4, z_e: ze, z_i: zi };
-        let mut g = gallery(n, d, seed, clustered);
+        let g = gallery(n, d, seed, clustered);
         let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(seed ^ 1);
         for space in Space::ALL {
-            let rows: Vec<Vec<f32>> = g.entries().iter().map(|e| space.vector(&e.codes)).collect();
+            let rows: Vec<Vec<f32>> = g.entries().map(|e| space.vector(&e.codes)).collect();
             for _ in 0..5 {
                 let q = space.vector(&codes(&mut rng, d, clustered));
                 let got = g.query(space, &q, k).unwrap();
@@ -73,9 +75,162 @@ proptest! {
     }
 }
 
+/// One step of the interleaved-writes property.
+#[derive(Debug, Clone)]
+enum Step {
+    /// Add this many entries.
+    Add(usize),
+    /// Remove the live entry at this position (mod the live count).
+    Remove(usize),
+    /// Take a merge job now; it is installed at the next `Install`.
+    TakeMerge,
+    /// Install the job taken (if any), after whatever writes came between.
+    Install,
+    /// Merge inline.
+    Build,
+    /// Query every space and compare with brute force.
+    Query,
+}
+
+fn step() -> impl Strategy<Value = Step> {
+    prop_oneof![
+        4 => (1usize..40).prop_map(Step::Add),
+        3 => any::<usize>().prop_map(Step::Remove),
+        1 => Just(Step::TakeMerge),
+        1 => Just(Step::Install),
+        1 => Just(Step::Build),
+        2 => Just(Step::Query),
+    ]
+}
+
+proptest! {
+    #![proptest_config(ProptestConfig::with_cases(32))]
+    #[test]
+    fn queries_stay_exact_while_writes_and_merges_interleave(
+        seed in any::<u64>(),
+        steps in proptest::collection::vec(step(), 1..40),
+        k in 1usize..8,
+        auto in any::<bool>(),
+    ) {
+        let d = Dims { x: 16, z_r: 4, z_e: 3, z_i: 2 };
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(seed);
+        let mut g = Gallery::new(d);
+        g.set_auto_merge(auto);
+        // The model: live entries in insertion order.
+        let mut model: Vec<Entry> = Vec::new();
+        let mut job = None;
+        let mut next = 0usize;
+        for s in steps.iter().chain([Step::Query].iter()) {
+            match s {
+                Step::Add(n) => {
+                    for _ in 0..*n {
+                        let e = Entry {
+                            id: format!("e{next}"),
+                            label: format!("p{}", next % 5),
+                            metadata: serde_json::Value::Null,
+                            source: String::new(),
+                            // Clustered: many equal coordinates, as re-enrolled codes give.
+                            codes: codes(&mut rng, d, true),
+                        };
+                        next += 1;
+                        g.add(e.clone()).unwrap();
+                        model.push(e);
+                    }
+                }
+                Step::Remove(i) => {
+                    if !model.is_empty() {
+                        let e = model.remove(i % model.len());
+                        let got = g.remove(&e.id).unwrap();
+                        prop_assert_eq!(got, e);
+                    }
+                }
+                Step::TakeMerge => job = Some(g.merge_job()),
+                Step::Install => {
+                    if let Some(j) = job.take() {
+                        g.install(j.run());
+                    }
+                }
+                Step::Build => g.build_indexes(),
+                Step::Query => {
+                    prop_assert_eq!(g.len(), model.len());
+                    prop_assert!(g.entries().eq(model.iter()), "entries out of insertion order");
+                    for e in &model {
+                        prop_assert!(g.contains(&e.id) && g.get(&e.id) == Some(e));
+                    }
+                    for space in Space::ALL {
+                        let rows: Vec<Vec<f32>> = model.iter().map(|e| space.vector(&e.codes)).collect();
+                        for _ in 0..3 {
+                            let q = space.vector(&codes(&mut rng, d, true));
+                            let got = g.query(space, &q, k).unwrap();
+                            let want = brute_force(&rows, &q, k);
+                            prop_assert_eq!(got.len(), want.len());
+                            for (a, b) in got.iter().zip(&want) {
+                                prop_assert!((a.distance - b.dist_sq.sqrt()).abs() <= 1e-4 * (1.0 + a.distance), "{:?}: {} vs {}", space, a.distance, b.dist_sq.sqrt());
+                                prop_assert!(model.iter().any(|e| e.id == a.id), "a removed entry {} came back", a.id);
+                            }
+                        }
+                    }
+                    // A snapshot taken now answers the same later, whatever is written.
+                    let snap = g.snapshot();
+                    prop_assert_eq!(snap.len(), model.len());
+                }
+            }
+        }
+        // Removed ids can be added again.
+        if let Some(e) = model.first().cloned() {
+            g.remove(&e.id).unwrap();
+            g.add(e.clone()).unwrap();
+            prop_assert_eq!(g.get(&e.id), Some(&e));
+        }
+    }
+}
+
+#[test]
+fn a_snapshot_does_not_see_later_writes() {
+    let d = Dims {
+        x: 6,
+        z_r: 4,
+        z_e: 3,
+        z_i: 2,
+    };
+    let mut g = gallery(100, d, 5, false);
+    let before = g.snapshot();
+    let q = g.get("e10").unwrap().codes.z_e.clone();
+    let first = before.query(Space::Pose, &q, 1).unwrap();
+    assert_eq!(first[0].id, "e10");
+    g.remove("e10").unwrap();
+    let job = g.merge_job();
+    g.install(job.run());
+    assert_eq!(before.query(Space::Pose, &q, 1).unwrap(), first);
+    assert_eq!(before.len(), 100);
+    assert_ne!(g.query(Space::Pose, &q, 1).unwrap()[0].id, "e10");
+    assert_eq!(g.len(), 99);
+}
+
+#[test]
+fn a_stale_merge_is_refused() {
+    let d = Dims {
+        x: 6,
+        z_r: 4,
+        z_e: 3,
+        z_i: 2,
+    };
+    let mut g = gallery(20, d, 6, false);
+    let old = g.merge_job();
+    g.build_indexes();
+    g.remove("e1").unwrap();
+    g.build_indexes();
+    assert!(
+        !g.install(old.run()),
+        "a merge of an older segment was installed"
+    );
+    assert!(!g.contains("e1") && g.get("e1").is_none());
+    assert_eq!(g.len(), 19);
+}
+
 #[test]
 fn low_dimensional_spaces_use_the_kd_tree_and_high_ones_brute_force() {
-    let mut g = gallery(
+    let g = gallery(
         200,
         Dims {
             x: 64,
@@ -99,7 +254,7 @@ fn add_remove_and_validation() {
         z_i: 2,
     };
     let mut g = gallery(10, d, 2, false);
-    let e = g.entries()[3].clone();
+    let e = g.entries().nth(3).unwrap().clone();
     assert!(g.add(e.clone()).is_err(), "duplicate id");
     let removed = g.remove("e3").unwrap();
     assert_eq!(removed.id, "e3");
@@ -117,16 +272,92 @@ fn add_remove_and_validation() {
     bad.codes.z_i = vec![0.0; 3];
     assert!(g.add(bad).is_err(), "wrong code size");
     // A query exactly at an entry finds it at distance 0.
-    let target = g.entries()[5].clone();
+    let target = g.entries().nth(5).unwrap().clone();
     let m = g.query(Space::Shape, &target.codes.z_i, 1).unwrap();
     assert_eq!(m[0].distance, 0.0);
+}
+
+/// A v1 file as builds before #16 wrote it: JSON entry records.
+fn v1_bytes(d: Dims, entries: &[Entry]) -> Vec<u8> {
+    let mut out = b"STAGGALL".to_vec();
+    out.extend(1u16.to_le_bytes());
+    out.extend(1u16.to_le_bytes());
+    let rec = |out: &mut Vec<u8>, kind: u8, b: &[u8]| {
+        out.push(kind);
+        out.extend((b.len() as u32).to_le_bytes());
+        out.extend_from_slice(b);
+    };
+    rec(&mut out, 1, &serde_json::to_vec(&d).unwrap());
+    for e in entries {
+        rec(&mut out, 2, &serde_json::to_vec(e).unwrap());
+    }
+    let crc = crc32fast::hash(&out);
+    let mut end = crc.to_le_bytes().to_vec();
+    end.extend((entries.len() as u64).to_le_bytes());
+    rec(&mut out, 0xFF, &end);
+    out
+}
+
+#[test]
+fn binary_records_round_trip_bit_for_bit_and_v1_files_still_load() {
+    let d = Dims {
+        x: 7,
+        z_r: 4,
+        z_e: 3,
+        z_i: 2,
+    };
+    let mut g = gallery(30, d, 9, false);
+    // Values JSON text would not keep: subnormals, -0.0, extremes; no log σ²;
+    // metadata of every JSON kind; non-ASCII names.
+    let mut odd = g.get("e1").unwrap().clone();
+    odd.id = "überµ".into();
+    odd.label = "名前".into();
+    odd.source = String::new();
+    odd.codes.x = vec![
+        f32::MIN_POSITIVE / 3.0,
+        -0.0,
+        f32::MAX,
+        f32::MIN,
+        1e-38,
+        3.0,
+        -7.5,
+    ];
+    odd.codes.logvar_r.clear();
+    odd.codes.logvar_e.clear();
+    odd.codes.logvar_i.clear();
+    odd.metadata = serde_json::json!({"a": [1, 2.5, null, true, "s"], "b": {}});
+    g.add(odd.clone()).unwrap();
+    let back = store::from_bytes(std::path::Path::new("g"), &store::to_bytes(&g)).unwrap();
+    assert!(back.entries().eq(g.entries()));
+    let got = back.get("überµ").unwrap();
+    for (a, b) in got.codes.x.iter().zip(&odd.codes.x) {
+        assert_eq!(a.to_bits(), b.to_bits());
+    }
+    assert!(got.codes.logvar_i.is_empty());
+    // v1 (JSON records) is still read, as written before #16.
+    let entries: Vec<Entry> = g.entries().cloned().collect();
+    let old = store::from_bytes(std::path::Path::new("old"), &v1_bytes(d, &entries)).unwrap();
+    assert!(old.entries().eq(g.entries()));
+    // A binary record cut short inside its codes is skipped and named, not a panic.
+    let mut b = store::to_bytes(&back);
+    let at = b.windows(7).position(|w| w == "überµ".as_bytes()).unwrap();
+    let rec_start = at - 4 - 5; // kind + len before the id's length prefix
+    let len = u32::from_le_bytes(b[rec_start + 1..rec_start + 5].try_into().unwrap());
+    b[rec_start + 1..rec_start + 5].copy_from_slice(&(len - 9).to_le_bytes());
+    b.drain(rec_start + 5 + (len as usize - 9)..rec_start + 5 + len as usize);
+    let end = b.len() - (5 + 12);
+    let crc = crc32fast::hash(&b[..end]);
+    b[end + 5..end + 9].copy_from_slice(&crc.to_le_bytes());
+    let cut = store::from_bytes(std::path::Path::new("g"), &b).unwrap();
+    assert_eq!(cut.len(), 30);
+    assert!(cut.get("überµ").is_none());
 }
 
 #[test]
 fn file_round_trip_and_damage() {
     let d = tempfile::tempdir().unwrap();
     let p = d.path().join("g.gallery");
-    let mut g = gallery(
+    let g = gallery(
         50,
         Dims {
             x: 16,
@@ -138,9 +369,9 @@ fn file_round_trip_and_damage() {
         false,
     );
     store::save(&g, &p).unwrap();
-    let mut back = store::load(&p).unwrap();
-    assert_eq!(back.entries(), g.entries());
-    let q = g.entries()[7].codes.z_e.clone();
+    let back = store::load(&p).unwrap();
+    assert!(back.entries().eq(g.entries()));
+    let q = g.entries().nth(7).unwrap().codes.z_e.clone();
     assert_eq!(
         back.query(Space::Pose, &q, 3).unwrap(),
         g.query(Space::Pose, &q, 3).unwrap()

@@ -371,18 +371,18 @@ fn issue_14_3_entries_the_file_could_not_hold_are_refused() {
 fn issue_14_3_one_unreadable_entry_does_not_lose_the_file() {
     let mut g = Gallery::new(dims());
     for id in ["a", "b", "c"] {
-        g.add(entry(id, serde_json::Value::Null)).unwrap();
+        g.add(entry(id, serde_json::json!({ "who": id }))).unwrap();
     }
     let mut b = store::to_bytes(&g);
-    // Make entry "b" a record this build refuses (intact framing, bad JSON
-    // from another writer), then reseal the end record's CRC.
-    let at = b.windows(8).position(|w| w == b"\"id\":\"b\"").unwrap();
-    b[at + 1] = b'X';
+    // Make entry "b" a record this build refuses (intact framing, bad
+    // metadata JSON from another writer), then reseal the end record's CRC.
+    let at = b.windows(11).position(|w| w == b"{\"who\":\"b\"}").unwrap();
+    b[at] = b'X';
     let end = b.len() - (5 + 12);
     let crc = crc32fast::hash(&b[..end]);
     b[end + 5..end + 9].copy_from_slice(&crc.to_le_bytes());
     let back = store::from_bytes(Path::new("g"), &b).unwrap();
-    let ids: Vec<&str> = back.entries().iter().map(|e| e.id.as_str()).collect();
+    let ids: Vec<&str> = back.entries().map(|e| e.id.as_str()).collect();
     assert_eq!(ids, ["a", "c"]);
     // Bytes after the end record are damage, named.
     let mut t = store::to_bytes(&g);

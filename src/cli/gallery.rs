@@ -1,4 +1,4 @@
-//! `scantag gallery build|add|remove|query|stats`.
+//! `scantag gallery build|import|add|remove|query|stats`.
 
 use std::path::{Path, PathBuf};
 
@@ -25,6 +25,9 @@ pub struct GalleryArgs {
 pub enum GalleryCommand {
     /// Build a gallery from a folder of cloud/mesh files, a dataset folder, or a recording.
     Build(BuildArgs),
+    /// Build (or extend) a gallery from entries with their codes, one JSON
+    /// object per line (the daemon's entry objects): the bulk path, no model run.
+    Import(ImportArgs),
     /// Add one cloud or mesh file.
     Add(AddArgs),
     /// Remove an entry by id.
@@ -62,6 +65,22 @@ pub struct BuildArgs {
     /// run` encodes its frames.
     #[arg(long)]
     pub pipeline: Option<PathBuf>,
+}
+
+/// `gallery import`.
+#[derive(Debug, Args)]
+pub struct ImportArgs {
+    /// JSON Lines of entries (`{"id", "label", "metadata"?, "source"?, "codes"}`); `-` reads stdin.
+    pub entries: PathBuf,
+    /// Gallery file to write; extended when it exists.
+    #[arg(long)]
+    pub out: PathBuf,
+    /// Model folder whose code sizes a new gallery takes.
+    #[arg(long, required_unless_present = "dims")]
+    pub model: Option<PathBuf>,
+    /// Code sizes of a new gallery instead of a model's: `x,z_r,z_e,z_i`.
+    #[arg(long, value_delimiter = ',', num_args = 4)]
+    pub dims: Option<Vec<usize>>,
 }
 
 /// `gallery add`.
@@ -148,9 +167,78 @@ fn entry(
     })
 }
 
+fn import(a: ImportArgs) -> anyhow::Result<()> {
+    use std::io::BufRead;
+    let t0 = std::time::Instant::now();
+    let mut g = if a.out.exists() {
+        store::load(&a.out)?
+    } else {
+        let dims = match (&a.dims, &a.model) {
+            (Some(d), _) => Dims {
+                x: d[0],
+                z_r: d[1],
+                z_e: d[2],
+                z_i: d[3],
+            },
+            (None, Some(m)) => Dims::of_model(&scantag::model::read_card(m)?.arch),
+            (None, None) => bail!("give --model or --dims for a new gallery"),
+        };
+        Gallery::new(dims)
+    };
+    if let Some(m) = &a.model {
+        let want = Dims::of_model(&scantag::model::read_card(m)?.arch);
+        if want != g.dims() {
+            bail!(
+                "{} holds codes of sizes {:?}; the model makes {want:?}",
+                a.out.display(),
+                g.dims()
+            );
+        }
+    }
+    // Merged once at the end (the file is what matters here).
+    g.set_auto_merge(false);
+    let before = g.len();
+    let reader: Box<dyn BufRead> = if a.entries.as_os_str() == "-" {
+        Box::new(std::io::BufReader::new(std::io::stdin()))
+    } else {
+        let f = std::fs::File::open(&a.entries)
+            .with_context(|| format!("opening {}", a.entries.display()))?;
+        Box::new(std::io::BufReader::with_capacity(1 << 20, f))
+    };
+    let bar = indicatif::ProgressBar::new_spinner();
+    for (n, line) in reader.lines().enumerate() {
+        let line = line.with_context(|| format!("{}: line {}", a.entries.display(), n + 1))?;
+        if line.trim().is_empty() {
+            continue;
+        }
+        let e: Entry = serde_json::from_str(&line)
+            .with_context(|| format!("{}: line {}", a.entries.display(), n + 1))?;
+        g.add(e)
+            .with_context(|| format!("{}: line {}", a.entries.display(), n + 1))?;
+        if n.is_multiple_of(10_000) {
+            bar.set_message(format!("{} entries", g.len()));
+            bar.tick();
+        }
+    }
+    bar.finish_and_clear();
+    store::save(&g, &a.out)?;
+    println!(
+        "{}",
+        serde_json::json!({
+            "gallery": a.out,
+            "imported": g.len() - before,
+            "entries": g.len(),
+            "seconds": t0.elapsed().as_secs_f64(),
+        })
+    );
+    Ok(())
+}
+
 fn build(a: BuildArgs) -> anyhow::Result<()> {
     let enc = Encoder::load(&a.model)?;
     let mut g = Gallery::new(Dims::of_model(&enc.card.arch));
+    // Indexed by nothing here: the file is written, never queried.
+    g.set_auto_merge(false);
     let limit = a.limit.unwrap_or(usize::MAX);
     let bar = indicatif::ProgressBar::new_spinner();
     if a.from.join("manifest.json").exists() {
@@ -299,6 +387,7 @@ pub fn run_gallery(a: GalleryArgs) -> anyhow::Result<()> {
             println!("{}", serde_json::json!({"added": id, "entries": g.len()}));
             Ok(())
         }
+        GalleryCommand::Import(a) => import(a),
         GalleryCommand::Remove(r) => {
             let mut g = store::load(&r.gallery)?;
             if g.remove(&r.id).is_none() {
@@ -313,7 +402,7 @@ pub fn run_gallery(a: GalleryArgs) -> anyhow::Result<()> {
         }
         GalleryCommand::Query(q) => {
             let enc = Encoder::load(&q.model)?;
-            let mut g = store::load(&q.gallery)?;
+            let g = store::load(&q.gallery)?;
             if g.dims() != Dims::of_model(&enc.card.arch) {
                 bail!(
                     "{} was built with codes {:?}; the model gives {:?}",
@@ -332,8 +421,8 @@ pub fn run_gallery(a: GalleryArgs) -> anyhow::Result<()> {
             Ok(())
         }
         GalleryCommand::Stats(s) => {
-            let mut g = store::load(&s.gallery)?;
-            let mut labels: Vec<&str> = g.entries().iter().map(|e| e.label.as_str()).collect();
+            let g = store::load(&s.gallery)?;
+            let mut labels: Vec<&str> = g.entries().map(|e| e.label.as_str()).collect();
             labels.sort_unstable();
             labels.dedup();
             let n_labels = labels.len();

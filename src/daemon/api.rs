@@ -247,7 +247,9 @@ async fn query(
             (space.vector(&c), None)
         }
     };
-    let matches = st.query(space, &vector, k)?;
+    // The search is CPU work: off the executor's threads.
+    let st2 = st.clone();
+    let matches = blocking(move || st2.query(space, &vector, k).map_err(ApiError::from)).await?;
     st.metrics.query_seconds(t0.elapsed().as_secs_f64());
     Ok(Json(
         json!({ "space": space, "k": k, "matches": matches, "codes": codes }),

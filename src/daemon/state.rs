@@ -1,29 +1,34 @@
-//! The daemon's shared state: the encoder, the gallery behind a read-write
-//! lock, and the write path (validate → log to the WAL and fsync → apply),
-//! serialised by one mutex so the log order is the apply order.
+//! The daemon's shared state: the encoder, the gallery's published
+//! [`Snapshot`] (queries load it without waiting for anyone), and the write
+//! path — validate → log to the WAL and fsync → apply → publish — serialised
+//! by one mutex so the log order is the apply order. A write costs O(log n)
+//! plus the fsync; folding the writes into the indexed segment (a merge)
+//! runs on its own thread, and its result is installed under the writer
+//! lock in O(pending writes).
 
 use std::path::{Path, PathBuf};
-use std::sync::atomic::{AtomicU64, Ordering};
-use std::sync::{Mutex, RwLock};
+use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
+use std::sync::{Arc, Mutex};
 use std::time::Instant;
+
+use arc_swap::ArcSwap;
 
 use super::metrics::Metrics;
 use super::wal::{self, Op, Wal};
-use crate::gallery::{store, Dims, Entry, Gallery, Match, Space};
+use crate::gallery::{store, Dims, Entry, Gallery, Match, Snapshot, Space};
 use crate::model::{Codes, Encoder};
 use crate::{Error, Result};
 
-/// Compact (save the gallery, empty the log) after this many logged writes.
+/// Compact (save the gallery, empty the log) after this many logged
+/// writes, or half the gallery's size when that is more (a save writes
+/// every entry, so its cost is spread over as many writes).
 pub const COMPACT_EVERY: usize = 1000;
 
 /// Everything the handlers share.
 pub struct State {
     /// The model.
     pub encoder: Encoder,
-    /// The gallery.
-    pub gallery: RwLock<Gallery>,
-    /// The write path.
-    writer: Mutex<Wal>,
+    core: Arc<Core>,
     /// Gallery file.
     pub gallery_path: PathBuf,
     /// Bearer token required for writes (None: writes are open).
@@ -33,6 +38,19 @@ pub struct State {
     /// Start time.
     pub started: Instant,
     next_id: AtomicU64,
+}
+
+/// What the merge thread shares with the handlers.
+struct Core {
+    published: ArcSwap<Snapshot>,
+    writer: Mutex<Writer>,
+    merging: AtomicBool,
+}
+
+/// The write side: the gallery and its log.
+struct Writer {
+    gallery: Gallery,
+    wal: Wal,
 }
 
 /// The WAL path of a gallery file.
@@ -59,17 +77,60 @@ fn poisoned(what: &str) -> Error {
     )
 }
 
-impl State {
-    fn lock_writer(&self) -> Result<std::sync::MutexGuard<'_, Wal>> {
+impl Core {
+    fn lock_writer(&self) -> Result<std::sync::MutexGuard<'_, Writer>> {
         self.writer.lock().map_err(|_| poisoned("writer"))
     }
 
-    fn read_gallery(&self) -> Result<std::sync::RwLockReadGuard<'_, Gallery>> {
-        self.gallery.read().map_err(|_| poisoned("gallery"))
+    fn publish(&self, g: &Gallery) {
+        self.published.store(Arc::new(g.snapshot()));
     }
 
-    fn write_gallery(&self) -> Result<std::sync::RwLockWriteGuard<'_, Gallery>> {
-        self.gallery.write().map_err(|_| poisoned("gallery"))
+    /// Starts a merge on its own thread when the gallery has enough
+    /// pending writes and none is running.
+    fn merge_in_background(self: &Arc<Core>, g: &Gallery) {
+        if !g.needs_merge() || self.merging.swap(true, Ordering::AcqRel) {
+            return;
+        }
+        let job = g.merge_job();
+        let core = self.clone();
+        let spawned = std::thread::Builder::new()
+            .name("gallery-merge".into())
+            .spawn(move || {
+                let t0 = Instant::now();
+                let merged = job.run();
+                let built_s = t0.elapsed().as_secs_f64();
+                match core.lock_writer() {
+                    Ok(mut w) => {
+                        let installed = w.gallery.install(merged);
+                        core.publish(&w.gallery);
+                        tracing::debug!(
+                            entries = w.gallery.len(),
+                            built_s,
+                            installed,
+                            pending = w.gallery.pending(),
+                            "gallery merge"
+                        );
+                    }
+                    Err(e) => tracing::error!(error = %e, "gallery merge dropped"),
+                }
+                core.merging.store(false, Ordering::Release);
+            });
+        if let Err(e) = spawned {
+            tracing::warn!(error = %e, "cannot start a merge thread; writes stay pending");
+            self.merging.store(false, Ordering::Release);
+        }
+    }
+}
+
+impl State {
+    fn lock_writer(&self) -> Result<std::sync::MutexGuard<'_, Writer>> {
+        self.core.lock_writer()
+    }
+
+    /// The gallery as of the last acknowledged write.
+    pub fn snapshot(&self) -> Arc<Snapshot> {
+        self.core.published.load_full()
     }
 
     /// Loads the gallery (or starts an empty one for the model's codes),
@@ -117,11 +178,16 @@ impl State {
         }
         tracing::info!(entries = g.len(), replayed = r.ops.len(), gallery = %gallery_path.display(), "gallery ready");
         g.build_indexes();
+        g.set_auto_merge(false);
         let n = g.len() as u64;
+        let core = Core {
+            published: ArcSwap::from_pointee(g.snapshot()),
+            writer: Mutex::new(Writer { gallery: g, wal: w }),
+            merging: AtomicBool::new(false),
+        };
         Ok(State {
             encoder,
-            gallery: RwLock::new(g),
-            writer: Mutex::new(w),
+            core: Arc::new(core),
             gallery_path: gallery_path.to_path_buf(),
             token,
             metrics: Metrics::default(),
@@ -131,36 +197,25 @@ impl State {
     }
 
     fn write(&self, op: Op) -> Result<()> {
-        let mut w = self.lock_writer()?;
-        {
-            // Validate against the current gallery before logging.
-            let g = self.read_gallery()?;
-            match &op {
-                Op::Add { entry } => {
-                    if g.contains(&entry.id) {
-                        return Err(Error::invalid(
-                            "id",
-                            format!("an entry `{}` exists", entry.id),
-                        ));
-                    }
-                    g.dims().check(&entry.codes)?;
-                    entry.check_limits()?;
-                }
-                Op::Remove { id } => {
-                    if !g.contains(id) {
-                        return Err(Error::invalid("id", format!("no entry `{id}`")));
-                    }
+        let mut guard = self.lock_writer()?;
+        let w = &mut *guard;
+        // Validate against the current gallery before logging.
+        match &op {
+            Op::Add { entry } => w.gallery.check_new(entry)?,
+            Op::Remove { id } => {
+                if !w.gallery.contains(id) {
+                    return Err(Error::invalid("id", format!("no entry `{id}`")));
                 }
             }
         }
-        w.append(&op)?;
-        let mut g = self.write_gallery()?;
-        apply(&mut g, &op)?;
-        g.build_indexes();
-        if w.records() >= COMPACT_EVERY {
-            store::save(&g, &self.gallery_path)?;
-            w.clear()?;
+        w.wal.append(&op)?;
+        apply(&mut w.gallery, &op)?;
+        self.core.publish(&w.gallery);
+        if w.wal.records() >= COMPACT_EVERY.max(w.gallery.len() / 2) {
+            store::save(&w.gallery, &self.gallery_path)?;
+            w.wal.clear()?;
         }
+        self.core.merge_in_background(&w.gallery);
         Ok(())
     }
 
@@ -171,12 +226,7 @@ impl State {
     pub fn add(&self, mut entry: Entry) -> Result<String> {
         if entry.id.is_empty() {
             entry.id = format!("e{:08}", self.next_id.fetch_add(1, Ordering::Relaxed));
-            while self
-                .gallery
-                .read()
-                .map(|g| g.contains(&entry.id))
-                .unwrap_or(false)
-            {
+            while self.snapshot().get(&entry.id).is_some() {
                 entry.id = format!("e{:08}", self.next_id.fetch_add(1, Ordering::Relaxed));
             }
         }
@@ -197,22 +247,15 @@ impl State {
 
     /// An entry by id.
     pub fn get(&self, id: &str) -> Option<Entry> {
-        let g = self.gallery.read().ok()?;
-        g.entries().iter().find(|e| e.id == id).cloned()
+        self.snapshot().get(id).cloned()
     }
 
-    /// Nearest entries to a space vector.
+    /// Nearest entries to a space vector, on the last published snapshot.
     ///
     /// # Errors
     /// Wrong width, non-finite values, k = 0.
     pub fn query(&self, space: Space, v: &[f32], k: usize) -> Result<Vec<Match>> {
-        if let Ok(g) = self.gallery.read() {
-            if let Some(r) = g.query_ready(space, v, k) {
-                return r;
-            }
-        }
-        let mut g = self.write_gallery()?;
-        g.query(space, v, k)
+        self.snapshot().query(space, v, k)
     }
 
     /// Encodes a cloud with the model's own preprocessing.
@@ -230,14 +273,13 @@ impl State {
     /// I/O.
     pub fn persist(&self) -> Result<()> {
         let mut w = self.lock_writer()?;
-        let g = self.read_gallery()?;
-        store::save(&g, &self.gallery_path)?;
-        w.clear()
+        store::save(&w.gallery, &self.gallery_path)?;
+        w.wal.clear()
     }
 
     /// Entries now.
     pub fn len(&self) -> usize {
-        self.gallery.read().map(|g| g.len()).unwrap_or(0)
+        self.snapshot().len()
     }
 
     /// True when the gallery is empty.

@@ -1,8 +1,14 @@
-//! Exact k-nearest-neighbour search over one latent space: a kiddo kd-tree
-//! for low dimensions, brute force above [`KD_MAX_DIM`] where a kd-tree
-//! stops paying (measured: 20-d, 50k entries, kd 0.96 ms vs brute 0.85 ms).
-//! Both are exact; ties may order differently.
+//! Exact k-nearest-neighbour search over one latent space of an immutable
+//! set of rows: a kiddo kd-tree for low dimensions, a flat scan above
+//! [`KD_MAX_DIM`] where a kd-tree stops paying (measured: 20-d, 50k
+//! entries, kd 0.96 ms vs brute 0.85 ms). Both are exact; ties order by row.
+//!
+//! [`brute_force`] is the slow, obvious twin every fast path is tested
+//! against; [`scan_flat`] is the scan the index (and the gallery's delta of
+//! recent writes) actually runs: rows stored contiguously, a bounded heap of
+//! the best `k`, rows the caller marks dead skipped.
 
+use std::collections::BinaryHeap;
 use std::num::NonZeroUsize;
 
 use kiddo::{ImmutableKdTree, SquaredEuclidean};
@@ -19,13 +25,33 @@ pub struct Hit {
     pub dist_sq: f32,
 }
 
+impl Eq for Hit {}
+
+impl PartialOrd for Hit {
+    fn partial_cmp(&self, other: &Self) -> Option<std::cmp::Ordering> {
+        Some(self.cmp(other))
+    }
+}
+
+impl Ord for Hit {
+    /// Nearer first; equal distances by row.
+    fn cmp(&self, other: &Self) -> std::cmp::Ordering {
+        self.dist_sq
+            .total_cmp(&other.dist_sq)
+            .then(self.row.cmp(&other.row))
+    }
+}
+
 macro_rules! kd_enum {
     ($($k:literal => $v:ident),*) => {
         enum Kd { $($v(ImmutableKdTree<f32, $k>)),* }
-        fn build_kd(dim: usize, rows: &[Vec<f32>]) -> Option<Kd> {
+        fn build_kd(dim: usize, flat: &[f32]) -> Option<Kd> {
             match dim {
                 $($k => {
-                    let pts: Vec<[f32; $k]> = rows.iter().map(|r| std::array::from_fn(|i| r[i])).collect();
+                    let pts: Vec<[f32; $k]> = flat
+                        .chunks_exact($k)
+                        .map(|r| std::array::from_fn(|i| r[i]))
+                        .collect();
                     ImmutableKdTree::new_from_slice(&pts).ok().map(Kd::$v)
                 })*
                 _ => None,
@@ -45,10 +71,10 @@ macro_rules! kd_enum {
 
 kd_enum!(1 => K1, 2 => K2, 3 => K3, 4 => K4, 5 => K5, 6 => K6, 7 => K7, 8 => K8, 9 => K9, 10 => K10, 11 => K11, 12 => K12);
 
-/// An index over fixed-dimension vectors.
+/// An index over fixed-dimension vectors (immutable once built).
 pub struct SpaceIndex {
     dim: usize,
-    rows: Vec<Vec<f32>>,
+    flat: Vec<f32>,
     kd: Option<Kd>,
 }
 
@@ -57,8 +83,8 @@ pub fn dist_sq(a: &[f32], b: &[f32]) -> f32 {
     a.iter().zip(b).map(|(x, y)| (x - y) * (x - y)).sum()
 }
 
-/// Exact kNN by scanning every row (the reference, and the index above
-/// [`KD_MAX_DIM`]).
+/// Exact kNN by scanning every row: the reference the indexes are tested
+/// against.
 pub fn brute_force(rows: &[Vec<f32>], q: &[f32], k: usize) -> Vec<Hit> {
     let mut hits: Vec<Hit> = rows
         .iter()
@@ -78,15 +104,70 @@ pub fn brute_force(rows: &[Vec<f32>], q: &[f32], k: usize) -> Vec<Hit> {
     hits
 }
 
+/// Exact kNN over `dim`-wide rows stored one after another in `flat`,
+/// skipping rows for which `live(row)` is false; nearest first.
+pub fn scan_flat(
+    flat: &[f32],
+    dim: usize,
+    q: &[f32],
+    k: usize,
+    live: impl Fn(usize) -> bool,
+) -> Vec<Hit> {
+    if k == 0 || dim == 0 {
+        return Vec::new();
+    }
+    // A max-heap of the best k: a row is kept only when nearer than the
+    // worst kept one, so most rows cost one distance and one compare.
+    let mut best: BinaryHeap<Hit> = BinaryHeap::with_capacity(k + 1);
+    for (row, r) in flat.chunks_exact(dim).enumerate() {
+        let d = dist_sq(r, q);
+        if best.len() == k {
+            // Rows come in ascending order, so an equal distance loses the tie.
+            let worst = best.peek().map_or(f32::INFINITY, |h| h.dist_sq);
+            if d >= worst {
+                continue;
+            }
+        }
+        if !live(row) {
+            continue;
+        }
+        best.push(Hit { row, dist_sq: d });
+        if best.len() > k {
+            best.pop();
+        }
+    }
+    best.into_sorted_vec()
+}
+
 impl SpaceIndex {
-    /// Builds the index (kd-tree when `dim ≤ KD_MAX_DIM`).
-    pub fn build(dim: usize, rows: Vec<Vec<f32>>) -> SpaceIndex {
-        let kd = if dim <= KD_MAX_DIM && !rows.is_empty() {
-            build_kd(dim, &rows)
+    /// Builds the index over `flat` (rows of `dim` values one after
+    /// another), with a kd-tree when `dim ≤ KD_MAX_DIM`.
+    pub fn build(dim: usize, flat: Vec<f32>) -> SpaceIndex {
+        let kd = if (1..=KD_MAX_DIM).contains(&dim) && !flat.is_empty() {
+            build_kd(dim, &flat)
         } else {
             None
         };
-        SpaceIndex { dim, rows, kd }
+        SpaceIndex { dim, flat, kd }
+    }
+
+    /// An index that always scans (no kd-tree).
+    pub fn flat_only(dim: usize, flat: Vec<f32>) -> SpaceIndex {
+        SpaceIndex {
+            dim,
+            flat,
+            kd: None,
+        }
+    }
+
+    /// Rows indexed.
+    pub fn len(&self) -> usize {
+        self.flat.len().checked_div(self.dim).unwrap_or(0)
+    }
+
+    /// True when no rows are indexed.
+    pub fn is_empty(&self) -> bool {
+        self.len() == 0
     }
 
     /// Whether a kd-tree backs it.
@@ -96,13 +177,17 @@ impl SpaceIndex {
 
     /// The `k` nearest rows to `q`, nearest first.
     pub fn nearest(&self, q: &[f32], k: usize) -> Vec<Hit> {
-        let Some(kk) = NonZeroUsize::new(k.min(self.rows.len())) else {
+        let Some(kk) = NonZeroUsize::new(k.min(self.len())) else {
             return Vec::new();
         };
         debug_assert_eq!(q.len(), self.dim);
         match &self.kd {
-            Some(kd) => query_kd(kd, q, kk),
-            None => brute_force(&self.rows, q, kk.get()),
+            Some(kd) => {
+                let mut hits = query_kd(kd, q, kk);
+                hits.sort();
+                hits
+            }
+            None => scan_flat(&self.flat, self.dim, q, kk.get(), |_| true),
         }
     }
 }

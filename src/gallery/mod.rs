@@ -1,16 +1,23 @@
 //! The gallery: known shapes with their codes, searched exactly by pose
-//! (`z_E`), shape (`z_I`), both (`z`) or the AE code (`X`). Indexes are
-//! rebuilt lazily after changes; the store is one versioned, checksummed
-//! file written atomically ([`store`]).
+//! (`z_E`), shape (`z_I`), both (`z`) or the AE code (`X`). Writes go to a
+//! small delta and tombstones beside an indexed segment ([`segment`]) and
+//! are folded in by merges; readers hold cheap immutable [`Snapshot`]s.
+//! The store is one versioned, checksummed file written atomically
+//! ([`store`]).
 
 mod index;
+mod segment;
+mod snapshot;
 pub mod store;
 
-use std::collections::HashMap;
+use std::collections::{HashMap, HashSet};
+use std::sync::Arc;
 
 use serde::{Deserialize, Serialize};
 
-pub use index::{brute_force, Hit, SpaceIndex, KD_MAX_DIM};
+pub use index::{brute_force, scan_flat, Hit, SpaceIndex, KD_MAX_DIM};
+use segment::Segment;
+pub use snapshot::Snapshot;
 
 use crate::model::Codes;
 use crate::{Error, Result};
@@ -249,43 +256,111 @@ pub struct Match {
     pub metadata: serde_json::Value,
 }
 
-/// Entries and their indexes.
+/// Entries and their indexes: the writer's side of a gallery. Writes cost
+/// O(log n) — an id map update and an append to the delta (or a tombstone)
+/// — and the delta is folded into a freshly indexed segment by a *merge*:
+/// inline once the delta is as large as the segment ([`Gallery::add`],
+/// amortised O(log n) per write), or off the request path where the owner
+/// runs [`MergeJob`]s itself (the daemon, see [`Gallery::set_auto_merge`]).
 pub struct Gallery {
-    dims: Dims,
-    entries: Vec<Entry>,
-    by_id: HashMap<String, usize>,
-    indexes: HashMap<Space, SpaceIndex>,
+    snap: Snapshot,
+    ids: HashMap<Arc<str>, u64>,
+    next_key: u64,
+    auto_merge: bool,
+}
+
+/// Entries pending (delta + dead) before [`Gallery::needs_merge`] says a
+/// background merge pays: a 32nd of the segment, at least this many.
+pub const MIN_MERGE_PENDING: usize = 1024;
+
+/// A merge captured from a gallery, to run anywhere ([`MergeJob::run`]) and
+/// hand back with [`Gallery::install`].
+pub struct MergeJob {
+    snap: Snapshot,
+    through: u64,
+}
+
+/// A finished merge.
+pub struct Merged {
+    base_was: Arc<Segment>,
+    seg: Segment,
+    through: u64,
+    dead_at_start: Arc<HashSet<u64>>,
+}
+
+impl MergeJob {
+    /// Builds the segment of every entry live when the job was taken.
+    pub fn run(self) -> Merged {
+        let items: Vec<(u64, Arc<Entry>)> =
+            self.snap.keyed().map(|(k, e)| (k, e.clone())).collect();
+        Merged {
+            base_was: self.snap.base.clone(),
+            seg: Segment::build(self.snap.dims, items),
+            through: self.through,
+            dead_at_start: self.snap.dead.clone(),
+        }
+    }
 }
 
 impl Gallery {
     /// An empty gallery for codes of these sizes.
     pub fn new(dims: Dims) -> Gallery {
         Gallery {
-            dims,
-            entries: Vec::new(),
-            by_id: HashMap::new(),
-            indexes: HashMap::new(),
+            snap: Snapshot::empty(dims),
+            ids: HashMap::new(),
+            next_key: 0,
+            auto_merge: true,
         }
+    }
+
+    /// A gallery of `entries` (in this order), indexed once.
+    ///
+    /// # Errors
+    /// As [`Gallery::add`], for the first entry that fails.
+    pub fn from_entries(dims: Dims, entries: impl IntoIterator<Item = Entry>) -> Result<Gallery> {
+        let mut g = Gallery::new(dims);
+        g.auto_merge = false;
+        for e in entries {
+            g.add(e)?;
+        }
+        g.build_indexes();
+        g.auto_merge = true;
+        Ok(g)
     }
 
     /// Code sizes.
     pub fn dims(&self) -> Dims {
-        self.dims
+        self.snap.dims
     }
 
-    /// Entries in insertion order.
-    pub fn entries(&self) -> &[Entry] {
-        &self.entries
+    /// Live entries in insertion order.
+    pub fn entries(&self) -> impl Iterator<Item = &Entry> {
+        self.snap.entries()
     }
 
     /// Number of entries.
     pub fn len(&self) -> usize {
-        self.entries.len()
+        self.snap.len()
     }
 
     /// True when empty.
     pub fn is_empty(&self) -> bool {
-        self.entries.is_empty()
+        self.snap.is_empty()
+    }
+
+    /// Checks that `e` could be added now, without adding it.
+    ///
+    /// # Errors
+    /// As [`Gallery::add`].
+    pub fn check_new(&self, e: &Entry) -> Result<()> {
+        if e.id.is_empty() {
+            return Err(Error::invalid("id", "entry ids must not be empty"));
+        }
+        e.check_limits()?;
+        if self.ids.contains_key(e.id.as_str()) {
+            return Err(Error::invalid("id", format!("an entry `{}` exists", e.id)));
+        }
+        self.snap.dims.check(&e.codes)
     }
 
     /// Adds an entry.
@@ -294,109 +369,118 @@ impl Gallery {
     /// [`Error::InvalidParameter`] for a duplicate id, an empty id, codes
     /// of the wrong size, or an entry over [`Entry::check_limits`].
     pub fn add(&mut self, e: Entry) -> Result<()> {
-        if e.id.is_empty() {
-            return Err(Error::invalid("id", "entry ids must not be empty"));
-        }
-        e.check_limits()?;
-        if self.by_id.contains_key(&e.id) {
-            return Err(Error::invalid("id", format!("an entry `{}` exists", e.id)));
-        }
-        self.dims.check(&e.codes)?;
-        self.by_id.insert(e.id.clone(), self.entries.len());
-        self.entries.push(e);
-        self.indexes.clear();
+        self.check_new(&e)?;
+        let key = self.next_key;
+        self.next_key += 1;
+        self.ids.insert(Arc::from(e.id.as_str()), key);
+        self.snap.delta.push(key, Arc::new(e));
+        self.snap.live += 1;
+        self.merge_if_due();
         Ok(())
     }
 
     /// Removes an entry by id; returns it.
     pub fn remove(&mut self, id: &str) -> Option<Entry> {
-        let i = self.by_id.remove(id)?;
-        let e = self.entries.remove(i);
-        for (k, v) in self.entries.iter().enumerate().skip(i) {
-            self.by_id.insert(v.id.clone(), k);
+        let key = self.ids.remove(id)?;
+        let e = self.snap.find(id).map(|(_, e)| Entry::clone(e));
+        // Copies the tombstone set when a published snapshot shares it;
+        // it holds at most the removes since the last merge.
+        Arc::make_mut(&mut self.snap.dead).insert(key);
+        self.snap.live -= 1;
+        self.merge_if_due();
+        e
+    }
+
+    fn merge_if_due(&mut self) {
+        if self.auto_merge && self.pending() >= MIN_MERGE_PENDING.max(self.snap.base.len()) {
+            self.build_indexes();
         }
-        self.indexes.clear();
-        Some(e)
     }
 
     /// Whether an id is present.
     pub fn contains(&self, id: &str) -> bool {
-        self.by_id.contains_key(id)
+        self.ids.contains_key(id)
     }
 
-    /// Builds every index now (queries build them lazily otherwise).
+    /// The entry with this id.
+    pub fn get(&self, id: &str) -> Option<&Entry> {
+        self.snap.get(id)
+    }
+
+    /// Writes not yet folded into the indexed segment (adds + removes).
+    pub fn pending(&self) -> usize {
+        self.snap.delta.len() + self.snap.dead.len()
+    }
+
+    /// Whether a background merge is worth starting: the pending writes
+    /// exceed a 32nd of the segment (at least [`MIN_MERGE_PENDING`]), which
+    /// bounds the delta a query scans while a merge of n entries runs once
+    /// per n/32 writes.
+    pub fn needs_merge(&self) -> bool {
+        self.pending() >= MIN_MERGE_PENDING.max(self.snap.base.len() / 32)
+    }
+
+    /// Off: writes never merge inline; the owner runs [`Gallery::merge_job`]
+    /// where it likes (the daemon: on its own thread). On (the default):
+    /// a write merges inline once the delta is as large as the segment.
+    pub fn set_auto_merge(&mut self, on: bool) {
+        self.auto_merge = on;
+    }
+
+    /// Captures a merge of the gallery as it is now.
+    pub fn merge_job(&self) -> MergeJob {
+        MergeJob {
+            snap: self.snap.clone(),
+            through: self.next_key,
+        }
+    }
+
+    /// Installs a finished merge: the new segment replaces the old, writes
+    /// made since the job was taken stay pending. Returns false (and
+    /// changes nothing) for a merge taken before another was installed.
+    pub fn install(&mut self, m: Merged) -> bool {
+        if !Arc::ptr_eq(&m.base_was, &self.snap.base) {
+            return false;
+        }
+        self.snap.base = Arc::new(m.seg);
+        self.snap.delta = self.snap.delta.keys_from(m.through);
+        if !m.dead_at_start.is_empty() {
+            let dead: HashSet<u64> = self
+                .snap
+                .dead
+                .iter()
+                .filter(|k| !m.dead_at_start.contains(k))
+                .copied()
+                .collect();
+            self.snap.dead = Arc::new(dead);
+        }
+        true
+    }
+
+    /// Folds every pending write into the indexed segment now.
     pub fn build_indexes(&mut self) {
-        for s in Space::ALL {
-            self.index(s);
+        if self.pending() == 0 {
+            return;
         }
+        let m = self.merge_job().run();
+        self.install(m);
     }
 
-    fn index(&mut self, s: Space) -> &SpaceIndex {
-        let (dims, entries) = (self.dims, &self.entries);
-        self.indexes.entry(s).or_insert_with(|| {
-            SpaceIndex::build(
-                dims.of(s),
-                entries.iter().map(|e| s.vector(&e.codes)).collect(),
-            )
-        })
-    }
-
-    fn check_query(&self, space: Space, q: &[f32], k: usize) -> Result<()> {
-        let want = self.dims.of(space);
-        if q.len() != want {
-            return Err(Error::invalid(
-                "query",
-                format!("{space:?} vectors have {want} values, got {}", q.len()),
-            ));
-        }
-        if q.iter().any(|v| !v.is_finite()) {
-            return Err(Error::invalid(
-                "query",
-                "non-finite value in the query vector",
-            ));
-        }
-        if k == 0 {
-            return Err(Error::invalid("k", "k must be at least 1"));
-        }
-        Ok(())
-    }
-
-    fn matches(&self, hits: Vec<Hit>) -> Vec<Match> {
-        hits.into_iter()
-            .map(|h| {
-                let e = &self.entries[h.row];
-                Match {
-                    id: e.id.clone(),
-                    label: e.label.clone(),
-                    distance: h.dist_sq.max(0.0).sqrt(),
-                    metadata: e.metadata.clone(),
-                }
-            })
-            .collect()
+    /// A snapshot for readers (cheap: shares the segment and delta chunks).
+    pub fn snapshot(&self) -> Snapshot {
+        self.snap.clone()
     }
 
     /// The `k` nearest entries to `q` in `space`, nearest first (exact).
     ///
     /// # Errors
     /// [`Error::InvalidParameter`] for a query of the wrong width or with NaN, or `k = 0`.
-    pub fn query(&mut self, space: Space, q: &[f32], k: usize) -> Result<Vec<Match>> {
-        self.check_query(space, q, k)?;
-        let hits = self.index(space).nearest(q, k);
-        Ok(self.matches(hits))
+    pub fn query(&self, space: Space, q: &[f32], k: usize) -> Result<Vec<Match>> {
+        self.snap.query(space, q, k)
     }
 
-    /// As [`Gallery::query`] through a shared reference, when the space's
-    /// index is built (`None` otherwise: call `query` or `build_indexes`).
-    pub fn query_ready(&self, space: Space, q: &[f32], k: usize) -> Option<Result<Vec<Match>>> {
-        if let Err(e) = self.check_query(space, q, k) {
-            return Some(Err(e));
-        }
-        let idx = self.indexes.get(&space)?;
-        Some(Ok(self.matches(idx.nearest(q, k))))
-    }
-
-    /// Whether a space is served by a kd-tree (else brute force).
-    pub fn uses_kd_tree(&mut self, s: Space) -> bool {
-        self.index(s).uses_kd_tree()
+    /// Whether a space is served by a kd-tree (else a flat scan).
+    pub fn uses_kd_tree(&self, s: Space) -> bool {
+        self.snap.uses_kd_tree(s)
     }
 }

@@ -23,11 +23,7 @@ impl Retriever {
     /// A missing or damaged gallery file.
     pub fn open(cfg: &GalleryConfig) -> Result<Retriever> {
         Ok(match &cfg.source {
-            GallerySource::File(p) => {
-                let mut g = store::load(p)?;
-                g.build_indexes();
-                Retriever::Local(Box::new(g))
-            }
+            GallerySource::File(p) => Retriever::Local(Box::new(store::load(p)?)),
             GallerySource::Daemon { url, timeout_ms } => {
                 Retriever::Daemon(DaemonClient::new(url, *timeout_ms, None))
             }
@@ -40,10 +36,7 @@ impl Retriever {
     /// Dimension mismatch (local) or a failed request (daemon).
     pub fn query(&self, space: Space, codes: &Codes, k: usize) -> Result<Vec<Match>> {
         match self {
-            // Indexes are built in `open`, so `query_ready` always answers.
-            Retriever::Local(g) => g
-                .query_ready(space, &space.vector(codes), k)
-                .unwrap_or_else(|| Err(crate::Error::invalid("gallery", "index not built"))),
+            Retriever::Local(g) => g.query(space, &space.vector(codes), k),
             Retriever::Daemon(d) => d.query(space, codes, k),
         }
     }

@@ -21,7 +21,7 @@ use crate::train::config::TrainConfig;
 use crate::train::dataset::{Dataset, Split};
 use crate::train::losses::chamfer_hausdorff;
 use crate::train::nets::Autoencoder;
-use crate::train::samples::{augmented_input, flatten, load_samples, Sample};
+use crate::train::samples::{augmented_input, augmented_pair, flatten, load_samples, Sample};
 
 /// The normalisation every model trained here uses (recorded in model.json).
 pub const CENTERING: Centering = Centering::Centroid;
@@ -92,6 +92,37 @@ pub(crate) fn batch_tensor(
     ))
 }
 
+/// Builds the AE's `[B, N_S, 3]` inputs and `[B, M, 3]` reconstruction
+/// targets (`M = n_target`, or the inputs themselves when it is 0).
+pub(crate) fn batch_with_target(
+    samples: &[&Sample],
+    n_s: usize,
+    n_target: usize,
+    max_deg: f64,
+    rng: &mut ChaCha8Rng,
+    device: &Device,
+) -> Result<(Tensor<3>, Tensor<3>)> {
+    if n_target == 0 {
+        let x = batch_tensor(samples, n_s, max_deg, rng, device)?;
+        return Ok((x.clone(), x));
+    }
+    let mut inputs = Vec::with_capacity(samples.len());
+    let mut targets = Vec::with_capacity(samples.len());
+    for s in samples {
+        let (x, t) = augmented_pair(s, n_s, n_target, max_deg, CENTERING, rng)?;
+        inputs.push(x);
+        targets.push(t.unwrap_or_default());
+    }
+    let tensor = |clouds: &[Vec<[f32; 3]>]| {
+        let n = clouds.first().map(|c| c.len()).unwrap_or(0);
+        Tensor::from_data(
+            TensorData::new(flatten(clouds), [clouds.len(), n, 3]),
+            device,
+        )
+    };
+    Ok((tensor(&inputs), tensor(&targets)))
+}
+
 /// Reads a float tensor back.
 pub(crate) fn floats<const D: usize>(t: Tensor<D>) -> Result<Vec<f32>> {
     t.into_data()
@@ -115,10 +146,17 @@ pub(crate) fn evaluate(
     let (mut c, mut h) = (0.0, 0.0);
     for chunk in test.chunks(cfg.ae.batch) {
         let refs: Vec<&Sample> = chunk.iter().collect();
-        let x = batch_tensor(&refs, cfg.ae.input_points, 0.0, &mut rng, &plain)?;
-        let (r, code) = valid.encoder.forward(x.clone());
+        let (x, target) = batch_with_target(
+            &refs,
+            cfg.ae.input_points,
+            cfg.ae.target_points,
+            0.0,
+            &mut rng,
+            &plain,
+        )?;
+        let (r, code) = valid.encoder.forward(x);
         let y = valid.decoder.forward(r, code);
-        let (lc, lh) = chamfer_hausdorff(x, y, cfg.ae.alpha_c, cfg.ae.alpha_h);
+        let (lc, lh) = chamfer_hausdorff(target, y, cfg.ae.alpha_c, cfg.ae.alpha_h);
         c += floats(lc.sum())?[0] as f64;
         h += floats(lh.sum())?[0] as f64;
     }
@@ -197,16 +235,17 @@ pub fn train_ae(run: &AeRun) -> Result<AeSummary> {
                 .iter()
                 .map(|&i| &train[i])
                 .collect();
-            let x = batch_tensor(
+            let (x, target) = batch_with_target(
                 &refs,
                 cfg.ae.input_points,
+                cfg.ae.target_points,
                 cfg.ae.rotation_deg,
                 &mut rng,
                 &device,
             )?;
-            let (r, code) = model.encoder.forward(x.clone());
+            let (r, code) = model.encoder.forward(x);
             let y = model.decoder.forward(r, code);
-            let (lc, lh) = chamfer_hausdorff(x, y, cfg.ae.alpha_c, cfg.ae.alpha_h);
+            let (lc, lh) = chamfer_hausdorff(target, y, cfg.ae.alpha_c, cfg.ae.alpha_h);
             let (lc, lh) = (lc.mean(), lh.mean());
             let loss = lc.clone().mul_scalar(cfg.ae.r_c) + lh.clone().mul_scalar(cfg.ae.r_h);
             let lv = floats(loss.clone().detach())?[0] as f64;

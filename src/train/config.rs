@@ -37,6 +37,13 @@ pub struct AeConfig {
     pub surface_points: usize,
     /// N_S: random subset fed to the network per step.
     pub input_points: usize,
+    /// Points of the Chamfer/Hausdorff target per step (#12 item 5): 0 =
+    /// the input subset itself (the paper's setting); otherwise an
+    /// independent random subset of this many of the N_T surface points,
+    /// rotated and normalised with the input's own transform, so the AE
+    /// learns the surface rather than the sampling of its input.
+    #[serde(default)]
+    pub target_points: usize,
     /// S_B.
     pub batch: usize,
     /// N_EP.
@@ -193,6 +200,12 @@ impl TrainConfig {
         pos("vae.batch", self.vae.batch)?;
         pos("vae.spectrum_len", self.vae.spectrum_len)?;
         pos("vae.augment_copies", self.vae.augment_copies)?;
+        if self.ae.target_points > self.ae.surface_points {
+            return Err(Error::invalid(
+                "ae.target_points",
+                "must not exceed ae.surface_points",
+            ));
+        }
         if self.ae.input_points > self.ae.surface_points {
             return Err(Error::invalid(
                 "ae.input_points",

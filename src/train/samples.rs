@@ -112,21 +112,57 @@ pub fn augmented_input<R: Rng>(
     centering: Centering,
     rng: &mut R,
 ) -> Result<Vec<[f32; 3]>> {
-    let n_t = sample.points.len();
-    let mut pts: Vec<[f32; 3]> = if n_s >= n_t {
-        sample.points.clone()
+    Ok(augmented_pair(sample, n_s, 0, max_deg, centering, rng)?.0)
+}
+
+fn random_subset<R: Rng>(points: &[[f32; 3]], n: usize, rng: &mut R) -> Vec<[f32; 3]> {
+    if n >= points.len() {
+        points.to_vec()
     } else {
-        sample_indices(rng, n_t, n_s)
+        sample_indices(rng, points.len(), n)
             .into_iter()
-            .map(|i| sample.points[i])
+            .map(|i| points[i])
             .collect()
-    };
-    if max_deg > 0.0 {
+    }
+}
+
+/// Points of one cloud.
+pub type Points = Vec<[f32; 3]>;
+
+/// An augmented input and its reconstruction target. With `n_target = 0`
+/// the target is the input itself (and the random draws are exactly
+/// [`augmented_input`]'s); otherwise it is an independent `n_target`-point
+/// subset of the same shape, rotated by the same angle and mapped by the
+/// input's normalising similarity, so both lie in the frame the network sees.
+///
+/// # Errors
+/// When the subset cannot be normalised (all points coincide).
+pub fn augmented_pair<R: Rng>(
+    sample: &Sample,
+    n_s: usize,
+    n_target: usize,
+    max_deg: f64,
+    centering: Centering,
+    rng: &mut R,
+) -> Result<(Points, Option<Points>)> {
+    let mut pts = random_subset(&sample.points, n_s, rng);
+    let angle = if max_deg > 0.0 {
         let a = rng.random_range(-max_deg..=max_deg).to_radians();
         rotate_about_height(&mut pts, a);
+        Some(a)
+    } else {
+        None
+    };
+    let (c, sim) = normalize(&PointCloud::from_points(pts), centering)?;
+    if n_target == 0 {
+        return Ok((c.points, None));
     }
-    let (c, _) = normalize(&PointCloud::from_points(pts), centering)?;
-    Ok(c.points)
+    let mut target = random_subset(&sample.points, n_target, rng);
+    if let Some(a) = angle {
+        rotate_about_height(&mut target, a);
+    }
+    let target = target.into_iter().map(|p| sim.apply(p)).collect();
+    Ok((c.points, Some(target)))
 }
 
 /// Flattens clouds of equal size into `[B * N * 3]`.

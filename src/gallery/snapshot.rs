@@ -1,0 +1,156 @@
+//! A gallery as readers see it: an indexed [`Segment`], the [`Delta`] of
+//! entries added since it was built, and the keys removed since (dead).
+//! Cloning one is cheap (a few `Arc`s and the delta's chunk list), so the
+//! daemon publishes a fresh snapshot after every write and queries never
+//! wait for a writer. Queries are exact: the segment's index is asked for
+//! more neighbours until enough live ones are found, the delta is scanned,
+//! and the two lists are merged.
+
+use std::collections::HashSet;
+use std::sync::Arc;
+
+use super::index::KD_MAX_DIM;
+use super::segment::{Delta, Segment};
+use super::{Dims, Entry, Match, Space};
+use crate::{Error, Result};
+
+/// An immutable view of a gallery.
+#[derive(Clone)]
+pub struct Snapshot {
+    pub(super) dims: Dims,
+    pub(super) base: Arc<Segment>,
+    pub(super) delta: Delta,
+    pub(super) dead: Arc<HashSet<u64>>,
+    pub(super) live: usize,
+}
+
+impl Snapshot {
+    pub(super) fn empty(dims: Dims) -> Snapshot {
+        Snapshot {
+            dims,
+            base: Arc::new(Segment::empty(dims)),
+            delta: Delta::default(),
+            dead: Arc::default(),
+            live: 0,
+        }
+    }
+
+    /// Code sizes.
+    pub fn dims(&self) -> Dims {
+        self.dims
+    }
+
+    /// Live entries.
+    pub fn len(&self) -> usize {
+        self.live
+    }
+
+    /// True when no entry is live.
+    pub fn is_empty(&self) -> bool {
+        self.live == 0
+    }
+
+    pub(super) fn is_live(&self, key: u64) -> bool {
+        self.dead.is_empty() || !self.dead.contains(&key)
+    }
+
+    /// Live entries with their keys, in insertion order.
+    pub(super) fn keyed(&self) -> impl Iterator<Item = (u64, &Arc<Entry>)> {
+        self.base
+            .keys
+            .iter()
+            .copied()
+            .zip(self.base.entries.iter())
+            .chain(self.delta.iter())
+            .filter(|(k, _)| self.is_live(*k))
+    }
+
+    /// Live entries in insertion order.
+    pub fn entries(&self) -> impl Iterator<Item = &Entry> {
+        self.keyed().map(|(_, e)| e.as_ref())
+    }
+
+    /// The live entry with this id and its key.
+    pub(super) fn find(&self, id: &str) -> Option<(u64, &Arc<Entry>)> {
+        if let Some((k, e)) = self.base.find(id) {
+            if self.is_live(k) {
+                return Some((k, e));
+            }
+        }
+        self.delta.find(id, |k| self.is_live(k))
+    }
+
+    /// The live entry with this id.
+    pub fn get(&self, id: &str) -> Option<&Entry> {
+        self.find(id).map(|(_, e)| e.as_ref())
+    }
+
+    /// Whether a space is served by a kd-tree (else a flat scan).
+    pub fn uses_kd_tree(&self, s: Space) -> bool {
+        (1..=KD_MAX_DIM).contains(&self.dims.of(s))
+    }
+
+    pub(super) fn check_query(&self, space: Space, q: &[f32], k: usize) -> Result<()> {
+        let want = self.dims.of(space);
+        if q.len() != want {
+            return Err(Error::invalid(
+                "query",
+                format!("{space:?} vectors have {want} values, got {}", q.len()),
+            ));
+        }
+        if q.iter().any(|v| !v.is_finite()) {
+            return Err(Error::invalid(
+                "query",
+                "non-finite value in the query vector",
+            ));
+        }
+        if k == 0 {
+            return Err(Error::invalid("k", "k must be at least 1"));
+        }
+        Ok(())
+    }
+
+    /// The `k` nearest live entries to `q` in `space`, nearest first
+    /// (exact; which of several equidistant entries make the cut may differ
+    /// from a plain scan).
+    ///
+    /// # Errors
+    /// [`Error::InvalidParameter`] for a query of the wrong width or with NaN, or `k = 0`.
+    pub fn query(&self, space: Space, q: &[f32], k: usize) -> Result<Vec<Match>> {
+        self.check_query(space, q, k)?;
+        let index = self.base.index(space);
+        // Ask the segment for more neighbours until k of them are live (or
+        // it has no more): removed entries stay in its index until a merge.
+        let mut want = k;
+        let mut found: Vec<(f32, u64, &Arc<Entry>)>;
+        loop {
+            let hits = index.nearest(q, want);
+            let exhausted = hits.len() < want || want >= index.len();
+            found = hits
+                .iter()
+                .map(|h| (h.dist_sq, self.base.keys[h.row], &self.base.entries[h.row]))
+                .filter(|(_, key, _)| self.is_live(*key))
+                .collect();
+            if found.len() >= k || exhausted {
+                break;
+            }
+            want = want.saturating_mul(2).min(index.len());
+        }
+        found.truncate(k);
+        found.extend(
+            self.delta
+                .nearest(space, self.dims.of(space), q, k, |key| self.is_live(key)),
+        );
+        found.sort_by(|a, b| a.0.total_cmp(&b.0).then(a.1.cmp(&b.1)));
+        found.truncate(k);
+        Ok(found
+            .into_iter()
+            .map(|(d, _, e)| Match {
+                id: e.id.clone(),
+                label: e.label.clone(),
+                distance: d.max(0.0).sqrt(),
+                metadata: e.metadata.clone(),
+            })
+            .collect())
+    }
+}
