@@ -49,7 +49,13 @@ fn encoder(c: &mut Criterion) {
 fn gallery(c: &mut Criterion) {
     let mut g = c.benchmark_group("gallery_query_k5");
     g.sample_size(20);
-    for (dim, name) in [(8usize, "pose_8d"), (5, "shape_5d"), (17, "full_17d")] {
+    // The shipped model's widths: z_E 12, z_I 5, z 21, X 64.
+    for (dim, name) in [
+        (12usize, "pose_12d"),
+        (5, "shape_5d"),
+        (21, "full_21d"),
+        (64, "ae_64d"),
+    ] {
         for n in [10_000usize, 100_000, 1_000_000] {
             let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(n as u64 + dim as u64);
             let rows: Vec<Vec<f32>> = (0..n)

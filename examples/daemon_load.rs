@@ -7,8 +7,8 @@
 //!         one client adding N entries by codes, one request at a time: each
 //!         acknowledged (durable) before the next is sent; adds/s.
 //!     daemon_load mixed URL THREADS SECONDS WRITE_EVERY
-//!         T clients, each sending WRITE_EVERY−1 queries (shape and pose
-//!         space, random codes, k = 5) then one add, back to back; query and
+//!         T clients, each sending WRITE_EVERY−1 queries (a random shape or
+//!         pose vector, k = 5) then one add by codes, back to back; query and
 //!         write p50/p99, writes/s; afterwards every acknowledged id is
 //!         fetched (`GET /v1/entries/{id}`) and the missing ones counted.
 //!     daemon_load gen N X,Z_R,Z_E,Z_I SEED > entries.jsonl
@@ -188,10 +188,16 @@ fn mixed(url: &str, threads: usize, secs: f64, write_every: usize) {
                             Err(_) => failed += 1,
                         }
                     } else {
-                        let space = if i.is_multiple_of(2) { "shape" } else { "pose" };
+                        // A lookup by one space's vector, as a client holding
+                        // tags does (`codes` would send all 110 values).
+                        let (space, field) = if i.is_multiple_of(2) {
+                            ("shape", "z_i")
+                        } else {
+                            ("pose", "z_e")
+                        };
                         let r = agent
                             .post(&format!("{url}/v1/query"))
-                            .send_json(json!({"codes": c, "space": space, "k": 5}))
+                            .send_json(json!({"vector": c[field], "space": space, "k": 5}))
                             .unwrap();
                         assert_eq!(r.status().as_u16(), 200);
                         ql.push(t0.elapsed().as_secs_f64());

@@ -129,6 +129,28 @@ async fn blocking<T: Send + 'static>(
         .map_err(|e| ApiError::new(StatusCode::INTERNAL_SERVER_ERROR, e.to_string()))?
 }
 
+/// Bodies up to this size are parsed on the executor thread: a thread
+/// handoff costs more than parsing a few KiB (#16: two handoffs per query
+/// made the daemon spend 40 % of its time in the scheduler).
+const INLINE_PARSE_BYTES: usize = 16 << 10;
+
+/// Searches that read fewer floats than this run on the executor thread
+/// (about 100 µs of work at most: a kd-tree query in a few dimensions, a
+/// small scan); larger searches go
+/// to the blocking pool so they never stall other connections.
+const INLINE_SCAN_FLOATS: usize = 1 << 16;
+
+/// Parses a JSON body: inline when small, on the blocking pool otherwise.
+async fn parse_json<T: serde::de::DeserializeOwned + Send + 'static>(
+    body: Bytes,
+) -> Result<T, ApiError> {
+    if body.len() <= INLINE_PARSE_BYTES {
+        json_body(&body)
+    } else {
+        blocking(move || json_body(&body)).await
+    }
+}
+
 fn json_body<T: serde::de::DeserializeOwned>(body: &Bytes) -> Result<T, ApiError> {
     serde_json::from_slice(body).map_err(|e| ApiError::bad(format!("malformed JSON: {e}")))
 }
@@ -215,7 +237,7 @@ async fn query(
             Source::Points(cloud.points, params.seed.unwrap_or(0)),
         )
     } else {
-        let r: QueryRequest = blocking(move || json_body(&body)).await?;
+        let r: QueryRequest = parse_json(body).await?;
         let src = match (r.points, r.vector, r.codes) {
             (Some(p), None, None) => Source::Points(p, r.seed.unwrap_or(0)),
             (None, Some(v), None) => Source::Vector(v),
@@ -247,9 +269,13 @@ async fn query(
             (space.vector(&c), None)
         }
     };
-    // The search is CPU work: off the executor's threads.
-    let st2 = st.clone();
-    let matches = blocking(move || st2.query(space, &vector, k).map_err(ApiError::from)).await?;
+    let snap = st.snapshot();
+    let matches = if snap.scan_floats(space) <= INLINE_SCAN_FLOATS {
+        snap.query(space, &vector, k)?
+    } else {
+        // A long scan: off the executor's threads.
+        blocking(move || snap.query(space, &vector, k).map_err(ApiError::from)).await?
+    };
     st.metrics.query_seconds(t0.elapsed().as_secs_f64());
     Ok(Json(
         json!({ "space": space, "k": k, "matches": matches, "codes": codes }),
@@ -268,7 +294,7 @@ async fn add_entry(
     body: Bytes,
 ) -> Result<(StatusCode, Json<Value>), ApiError> {
     authorize(&st, &headers)?;
-    let r: AddRequest = blocking(move || json_body(&body)).await?;
+    let r: AddRequest = parse_json(body).await?;
     let codes = match (r.points, r.codes) {
         (Some(p), None) => {
             check_points(&p)?;

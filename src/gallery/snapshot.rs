@@ -90,6 +90,24 @@ impl Snapshot {
         (1..=KD_MAX_DIM).contains(&self.dims.of(s))
     }
 
+    /// About how many floats a query in `space` reads: the rows it scans
+    /// (the delta, plus the segment where it has no kd-tree) times the
+    /// width, and for a kd-tree an allowance for its leaves. Callers use it
+    /// to decide where to run the query.
+    pub fn scan_floats(&self, space: Space) -> usize {
+        let dim = self.dims.of(space);
+        let n = self.base.len();
+        let kd = if self.base.index(space).uses_kd_tree() {
+            // Exact kd search visits a growing share of the leaves as the
+            // width grows (measured, random codes, 1M rows: 5-d 5.6 µs,
+            // 12-d 291 µs ≈ 1 % of a 25.6 ms scan): n^(1 − 4/d) rows.
+            (n as f64).powf((1.0 - 4.0 / dim as f64).max(0.0)) as usize
+        } else {
+            n
+        };
+        (self.delta.len() + kd).saturating_mul(dim)
+    }
+
     pub(super) fn check_query(&self, space: Space, q: &[f32], k: usize) -> Result<()> {
         let want = self.dims.of(space);
         if q.len() != want {

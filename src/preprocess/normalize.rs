@@ -1,5 +1,8 @@
 //! Normalisation into the unit sphere: translate a centre to the origin and
-//! scale so the farthest point lies at radius 1. The transform is returned
+//! scale so the farthest point lies at radius 1 — or, with
+//! [`Centering::CentroidMetric`], translate only, keeping metres (a depth
+//! sensor measures size; the unit sphere divides it away and makes the
+//! scale depend on pose: arms out, body smaller). The transform is returned
 //! so codes and decoded clouds map back to sensor space.
 
 use super::require_finite;
@@ -15,6 +18,9 @@ pub enum Centering {
     Centroid,
     /// Centre of the axis-aligned bounding box.
     BboxCenter,
+    /// Mean of the points, no rescaling: the cloud keeps its metric size
+    /// (scale 1). For models trained on metric clouds (#12, #13).
+    CentroidMetric,
 }
 
 /// A similarity transform `p' = (p - center) * scale` (no rotation).
@@ -61,7 +67,7 @@ pub fn normalize(cloud: &PointCloud, centering: Centering) -> Result<(PointCloud
         });
     };
     let center = match centering {
-        Centering::Centroid => {
+        Centering::Centroid | Centering::CentroidMetric => {
             let mut s = [0f64; 3];
             for p in &cloud.points {
                 for a in 0..3 {
@@ -97,7 +103,11 @@ pub fn normalize(cloud: &PointCloud, centering: Centering) -> Result<(PointCloud
     }
     let t = Similarity {
         center,
-        scale: 1.0 / radius,
+        scale: if centering == Centering::CentroidMetric {
+            1.0
+        } else {
+            1.0 / radius
+        },
     };
     let mut out = cloud.clone();
     for p in out.points.iter_mut() {

@@ -23,9 +23,6 @@ use crate::train::losses::chamfer_hausdorff;
 use crate::train::nets::Autoencoder;
 use crate::train::samples::{augmented_input, augmented_pair, flatten, load_samples, Sample};
 
-/// The normalisation every model trained here uses (recorded in model.json).
-pub const CENTERING: Centering = Centering::Centroid;
-
 /// Options of one `scantag train ae` run.
 #[derive(Debug, Clone)]
 pub struct AeRun {
@@ -78,12 +75,13 @@ pub(crate) fn batch_tensor(
     samples: &[&Sample],
     n_s: usize,
     max_deg: f64,
+    centering: Centering,
     rng: &mut ChaCha8Rng,
     device: &Device,
 ) -> Result<Tensor<3>> {
     let clouds = samples
         .iter()
-        .map(|s| augmented_input(s, n_s, max_deg, CENTERING, rng))
+        .map(|s| augmented_input(s, n_s, max_deg, centering, rng))
         .collect::<Result<Vec<_>>>()?;
     let n = clouds.first().map(|c| c.len()).unwrap_or(0);
     Ok(Tensor::from_data(
@@ -99,17 +97,18 @@ pub(crate) fn batch_with_target(
     n_s: usize,
     n_target: usize,
     max_deg: f64,
+    centering: Centering,
     rng: &mut ChaCha8Rng,
     device: &Device,
 ) -> Result<(Tensor<3>, Tensor<3>)> {
     if n_target == 0 {
-        let x = batch_tensor(samples, n_s, max_deg, rng, device)?;
+        let x = batch_tensor(samples, n_s, max_deg, centering, rng, device)?;
         return Ok((x.clone(), x));
     }
     let mut inputs = Vec::with_capacity(samples.len());
     let mut targets = Vec::with_capacity(samples.len());
     for s in samples {
-        let (x, t) = augmented_pair(s, n_s, n_target, max_deg, CENTERING, rng)?;
+        let (x, t) = augmented_pair(s, n_s, n_target, max_deg, centering, rng)?;
         inputs.push(x);
         targets.push(t.unwrap_or_default());
     }
@@ -151,6 +150,7 @@ pub(crate) fn evaluate(
             cfg.ae.input_points,
             cfg.ae.target_points,
             0.0,
+            cfg.ae.normalization,
             &mut rng,
             &plain,
         )?;
@@ -240,6 +240,7 @@ pub fn train_ae(run: &AeRun) -> Result<AeSummary> {
                 cfg.ae.input_points,
                 cfg.ae.target_points,
                 cfg.ae.rotation_deg,
+                cfg.ae.normalization,
                 &mut rng,
                 &device,
             )?;

@@ -37,6 +37,11 @@ pub struct AeConfig {
     pub surface_points: usize,
     /// N_S: random subset fed to the network per step.
     pub input_points: usize,
+    /// How inputs are normalised (recorded in the exported model.json, so
+    /// the runtime does the same): `centroid` (the unit sphere, the
+    /// default) or `centroid-metric` (centred, metres kept).
+    #[serde(default)]
+    pub normalization: crate::preprocess::Centering,
     /// Points of the Chamfer/Hausdorff target per step (#12 item 5): 0 =
     /// the input subset itself (the paper's setting); otherwise an
     /// independent random subset of this many of the N_T surface points,

@@ -11,7 +11,7 @@ use crate::error::{Error, Result};
 use crate::model::decoder::{DecoderWeights, Head};
 use crate::model::spec::ModelCard;
 use crate::model::weights::{EncoderWeights, Linear, TNet};
-use crate::train::ae::{floats, CENTERING};
+use crate::train::ae::floats;
 use crate::train::config::TrainConfig;
 use crate::train::nets::{Autoencoder, Dense, Gdvae, Mlp, PointNetEncoder};
 
@@ -269,7 +269,7 @@ pub fn write_model_folder(
         version: 1,
         arch: cfg.arch.clone(),
         input_points: cfg.ae.input_points,
-        normalization: CENTERING,
+        normalization: cfg.ae.normalization,
         trained: true,
         training_data,
         metrics,

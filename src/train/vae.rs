@@ -132,7 +132,14 @@ pub fn encode_codes(
     for _ in 0..copies {
         for chunk in samples.chunks(64) {
             let refs: Vec<&Sample> = chunk.iter().collect();
-            let x = batch_tensor(&refs, cfg.ae.input_points, max_deg, &mut rng, &plain)?;
+            let x = batch_tensor(
+                &refs,
+                cfg.ae.input_points,
+                max_deg,
+                cfg.ae.normalization,
+                &mut rng,
+                &plain,
+            )?;
             let (r, code) = valid.encoder.forward(x);
             set.r.extend(floats(r)?);
             set.x.extend(floats(code)?);
