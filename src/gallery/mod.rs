@@ -1,6 +1,6 @@
 //! The gallery: known shapes with their codes, searched exactly by pose
 //! (`z_E`), shape (`z_I`), both (`z`) or the AE code (`X`). Writes go to a
-//! small delta and tombstones beside an indexed segment ([`segment`]) and
+//! small delta and tombstones beside an indexed segment (`segment.rs`) and
 //! are folded in by merges; readers hold cheap immutable [`Snapshot`]s.
 //! The store is one versioned, checksummed file written atomically
 //! ([`store`]).
