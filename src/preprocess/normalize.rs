@@ -148,4 +148,39 @@ mod tests {
         )
         .is_err());
     }
+
+    #[test]
+    fn centroid_metric_translates_only() {
+        // Two bodies of different size: the unit sphere makes them equal,
+        // the metric normalisation keeps their size ratio (2×).
+        let small =
+            PointCloud::from_points(vec![[1.0, 0.0, 0.0], [1.0, 0.0, 1.7], [1.3, 0.2, 0.9]]);
+        let big = PointCloud::from_points(
+            small
+                .points
+                .iter()
+                .map(|p| [2.0 * p[0], 2.0 * p[1], 2.0 * p[2]])
+                .collect(),
+        );
+        let (a, ta) = normalize(&small, Centering::CentroidMetric).unwrap();
+        let (b, tb) = normalize(&big, Centering::CentroidMetric).unwrap();
+        assert_eq!((ta.scale, tb.scale), (1.0, 1.0));
+        for (p, q) in a.points.iter().zip(&b.points) {
+            for k in 0..3 {
+                assert!((2.0 * p[k] - q[k]).abs() < 1e-5, "{p:?} {q:?}");
+            }
+        }
+        // Centred on the centroid, distances between points unchanged.
+        let m: [f32; 3] = std::array::from_fn(|k| a.points.iter().map(|p| p[k]).sum::<f32>() / 3.0);
+        assert!(m.iter().all(|v| v.abs() < 1e-6), "{m:?}");
+        let d = |u: [f32; 3], v: [f32; 3]| {
+            ((u[0] - v[0]).powi(2) + (u[1] - v[1]).powi(2) + (u[2] - v[2]).powi(2)).sqrt()
+        };
+        assert!((d(a.points[0], a.points[1]) - d(small.points[0], small.points[1])).abs() < 1e-6);
+        assert!(normalize(
+            &PointCloud::from_points(vec![[1.0; 3]; 4]),
+            Centering::CentroidMetric
+        )
+        .is_err());
+    }
 }

@@ -169,3 +169,59 @@ pub fn augmented_pair<R: Rng>(
 pub fn flatten(clouds: &[Vec<[f32; 3]>]) -> Vec<f32> {
     clouds.iter().flatten().flatten().copied().collect()
 }
+
+#[cfg(test)]
+#[allow(clippy::unwrap_used)]
+mod tests {
+    use super::*;
+    use rand::SeedableRng;
+
+    fn sample() -> Sample {
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(3);
+        let points = (0..300)
+            .map(|_| {
+                [
+                    rng.random_range(-0.3f32..0.3),
+                    rng.random_range(-0.2f32..0.2),
+                    rng.random_range(0.0f32..1.8),
+                ]
+            })
+            .collect();
+        Sample {
+            record: serde_json::from_value(serde_json::json!({
+                "id": 0, "split": "train", "label": "box", "sample_seed": 0,
+                "vertices": 0, "area": 1.0, "spectrum": []
+            }))
+            .unwrap(),
+            points,
+        }
+    }
+
+    #[test]
+    fn target_lies_in_the_inputs_frame() {
+        let s = sample();
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(1);
+        // The whole shape as both input and target, rotated: the target must
+        // be the input's points in the input's normalised frame, whatever
+        // order the subset drew them in.
+        let (x, t) = augmented_pair(&s, 300, 300, 30.0, Centering::Centroid, &mut rng).unwrap();
+        let t = t.unwrap();
+        let key =
+            |p: &[f32; 3]| (p[0] * 1e4).round() as i64 * 1_000_003 + (p[2] * 1e4).round() as i64;
+        let mut a: Vec<i64> = x.iter().map(key).collect();
+        let mut b: Vec<i64> = t.iter().map(key).collect();
+        a.sort_unstable();
+        b.sort_unstable();
+        assert_eq!(a, b);
+        // n_target = 0: exactly augmented_input's draws, no target.
+        let mut r1 = rand_chacha::ChaCha8Rng::seed_from_u64(9);
+        let mut r2 = rand_chacha::ChaCha8Rng::seed_from_u64(9);
+        let (x1, none) = augmented_pair(&s, 64, 0, 30.0, Centering::Centroid, &mut r1).unwrap();
+        let x2 = augmented_input(&s, 64, 30.0, Centering::Centroid, &mut r2).unwrap();
+        assert!(none.is_none());
+        assert_eq!(x1, x2);
+        // A subset target of another size is drawn from the same surface.
+        let (_, t) = augmented_pair(&s, 64, 128, 0.0, Centering::CentroidMetric, &mut r1).unwrap();
+        assert_eq!(t.unwrap().len(), 128);
+    }
+}
