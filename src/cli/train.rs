@@ -309,7 +309,7 @@ pub fn run_eval(a: EvalArgs) -> anyhow::Result<()> {
                     100.0 * r.closer_to_truth
                 );
                 eprintln!(
-                    "{} held-out pairs, {} points per true body; normalised model frame (unit radius)",
+                    "{} held-out pairs, {} points per true body; in the model's input frame (its normalisation: unit radius, or metres for centroid-metric)",
                     r.pairs, r.points
                 );
             }

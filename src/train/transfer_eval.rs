@@ -7,7 +7,8 @@
 //!
 //! Every cloud is compared in the model's normalised frame: the sources
 //! and the true body are normalised as the encoder normalises its input
-//! (centre, unit radius), the decoder's output already lives there. The
+//! (its card's normalisation: centre and unit radius, or centre only for
+//! `centroid-metric`), the decoder's output already lives there. The
 //! Chamfer distance is the mean of the two directed mean nearest-neighbour
 //! distances, computed by brute force (512 × N points per pair: small, and
 //! obviously right).
