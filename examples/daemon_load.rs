@@ -54,14 +54,19 @@ fn codes(rng: &mut ChaCha8Rng, d: [usize; 4]) -> Value {
         "logvar_r": lv(d[1]), "logvar_e": lv(d[2]), "logvar_i": lv(d[3])})
 }
 
-/// The daemon's code sizes, read from one point query's answer.
-fn dims_of(agent: &ureq::Agent, url: &str) -> [usize; 4] {
-    let points: Vec<[f32; 3]> = (0..1024)
+/// A fixed 1,024-point helix: a cloud any model encodes.
+fn probe_points() -> Vec<[f32; 3]> {
+    (0..1024)
         .map(|i| {
             let t = i as f32 * 0.37;
             [0.3 * t.sin(), 0.2 * t.cos(), (i as f32 / 512.0) - 1.0]
         })
-        .collect();
+        .collect()
+}
+
+/// The daemon's code sizes, read from one point query's answer.
+fn dims_of(agent: &ureq::Agent, url: &str) -> [usize; 4] {
+    let points = probe_points();
     let r: Value = agent
         .post(&format!("{url}/v1/query"))
         .send_json(json!({"points": points, "space": "shape", "k": 1}))
@@ -75,12 +80,7 @@ fn dims_of(agent: &ureq::Agent, url: &str) -> [usize; 4] {
 
 fn queries(url: &str, threads: usize, secs: f64, kind: &str) {
     let agent = agent();
-    let points: Vec<[f32; 3]> = (0..1024)
-        .map(|i| {
-            let t = i as f32 * 0.37;
-            [0.3 * t.sin(), 0.2 * t.cos(), (i as f32 / 512.0) - 1.0]
-        })
-        .collect();
+    let points = probe_points();
     let first: Value = agent
         .post(&format!("{url}/v1/query"))
         .send_json(json!({"points": points, "space": "shape", "k": 5}))

@@ -170,23 +170,26 @@ fn entry(
 fn import(a: ImportArgs) -> anyhow::Result<()> {
     use std::io::BufRead;
     let t0 = std::time::Instant::now();
+    let model_dims = match &a.model {
+        Some(m) => Some(Dims::of_model(&scantag::model::read_card(m)?.arch)),
+        None => None,
+    };
     let mut g = if a.out.exists() {
         store::load(&a.out)?
     } else {
-        let dims = match (&a.dims, &a.model) {
+        let dims = match (&a.dims, model_dims) {
             (Some(d), _) => Dims {
                 x: d[0],
                 z_r: d[1],
                 z_e: d[2],
                 z_i: d[3],
             },
-            (None, Some(m)) => Dims::of_model(&scantag::model::read_card(m)?.arch),
+            (None, Some(d)) => d,
             (None, None) => bail!("give --model or --dims for a new gallery"),
         };
         Gallery::new(dims)
     };
-    if let Some(m) = &a.model {
-        let want = Dims::of_model(&scantag::model::read_card(m)?.arch);
+    if let Some(want) = model_dims {
         if want != g.dims() {
             bail!(
                 "{} holds codes of sizes {:?}; the model makes {want:?}",

@@ -130,8 +130,9 @@ async fn blocking<T: Send + 'static>(
 }
 
 /// Bodies up to this size are parsed on the executor thread: a thread
-/// handoff costs more than parsing a few KiB (#16: two handoffs per query
-/// made the daemon spend 40 % of its time in the scheduler).
+/// handoff costs more than parsing a few KiB (#16: with two hand-offs per
+/// query, 44 % of the daemon's samples were in the kernel, mostly futex
+/// wake/wait and task switches).
 const INLINE_PARSE_BYTES: usize = 16 << 10;
 
 /// Searches that read fewer floats than this run on the executor thread
