@@ -8,7 +8,7 @@
 
 use proptest::prelude::*;
 use rand::{Rng, SeedableRng};
-use scantag::gallery::{brute_force, store, Dims, Entry, Gallery, Space};
+use scantag::gallery::{brute_force, store, Dims, Entry, Gallery, Hit, Match, Space};
 use scantag::model::Codes;
 
 fn codes<R: Rng>(rng: &mut R, d: Dims, clustered: bool) -> Codes {
@@ -52,6 +52,22 @@ fn gallery(n: usize, d: Dims, seed: u64, clustered: bool) -> Gallery {
     g
 }
 
+/// The gallery's answer has brute force's length and distances (ties may
+/// reorder ids).
+fn same_distances(space: Space, got: &[Match], want: &[Hit]) -> Result<(), TestCaseError> {
+    prop_assert_eq!(got.len(), want.len());
+    for (a, b) in got.iter().zip(want) {
+        prop_assert!(
+            (a.distance - b.dist_sq.sqrt()).abs() <= 1e-4 * (1.0 + a.distance),
+            "{:?}: {} vs {}",
+            space,
+            a.distance,
+            b.dist_sq.sqrt()
+        );
+    }
+    Ok(())
+}
+
 proptest! {
     #![proptest_config(ProptestConfig::with_cases(24))]
     #[test]
@@ -64,12 +80,7 @@ proptest! {
             for _ in 0..5 {
                 let q = space.vector(&codes(&mut rng, d, clustered));
                 let got = g.query(space, &q, k).unwrap();
-                let want = brute_force(&rows, &q, k);
-                prop_assert_eq!(got.len(), want.len());
-                // Distances must agree (ties may reorder ids).
-                for (a, b) in got.iter().zip(&want) {
-                    prop_assert!((a.distance - b.dist_sq.sqrt()).abs() <= 1e-4 * (1.0 + a.distance), "{:?}: {} vs {}", space, a.distance, b.dist_sq.sqrt());
-                }
+                same_distances(space, &got, &brute_force(&rows, &q, k))?;
             }
         }
     }
@@ -162,10 +173,8 @@ proptest! {
                         for _ in 0..3 {
                             let q = space.vector(&codes(&mut rng, d, true));
                             let got = g.query(space, &q, k).unwrap();
-                            let want = brute_force(&rows, &q, k);
-                            prop_assert_eq!(got.len(), want.len());
-                            for (a, b) in got.iter().zip(&want) {
-                                prop_assert!((a.distance - b.dist_sq.sqrt()).abs() <= 1e-4 * (1.0 + a.distance), "{:?}: {} vs {}", space, a.distance, b.dist_sq.sqrt());
+                            same_distances(space, &got, &brute_force(&rows, &q, k))?;
+                            for a in &got {
                                 prop_assert!(model.iter().any(|e| e.id == a.id), "a removed entry {} came back", a.id);
                             }
                         }
