@@ -1,21 +1,25 @@
 #!/usr/bin/env bash
 # Regenerates the shipped recordings with firmware-sim (deterministic: fixed
 # seeds, device clock). Run from the repository root:  bash recordings/make.sh
+# (`bash recordings/make.sh ten` makes only the ten-people eval set.)
 set -euo pipefail
 cargo build -q --release -p firmware-sim -p scantag
 sim=target/release/firmware-sim
 scantag=target/release/scantag
-record() { # name frames sim-args...
+record() { # name frames [--extrinsic E] sim-args...
   local name=$1 frames=$2; shift 2
+  local ext=()
+  if [ "${1:-}" = --extrinsic ]; then ext=(--extrinsic "$2"); shift 2; fi
   local log; log=$(mktemp)
   "$sim" --frames "$((frames + 30))" "$@" >"$log" &
   local pid=$!
   for _ in $(seq 50); do grep -q '^PORT ' "$log" && break; sleep 0.1; done
   local port; port=$(sed -n 's/^PORT //p' "$log")
-  "$scantag" record --source "serial://$port?id=front" --out "recordings/$name.mcap" --frames "$frames" >/dev/null
+  "$scantag" record --source "serial://$port?id=${id:-front}" "${ext[@]}" --out "recordings/$name.mcap" --frames "$frames" >/dev/null
   kill "$pid" 2>/dev/null || true; wait "$pid" 2>/dev/null || true; rm -f "$log"
   echo "recordings/$name.mcap: $(stat -c %s "recordings/$name.mcap") bytes"
 }
+if [ "${1:-all}" != ten ]; then
 # Three simulated people (60 frames each, 3 poses of 20 frames), 320×240 @ 30 fps.
 record front-3people 180 --seed 7 --people 3 --hold 20
 # One person at 640×400, 40 frames, for the larger-frame path.
@@ -27,3 +31,23 @@ record enrol-3people 45 --seed 7 --pose-seed 70 --people 3 --hold 5
 "$scantag" gallery build --model models/small-bodies --from recordings/enrol-3people.mcap \
   --pipeline pipelines/replay.toml --out recordings/3people-enrolled.gallery
 echo "recordings/3people-enrolled.gallery: $(stat -c %s recordings/3people-enrolled.gallery) bytes"
+fi
+# Held-out people for `scantag eval live` (#13): ten people (seed 1001) no
+# training run draws, seen by the three sensors of
+# pipelines/booth-3-sensors.toml, hardware-synchronised (--sync: frame k is
+# stamped k/30 s on every sensor, so the three recordings fuse on device
+# time). Enrolment: three poses each (pose seed 1002), 2 frames per pose;
+# queries: three other poses (pose seed 1003). The front sensor alone is the
+# single-sensor case (pipelines/replay.toml's extrinsic).
+booth() { # set pose-seed
+  local set=$1 pose_seed=$2 i=0
+  for eye in "0,-2.6,0.1" "2.2,1.4,0.3" "-2.2,1.4,-0.2"; do
+    local sensor; sensor=$(echo front back-left back-right | cut -d' ' -f$((i + 1)))
+    local e; e=$(grep -A2 "id=$sensor\"" pipelines/booth-3-sensors.toml | sed -n 's/^extrinsic = \[\(.*\)\]/\1/p' | tr -d ' ')
+    id=$sensor record "ten-$set-$sensor" 60 --extrinsic "$e" --sync --seed 1001 --pose-seed "$pose_seed" \
+      --people 10 --hold 2 --eye "$eye"
+    i=$((i + 1))
+  done
+}
+booth enrol 1002
+booth query 1003

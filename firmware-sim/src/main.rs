@@ -11,7 +11,6 @@
 //! Fault injection flags corrupt the link on purpose so hosts can be tested
 //! against a flaky cable.
 
-mod render;
 mod scene;
 
 use std::io::{Read, Write};
@@ -24,10 +23,10 @@ use clap::Parser;
 use rand::{Rng, SeedableRng};
 use serialport::{SerialPort, TTYPort};
 
-use render::{ray_cast, sensor_depth, Camera, Noise};
 use scantag::sensor::protocol::{
     code, encode, Decoded, Decoder, DepthImage, Frame, SensorInfo, PROTOCOL_VERSION,
 };
+use scantag::sensor::simulate::{ray_cast, sensor_depth, Camera, Noise, DEPTH_SCALE_M};
 
 /// NACK type for a frame that could not be read (bad COBS, CRC, length,
 /// version): its type is unknown, so the NACK names none (docs/serial-protocol.md).
@@ -115,6 +114,11 @@ struct Args {
     /// Maximum range, metres.
     #[arg(long, default_value_t = 6.0)]
     max_range: f64,
+    /// Hardware-synchronised capture: frame k is stamped k/fps exactly, as
+    /// the sensors of a booth sharing one trigger are (so recordings of
+    /// several simulated sensors fuse on `time_base = "device"`).
+    #[arg(long)]
+    sync: bool,
     /// Stop after this many frames (then linger 1 s and exit).
     #[arg(long)]
     frames: Option<u64>,
@@ -265,7 +269,7 @@ fn run(a: Args) -> anyhow::Result<()> {
         max_range_m: a.max_range,
         flying_p: a.flying,
     };
-    let scale_m = 0.0005;
+    let scale_m = DEPTH_SCALE_M;
     let info = SensorInfo {
         model: "scantag-fwsim".into(),
         firmware: env!("CARGO_PKG_VERSION").into(),
@@ -380,7 +384,11 @@ fn run(a: Args) -> anyhow::Result<()> {
         );
         let img = DepthImage {
             seq: seq as u32,
-            device_time_us: captured_at.saturating_duration_since(booted).as_micros() as u64,
+            device_time_us: if a.sync {
+                (seq as f64 * 1e6 / fps).round() as u64
+            } else {
+                captured_at.saturating_duration_since(booted).as_micros() as u64
+            },
             width: a.width as u16,
             height: a.height as u16,
             depth: sensor_depth(&depth, &cosine, &cam, &noise, scale_m, &mut rng),

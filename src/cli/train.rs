@@ -180,6 +180,89 @@ pub enum EvalTask {
     Classify(ClassifyArgs),
     /// Pose transfer against the true Anny body of shape B in pose A (#12).
     Transfer(TransferEvalArgs),
+    /// Identity, pose and phenotype from recordings with ground truth,
+    /// replayed through a pipeline file, against an enrolment (#13).
+    Live(LiveEvalArgs),
+}
+
+/// `scantag eval live`.
+#[derive(Debug, Args)]
+pub struct LiveEvalArgs {
+    /// Pipeline file: its sources' extrinsics and fusion, preprocessing and
+    /// model are used; its sources' URLs, gallery and sinks are not.
+    #[arg(long)]
+    pub pipeline: PathBuf,
+    /// Model folder (default: the pipeline's).
+    #[arg(long)]
+    pub model: Option<PathBuf>,
+    /// Enrolment recordings, one per pipeline source, comma-separated, in
+    /// the pipeline's source order.
+    #[arg(long, value_delimiter = ',', required = true)]
+    pub enrol: Vec<PathBuf>,
+    /// Query recordings (the same people in other poses), as --enrol.
+    #[arg(long, value_delimiter = ',', required = true)]
+    pub query: Vec<PathBuf>,
+    /// Pose neighbours per query for E_θ.
+    #[arg(long, default_value_t = 3)]
+    pub k: usize,
+    /// JSON on stdout (default: a Markdown table).
+    #[arg(long)]
+    pub json: bool,
+}
+
+fn run_live_eval(l: LiveEvalArgs) -> anyhow::Result<()> {
+    use scantag::train::live_eval;
+    let cfg = scantag::pipeline::PipelineConfig::load(&l.pipeline)
+        .with_context(|| format!("reading {}", l.pipeline.display()))?;
+    let (enrolled, _) =
+        live_eval::collect(&cfg, &l.enrol, l.model.as_ref()).context("replaying the enrolment")?;
+    let (queries, _) =
+        live_eval::collect(&cfg, &l.query, l.model.as_ref()).context("replaying the queries")?;
+    let r = live_eval::score(&enrolled, &queries, l.k)?;
+    if l.json {
+        println!("{}", serde_json::to_string_pretty(&r)?);
+        return Ok(());
+    }
+    println!("| | X | z | z_E | z_I | chance |\n|---|---|---|---|---|---|");
+    let row = |f: &dyn Fn(&live_eval::SpaceScore) -> f64| {
+        r.spaces
+            .iter()
+            .map(|s| format!("{:.2}", f(s)))
+            .collect::<Vec<_>>()
+            .join(" | ")
+    };
+    println!(
+        "| identity top-1 | {} | {:.2} |",
+        row(&|s| s.identity_top1),
+        r.chance_top1
+    );
+    println!(
+        "| identity top-3 | {} | {:.2} |",
+        row(&|s| s.identity_top3),
+        r.chance_top3
+    );
+    println!("| E_θ (top-{}) | {} | 1.00 |", r.k, row(&|s| s.e_theta));
+    let names: Vec<&String> = r.readout.keys().collect();
+    let values: Vec<String> = r.readout.values().map(|v| format!("{v:.2}")).collect();
+    println!(
+        "\n| z_I read-out, MSE / variance | {} | mean |\n|---|{}---|",
+        names
+            .iter()
+            .map(|n| n.as_str())
+            .collect::<Vec<_>>()
+            .join(" | "),
+        "---|".repeat(names.len())
+    );
+    println!(
+        "| ridge on the enrolment | {} | {:.2} |",
+        values.join(" | "),
+        r.readout_mean
+    );
+    eprintln!(
+        "{} query frames against {} enrolled frames of {} people; identity by the nearest enrolled frame per person; E_θ divided by its all-pairs mean",
+        r.queries, r.enrolled, r.people
+    );
+    Ok(())
 }
 
 /// `scantag eval transfer`.
@@ -315,6 +398,7 @@ pub fn run_eval(a: EvalArgs) -> anyhow::Result<()> {
             }
             Ok(())
         }
+        EvalTask::Live(l) => run_live_eval(l),
         EvalTask::Classify(c) => {
             let enc = scantag::model::Encoder::load(&c.model)?;
             let data = scantag::train::dataset::Dataset::open(&c.data)?;

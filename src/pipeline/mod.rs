@@ -13,6 +13,6 @@ pub mod stats;
 pub mod tag;
 
 pub use config::{FailurePolicy, GalleryConfig, GallerySource, Mode, PipelineConfig, SinkConfig};
-pub use run::run;
+pub use run::{run, run_with_sinks};
 pub use stats::{RunSummary, StageSummary};
 pub use tag::{Tag, Timing};

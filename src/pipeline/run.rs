@@ -67,12 +67,10 @@ fn open_sources(cfg: &PipelineConfig) -> Result<Box<dyn Source>> {
     } else {
         TimeBase::Device
     };
-    Ok(Box::new(FusedSource::new(
-        "booth",
-        sensors,
-        cfg.fusion_tolerance_ns,
-        tb,
-    )?))
+    Ok(Box::new(
+        FusedSource::new("booth", sensors, cfg.fusion_tolerance_ns, tb)?
+            .lossless(cfg.mode == super::config::Mode::Replay),
+    ))
 }
 
 /// Sleeps `ms`, waking early when `stop` is set; false if it was.
@@ -169,7 +167,9 @@ fn source_actor(
 
 /// One open sink and how often it was reopened.
 struct SinkSlot {
-    cfg: SinkConfig,
+    /// The configuration it was opened from; `None` for a sink handed in
+    /// by the caller ([`run_with_sinks`]), which is never reopened.
+    cfg: Option<SinkConfig>,
     sink: Option<Box<dyn Sink>>,
     attempts: u32,
     /// World ← camera of a lone source (see [`open_sink`]).
@@ -235,7 +235,8 @@ fn sink_actor(
                         _ => None,
                     };
                     // A daemon sink keeps its client: the next tag is the retry.
-                    if matches!(slot.cfg, SinkConfig::Daemon { .. }) && reopen.is_some() {
+                    let reopen = reopen.filter(|_| slot.cfg.is_some());
+                    if matches!(slot.cfg, Some(SinkConfig::Daemon { .. })) && reopen.is_some() {
                         slot.attempts += 1;
                         c.sink_restarts.fetch_add(1, Ordering::Relaxed);
                         continue;
@@ -248,7 +249,12 @@ fn sink_actor(
                             slot.attempts += 1;
                             c.sink_restarts.fetch_add(1, Ordering::Relaxed);
                             wait_unless_stopped(backoff, &stop);
-                            match open_sink(&slot.cfg, slot.attempts, slot.camera_extrinsic) {
+                            let cfg = slot.cfg.as_ref().ok_or_else(|| {
+                                Error::invalid("sink", "a caller's sink cannot be reopened")
+                            });
+                            match cfg.and_then(|cfg| {
+                                open_sink(cfg, slot.attempts, slot.camera_extrinsic)
+                            }) {
                                 Ok(s) => slot.sink = Some(s),
                                 Err(e2) => {
                                     tracing::error!(error = %e2, "reopening a sink failed");
@@ -327,6 +333,21 @@ fn give_up(error: &Mutex<Option<String>>, stop: &AtomicBool, message: String) {
 /// Setup failures (model, gallery, sink files, opening the source). Errors
 /// while running are counted and reported in the summary.
 pub fn run(cfg: &PipelineConfig, stop: Arc<AtomicBool>, status: bool) -> Result<RunSummary> {
+    run_with_sinks(cfg, Vec::new(), stop, status)
+}
+
+/// As [`run`], with `extra` sinks given by the caller beside the
+/// configured ones (e.g. `scantag eval live`, which keeps every tag with
+/// its frame's ground truth). A failing extra sink is not reopened.
+///
+/// # Errors
+/// As [`run`].
+pub fn run_with_sinks(
+    cfg: &PipelineConfig,
+    extra: Vec<Box<dyn Sink>>,
+    stop: Arc<AtomicBool>,
+    status: bool,
+) -> Result<RunSummary> {
     let t0 = Instant::now();
     let encoder = Encoder::load(&cfg.model)?;
     let retriever = cfg.gallery.as_ref().map(Retriever::open).transpose()?;
@@ -352,18 +373,24 @@ pub fn run(cfg: &PipelineConfig, stop: Arc<AtomicBool>, status: bool) -> Result<
         [one] => one.extrinsic,
         _ => None,
     };
-    let slots = cfg
+    let mut slots = cfg
         .sinks
         .iter()
         .map(|s| {
             Ok(SinkSlot {
-                cfg: s.clone(),
+                cfg: Some(s.clone()),
                 sink: Some(open_sink(s, 0, camera_extrinsic)?),
                 attempts: 0,
                 camera_extrinsic,
             })
         })
         .collect::<Result<Vec<_>>>()?;
+    slots.extend(extra.into_iter().map(|sink| SinkSlot {
+        cfg: None,
+        sink: Some(sink),
+        attempts: 0,
+        camera_extrinsic,
+    }));
     let source = open_sources(cfg)?;
     let c = Arc::new(Counters::default());
     let abandon = AtomicBool::new(false);

@@ -11,8 +11,15 @@
 //! for free-running sensors whose clocks start independently (each device
 //! clock starts at its own START). With arrival times a tolerance of about
 //! one frame period fuses one set per period.
+//!
+//! Live, a sensor whose next frame arrives before its partners' replaces its
+//! pending one (counted as unmatched): the freshest set wins. In replay
+//! ([`FusedSource::lossless`]) the booth takes a sensor's next frame only
+//! once its pending one is fused or dropped, and a reader that runs ahead
+//! waits (per-sensor channels): every set of a recording is fused, in the
+//! same way on every run.
 
-use std::sync::mpsc::{sync_channel, Receiver};
+use crossbeam_channel::{bounded, Receiver, Select};
 
 use super::extrinsic::transform_points;
 use super::{SensorFrame, Source, SourceStats};
@@ -37,15 +44,16 @@ pub enum TimeBase {
 }
 
 enum Msg {
-    Frame(usize, Box<SensorFrame>),
-    End(usize),
-    Failed(usize, String),
+    Frame(Box<SensorFrame>),
+    End,
+    Failed(String),
 }
 
 /// A fused multi-sensor source.
 pub struct FusedSource {
     id: String,
-    rx: Receiver<Msg>,
+    rxs: Vec<Receiver<Msg>>,
+    lossless: bool,
     extrinsics: Vec<[f64; 16]>,
     pending: Vec<Option<SensorFrame>>,
     ended: Vec<bool>,
@@ -75,13 +83,14 @@ impl FusedSource {
             ));
         }
         let n = sensors.len();
-        // Small per-sensor buffering: live sources are already lossy upstream.
-        let (tx, rx) = sync_channel(4 * n);
         let mut extrinsics = Vec::with_capacity(n);
+        let mut rxs = Vec::with_capacity(n);
         let start = std::time::Instant::now();
         for (i, s) in sensors.into_iter().enumerate() {
             extrinsics.push(s.extrinsic);
-            let tx = tx.clone();
+            // Small per-sensor buffering: live sources are already lossy upstream.
+            let (tx, rx) = bounded(4);
+            rxs.push(rx);
             let mut src = s.source;
             std::thread::Builder::new()
                 .name(format!("booth-{i}"))
@@ -91,10 +100,10 @@ impl FusedSource {
                             if time_base == TimeBase::Arrival {
                                 f.stamp_ns = start.elapsed().as_nanos() as u64;
                             }
-                            Msg::Frame(i, Box::new(f))
+                            Msg::Frame(Box::new(f))
                         }
-                        Ok(None) => Msg::End(i),
-                        Err(e) => Msg::Failed(i, e.to_string()),
+                        Ok(None) => Msg::End,
+                        Err(e) => Msg::Failed(e.to_string()),
                     };
                     let last = !matches!(msg, Msg::Frame(..));
                     if tx.send(msg).is_err() || last {
@@ -105,7 +114,8 @@ impl FusedSource {
         }
         Ok(FusedSource {
             id: id.to_string(),
-            rx,
+            rxs,
+            lossless: false,
             extrinsics,
             pending: (0..n).map(|_| None).collect(),
             ended: vec![false; n],
@@ -114,6 +124,13 @@ impl FusedSource {
             stats: SourceStats::default(),
             unmatched: 0,
         })
+    }
+
+    /// Replay semantics (see the module doc): no pending frame is ever
+    /// replaced; readers wait instead.
+    pub fn lossless(mut self, on: bool) -> FusedSource {
+        self.lossless = on;
+        self
     }
 
     fn try_fuse(&mut self) -> Option<SensorFrame> {
@@ -164,20 +181,33 @@ impl Source for FusedSource {
             if (0..self.pending.len()).any(|i| self.ended[i] && self.pending[i].is_none()) {
                 return Ok(None);
             }
-            match self.rx.recv() {
-                Ok(Msg::Frame(i, f)) => {
+            // Listen to every live sensor, or (lossless) to those with
+            // nothing pending.
+            let listen: Vec<usize> = (0..self.rxs.len())
+                .filter(|&i| !(self.ended[i] || self.lossless && self.pending[i].is_some()))
+                .collect();
+            if listen.is_empty() {
+                return Ok(None);
+            }
+            let mut sel = Select::new();
+            for &i in &listen {
+                sel.recv(&self.rxs[i]);
+            }
+            let op = sel.select();
+            let i = listen[op.index()];
+            match op.recv(&self.rxs[i]) {
+                Ok(Msg::Frame(f)) => {
                     if self.pending[i].replace(*f).is_some() {
                         self.unmatched += 1;
                     }
                 }
-                Ok(Msg::End(i)) => self.ended[i] = true,
-                Ok(Msg::Failed(i, e)) => {
+                Ok(Msg::End) | Err(_) => self.ended[i] = true,
+                Ok(Msg::Failed(e)) => {
                     return Err(Error::Unprocessable {
                         operation: "booth",
                         message: format!("sensor {i} failed: {e}"),
                     })
                 }
-                Err(_) => return Ok(None),
             }
         }
     }

@@ -9,6 +9,7 @@ pub mod extrinsic;
 pub mod fusion;
 pub mod protocol;
 pub mod serial;
+pub mod simulate;
 mod source;
 
 pub use source::{SensorFrame, Source, SourceStats};

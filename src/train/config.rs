@@ -24,6 +24,11 @@ pub struct TrainConfig {
     pub ae: AeConfig,
     /// GDVAE level.
     pub vae: VaeConfig,
+    /// Train on virtual scans instead of whole-body surface samples (#13):
+    /// both levels see rendered, preprocessed sensor views; the spectral
+    /// target stays the body's. Absent: whole bodies.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub views: Option<crate::train::views::ViewsConfig>,
 }
 
 /// The point-cloud autoencoder's settings (appendix C.1).

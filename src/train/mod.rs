@@ -18,6 +18,8 @@ pub mod eval;
 #[cfg(feature = "train")]
 pub mod export;
 #[cfg(feature = "train")]
+pub mod live_eval;
+#[cfg(feature = "train")]
 pub mod losses;
 #[cfg(feature = "train")]
 pub mod metrics;
@@ -35,3 +37,5 @@ pub mod transfer_eval;
 pub mod vae;
 #[cfg(feature = "train")]
 pub mod validation;
+#[cfg(feature = "train")]
+pub mod views;

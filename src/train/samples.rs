@@ -22,6 +22,9 @@ pub struct Sample {
     pub record: ShapeRecord,
     /// N_T surface points (metres, dataset frame).
     pub points: Vec<[f32; 3]>,
+    /// Virtual scans of the shape (world frame, metres; #13), when the
+    /// run trains on views: an input is then drawn from one of them.
+    pub views: Vec<Vec<[f32; 3]>>,
 }
 
 /// Loads `split` of a dataset with `n_t` surface points per shape, at most
@@ -59,6 +62,7 @@ pub fn load_samples(
                             Ok(Sample {
                                 record: (*rec).clone(),
                                 points: c.points,
+                                views: Vec::new(),
                             })
                         })
                         .collect::<Result<Vec<_>>>()
@@ -83,6 +87,59 @@ pub fn load_samples(
         out.extend(p?);
     }
     Ok(out)
+}
+
+/// Renders `cfg.per_body` virtual scans of every sample (see
+/// [`crate::train::views`]), deterministic from `seed` and the shape id,
+/// on all cores. A shape no view sees keeps its whole-body points as input.
+///
+/// # Errors
+/// When a shape cannot be regenerated or a view preprocessed.
+pub fn attach_views(
+    samples: &mut [Sample],
+    data: &Dataset,
+    cfg: &crate::train::views::ViewsConfig,
+    seed: u64,
+    progress: bool,
+) -> Result<()> {
+    let source = ShapeSource::open(&data.manifest, None)?;
+    let bar = crate::train::progress::bar(samples.len() as u64, "rendering views", progress);
+    let threads = std::thread::available_parallelism()
+        .map(|n| n.get())
+        .unwrap_or(1);
+    let chunk = samples.len().div_ceil(threads.max(1)).max(1);
+    let results: Vec<Result<()>> = std::thread::scope(|s| {
+        let handles: Vec<_> = samples
+            .chunks_mut(chunk)
+            .map(|part| {
+                let (source, bar) = (&source, &bar);
+                s.spawn(move || {
+                    for sample in part.iter_mut() {
+                        let mesh = source.mesh(&sample.record)?;
+                        let view_seed = seed
+                            .wrapping_mul(0x9E37_79B9_7F4A_7C15)
+                            .wrapping_add(sample.record.id as u64);
+                        sample.views = cfg.render(&mesh, view_seed)?;
+                        bar.inc(1);
+                    }
+                    Ok(())
+                })
+            })
+            .collect();
+        handles
+            .into_iter()
+            .map(|h| {
+                h.join().unwrap_or_else(|_| {
+                    Err(crate::Error::invalid(
+                        "views",
+                        "a rendering thread panicked",
+                    ))
+                })
+            })
+            .collect()
+    });
+    bar.finish_and_clear();
+    results.into_iter().collect()
 }
 
 /// Rotates points about the height axis by `angle` radians.
@@ -134,6 +191,9 @@ pub type Points = Vec<[f32; 3]>;
 /// [`augmented_input`]'s); otherwise it is an independent `n_target`-point
 /// subset of the same shape, rotated by the same angle and mapped by the
 /// input's normalising similarity, so both lie in the frame the network sees.
+/// A sample with views takes its input from one of them (drawn at random);
+/// its target with `n_target > 0` is still the whole body's surface
+/// (completion: a view in, the body out).
 ///
 /// # Errors
 /// When the subset cannot be normalised (all points coincide).
@@ -145,7 +205,12 @@ pub fn augmented_pair<R: Rng>(
     centering: Centering,
     rng: &mut R,
 ) -> Result<(Points, Option<Points>)> {
-    let mut pts = random_subset(&sample.points, n_s, rng);
+    let source = if sample.views.is_empty() {
+        &sample.points
+    } else {
+        &sample.views[rng.random_range(0..sample.views.len())]
+    };
+    let mut pts = random_subset(source, n_s, rng);
     let angle = if max_deg > 0.0 {
         let a = rng.random_range(-max_deg..=max_deg).to_radians();
         rotate_about_height(&mut pts, a);
@@ -194,7 +259,25 @@ mod tests {
             }))
             .unwrap(),
             points,
+            views: Vec::new(),
         }
+    }
+
+    /// With views, the input comes from a view (here a segment on the x
+    /// axis: every input point has y = z = 0 after centring) and a
+    /// completion target from the whole body (the box: most points off it).
+    #[test]
+    fn views_feed_the_input_and_the_body_the_target() {
+        let mut s = sample();
+        s.views = vec![(0..100).map(|i| [i as f32 / 100.0, 0.0, 0.0]).collect()];
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(4);
+        let (x, t) = augmented_pair(&s, 32, 64, 0.0, Centering::CentroidMetric, &mut rng).unwrap();
+        assert!(
+            x.iter().all(|p| p[1].abs() < 1e-6 && p[2].abs() < 1e-6),
+            "{x:?}"
+        );
+        let off = t.unwrap().iter().filter(|p| p[2].abs() > 0.05).count();
+        assert!(off > 50, "{off} of 64 target points off the view");
     }
 
     #[test]

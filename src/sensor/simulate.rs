@@ -1,3 +1,7 @@
+//! What a simulated time-of-flight sensor sees — one implementation for
+//! firmware-sim (which streams it over the serial protocol) and for
+//! training on virtual scans (#13, `train::views`).
+//!
 //! Depth rendering: a pinhole camera looking at a triangle mesh, one ray per
 //! pixel centre intersected with the first triangle it hits (triangles are
 //! rasterised to find the candidate pixels, then each pixel's ray is
@@ -16,16 +20,25 @@ use nalgebra::{Matrix4, Vector3};
 use rand::Rng;
 use rand_chacha::ChaCha8Rng;
 
-use scantag::cloud::TriangleMesh;
+use crate::cloud::{PointCloud, TriangleMesh};
+use crate::sensor::depth::{unproject, Intrinsics};
+use crate::sensor::extrinsic::{rigid_inverse, to_row_major, transform_points};
+use crate::sensor::protocol::DepthImage;
 
 /// Camera: intrinsics and pose.
 #[derive(Debug, Clone)]
 pub struct Camera {
+    /// Image width, pixels.
     pub width: usize,
+    /// Image height, pixels.
     pub height: usize,
+    /// Focal length x, pixels.
     pub fx: f64,
+    /// Focal length y, pixels.
     pub fy: f64,
+    /// Principal point x, pixels.
     pub cx: f64,
+    /// Principal point y, pixels.
     pub cy: f64,
     /// World → camera (OpenCV axes: x right, y down, z forward).
     pub camera_from_world: Matrix4<f64>,
@@ -40,7 +53,7 @@ impl Camera {
         eye: [f64; 3],
         target: [f64; 3],
     ) -> Camera {
-        let m = scantag::sensor::extrinsic::camera_from_world_look_at(eye, target);
+        let m = crate::sensor::extrinsic::camera_from_world_look_at(eye, target);
         let fx = width as f64 / 2.0 / (hfov_deg.to_radians() / 2.0).tan();
         Camera {
             width,
@@ -55,13 +68,71 @@ impl Camera {
 }
 
 /// Noise model parameters (see the module doc).
-#[derive(Debug, Clone, Copy)]
+#[derive(Debug, Clone, Copy, PartialEq)]
 pub struct Noise {
+    /// k in σ(z) = k z², 1/m.
     pub noise_k: f64,
+    /// Returns vanish below this incidence cosine.
     pub grazing_cos: f64,
+    /// Nearest return, metres.
     pub min_range_m: f64,
+    /// Farthest return, metres.
     pub max_range_m: f64,
+    /// Probability of a flying pixel at a silhouette edge.
     pub flying_p: f64,
+}
+
+impl Default for Noise {
+    /// firmware-sim's defaults: a 640×400-class ToF camera at 0.5–6 m.
+    fn default() -> Noise {
+        Noise {
+            noise_k: 0.0015,
+            grazing_cos: 0.12,
+            min_range_m: 0.2,
+            max_range_m: 6.0,
+            flying_p: 0.3,
+        }
+    }
+}
+
+/// Metres per depth unit of the simulated sensor.
+pub const DEPTH_SCALE_M: f64 = 0.0005;
+
+impl Camera {
+    /// The intrinsics a source reports for this camera.
+    pub fn intrinsics(&self) -> Intrinsics {
+        Intrinsics {
+            fx: self.fx as f32,
+            fy: self.fy as f32,
+            cx: self.cx as f32,
+            cy: self.cy as f32,
+            depth_scale_m: DEPTH_SCALE_M as f32,
+        }
+    }
+}
+
+/// One noisy view of `mesh` as the sensor reports it, unprojected and
+/// moved into the world frame (the frame a pipeline's extrinsic gives):
+/// [`ray_cast`], [`sensor_depth`] at [`DEPTH_SCALE_M`], unprojection,
+/// world ← camera.
+pub fn world_view(
+    mesh: &TriangleMesh,
+    cam: &Camera,
+    noise: &Noise,
+    rng: &mut ChaCha8Rng,
+) -> PointCloud {
+    let (depth, cosine) = ray_cast(mesh, cam);
+    let img = DepthImage {
+        seq: 0,
+        device_time_us: 0,
+        width: cam.width as u16,
+        height: cam.height as u16,
+        depth: sensor_depth(&depth, &cosine, cam, noise, DEPTH_SCALE_M, rng),
+    };
+    let mut c = unproject(&img, &cam.intrinsics());
+    let world_from_camera = to_row_major(&rigid_inverse(&cam.camera_from_world));
+    transform_points(&world_from_camera, &mut c.points);
+    c
 }
 
 /// Renders exact per-pixel depth (metres, 0 = no hit) and the incidence cosine.

@@ -1,0 +1,518 @@
+//! `scantag eval live` (#13): the product measured the way a user meets it.
+//! Recordings that carry ground truth (firmware-sim writes label, phenotype
+//! and pose per frame) are replayed through a pipeline file's own sources
+//! (their extrinsics, fusion), preprocessing and model — the real
+//! [`crate::pipeline::run_with_sinks`], threads and all — once for an
+//! enrolment set and once for a query set of the same people in other
+//! poses. Then, query against enrolment:
+//!
+//! - **identity** top-1 / top-3: people ranked by their nearest enrolled
+//!   frame (L2) in a space; a hit when the true label is among the first
+//!   1 / 3 people. Chance: 1/P and 3/P for P enrolled people.
+//! - **E_θ** of the top-k pose neighbours: the Table 2 pose error (mean over
+//!   joints of 1 − |⟨q, q'⟩| between joint quaternions), divided by its mean
+//!   over all query × enrolment pairs (1.0 = random retrieval).
+//! - **phenotype read-out** of z_I: a ridge regression z_I → standardised
+//!   phenotype fitted on the enrolment frames, scored on the queries as MSE
+//!   per parameter divided by that parameter's variance over the queries
+//!   (1.0 = predicting the queries' mean; ≥ 1 = no information). With few
+//!   people the fit has few distinct targets: read it as a trend.
+//!
+//! Differences from `eval retrieval` (full bodies, leave-one-out): queries
+//! never retrieve from their own set, and truth comes from the recordings.
+
+use std::collections::{BTreeMap, BTreeSet};
+use std::path::PathBuf;
+use std::sync::atomic::AtomicBool;
+use std::sync::{Arc, Mutex};
+
+use nalgebra::{DMatrix, Rotation3, UnitQuaternion};
+use serde::Serialize;
+
+use crate::body::{Phenotype, PoseSpec, PHENOTYPE_LABELS};
+use crate::model::Codes;
+use crate::pipeline::sinks::{Sink, Written};
+use crate::pipeline::{Mode, PipelineConfig, RunSummary, Tag};
+use crate::sensor::SensorFrame;
+use crate::{Error, Result};
+
+/// One tagged frame with its ground truth.
+#[derive(Debug, Clone)]
+pub struct LiveFrame {
+    /// Sensor (or booth) id and sequence number.
+    pub sensor: String,
+    /// Sequence number.
+    pub seq: u64,
+    /// The codes the pipeline made.
+    pub codes: Codes,
+    /// Who it is.
+    pub label: String,
+    /// Their phenotype β (raw Anny parameters).
+    pub phenotype: Phenotype,
+    /// Their pose.
+    pub pose: PoseSpec,
+}
+
+/// A sink that keeps every tag's codes with its frame's ground truth.
+/// Frames without truth are counted, not kept.
+#[derive(Debug, Clone, Default)]
+pub struct TruthCollector {
+    frames: Arc<Mutex<Vec<LiveFrame>>>,
+    without_truth: Arc<Mutex<u64>>,
+}
+
+#[derive(serde::Deserialize)]
+struct Truth {
+    label: String,
+    phenotype: Phenotype,
+    #[serde(default)]
+    pose: PoseSpec,
+}
+
+impl TruthCollector {
+    /// The frames kept so far and how many came without truth.
+    pub fn take(&self) -> (Vec<LiveFrame>, u64) {
+        let frames = self.frames.lock().map(|mut f| std::mem::take(&mut *f));
+        let missing = self.without_truth.lock().map(|n| *n);
+        (frames.unwrap_or_default(), missing.unwrap_or(0))
+    }
+}
+
+impl Sink for TruthCollector {
+    fn write(&mut self, tag: &Tag, frame: &SensorFrame) -> Result<Written> {
+        let truth = frame
+            .ground_truth
+            .as_deref()
+            .and_then(|t| serde_json::from_str::<Truth>(t).ok());
+        let (Some(truth), Some(codes)) = (truth, tag.codes.clone()) else {
+            if let Ok(mut n) = self.without_truth.lock() {
+                *n += 1;
+            }
+            return Ok(Written::Stored);
+        };
+        let f = LiveFrame {
+            sensor: tag.sensor.clone(),
+            seq: tag.seq,
+            codes,
+            label: truth.label,
+            phenotype: truth.phenotype,
+            pose: truth.pose,
+        };
+        self.frames
+            .lock()
+            .map_err(|_| Error::invalid("eval live", "collector lock poisoned"))?
+            .push(f);
+        Ok(Written::Stored)
+    }
+
+    fn finish(self: Box<Self>) -> Result<()> {
+        Ok(())
+    }
+}
+
+/// `cfg` made to replay `recordings` (one per configured source, in order,
+/// each keeping that source's extrinsic) losslessly through `model`, with no
+/// gallery and no sinks of its own. Several sources fuse on device time:
+/// recordings of a booth are of hardware-synchronised sensors
+/// (firmware-sim `--sync`).
+///
+/// # Errors
+/// When the counts differ.
+pub fn replay_config(
+    cfg: &PipelineConfig,
+    recordings: &[PathBuf],
+    model: Option<&PathBuf>,
+) -> Result<PipelineConfig> {
+    if recordings.len() != cfg.sources.len() {
+        return Err(Error::invalid(
+            "eval live",
+            format!(
+                "the pipeline has {} source(s), {} recording(s) given (one per source, in order)",
+                cfg.sources.len(),
+                recordings.len()
+            ),
+        ));
+    }
+    let mut c = cfg.clone();
+    for (s, r) in c.sources.iter_mut().zip(recordings) {
+        s.url = r.display().to_string();
+    }
+    c.mode = Mode::Replay;
+    c.fusion_arrival = false;
+    c.max_frames = None;
+    c.gallery = None;
+    c.sinks.clear();
+    if let Some(m) = model {
+        c.model = m.clone();
+    }
+    Ok(c)
+}
+
+/// Replays `recordings` through `cfg` (see [`replay_config`]) and returns
+/// every tagged frame with its truth, plus the run's summary.
+///
+/// # Errors
+/// Setup failures, a source that failed, or no frame with truth.
+pub fn collect(
+    cfg: &PipelineConfig,
+    recordings: &[PathBuf],
+    model: Option<&PathBuf>,
+) -> Result<(Vec<LiveFrame>, RunSummary)> {
+    let c = replay_config(cfg, recordings, model)?;
+    let sink = TruthCollector::default();
+    let summary = crate::pipeline::run_with_sinks(
+        &c,
+        vec![Box::new(sink.clone())],
+        Arc::new(AtomicBool::new(false)),
+        false,
+    )?;
+    let names = || {
+        recordings
+            .iter()
+            .map(|r| r.display().to_string())
+            .collect::<Vec<_>>()
+            .join(", ")
+    };
+    if let Some(e) = &summary.source_error {
+        return Err(Error::invalid("eval live", format!("{}: {e}", names())));
+    }
+    let (mut frames, missing) = sink.take();
+    if frames.is_empty() {
+        return Err(Error::invalid(
+            "eval live",
+            format!(
+                "{}: no tagged frame carries ground truth ({missing} without)",
+                names()
+            ),
+        ));
+    }
+    frames.sort_by(|a, b| a.sensor.cmp(&b.sensor).then(a.seq.cmp(&b.seq)));
+    Ok((frames, summary))
+}
+
+/// Figures of one latent space.
+#[derive(Debug, Clone, Serialize)]
+pub struct SpaceScore {
+    /// `x`, `z`, `z_e` or `z_i`.
+    pub space: String,
+    /// Identity top-1 rate.
+    pub identity_top1: f64,
+    /// Identity top-3 rate.
+    pub identity_top3: f64,
+    /// Normalised E_θ of the top-k neighbours.
+    pub e_theta: f64,
+}
+
+/// The live evaluation of one query set against one enrolment set.
+#[derive(Debug, Clone, Serialize)]
+pub struct LiveReport {
+    /// Query frames scored.
+    pub queries: usize,
+    /// Enrolled frames.
+    pub enrolled: usize,
+    /// Distinct enrolled people.
+    pub people: usize,
+    /// Neighbours for E_θ.
+    pub k: usize,
+    /// Chance identity top-1 (1/P) and top-3 (min(3, P)/P).
+    pub chance_top1: f64,
+    /// See `chance_top1`.
+    pub chance_top3: f64,
+    /// Per space.
+    pub spaces: Vec<SpaceScore>,
+    /// Read-out of z_I: normalised MSE per phenotype parameter.
+    pub readout: BTreeMap<String, f64>,
+    /// Their mean.
+    pub readout_mean: f64,
+}
+
+/// The vector of space `name` (`x`, `z` = z_R ⧺ z_E ⧺ z_I, `z_e`, `z_i`).
+fn space_of(c: &Codes, name: &str) -> Vec<f32> {
+    match name {
+        "x" => c.x.clone(),
+        "z_e" => c.z_e.clone(),
+        "z_i" => c.z_i.clone(),
+        _ => c.z(),
+    }
+}
+
+fn sq_dist(a: &[f32], b: &[f32]) -> f32 {
+    a.iter().zip(b).map(|(x, y)| (x - y) * (x - y)).sum()
+}
+
+/// Gallery indices by distance to `q` (ties by index, so deterministic).
+fn ranked(gallery: &[Vec<f32>], q: &[f32]) -> Vec<usize> {
+    let mut d: Vec<(f32, usize)> = gallery
+        .iter()
+        .enumerate()
+        .map(|(i, g)| (sq_dist(g, q), i))
+        .collect();
+    d.sort_by(|a, b| a.0.total_cmp(&b.0).then(a.1.cmp(&b.1)));
+    d.into_iter().map(|(_, i)| i).collect()
+}
+
+/// Joint quaternions of `pose` over `bones` (a bone it does not move is at
+/// identity), as `eval retrieval` reads them from a dataset.
+fn joint_quaternions(pose: &PoseSpec, bones: &[String]) -> Vec<UnitQuaternion<f64>> {
+    bones
+        .iter()
+        .map(|b| {
+            let e = pose.bones.get(b).copied().unwrap_or([0.0; 3]);
+            UnitQuaternion::from_rotation_matrix(&Rotation3::from_matrix_unchecked(
+                crate::body::euler_xyz_deg(e),
+            ))
+        })
+        .collect()
+}
+
+fn e_theta(a: &[UnitQuaternion<f64>], b: &[UnitQuaternion<f64>]) -> f64 {
+    if a.is_empty() {
+        return 0.0;
+    }
+    a.iter()
+        .zip(b)
+        .map(|(p, q)| 1.0 - p.coords.dot(&q.coords).abs())
+        .sum::<f64>()
+        / a.len() as f64
+}
+
+/// Scores `queries` against `enrolled` (see the module doc).
+///
+/// # Errors
+/// When either set is empty.
+pub fn score(enrolled: &[LiveFrame], queries: &[LiveFrame], k: usize) -> Result<LiveReport> {
+    if enrolled.is_empty() || queries.is_empty() || k == 0 {
+        return Err(Error::invalid(
+            "eval live",
+            "needs enrolled frames, query frames and k ≥ 1",
+        ));
+    }
+    let people: BTreeSet<&str> = enrolled.iter().map(|f| f.label.as_str()).collect();
+    let p = people.len() as f64;
+    let bones: Vec<String> = enrolled
+        .iter()
+        .chain(queries)
+        .flat_map(|f| f.pose.bones.keys().cloned())
+        .collect::<BTreeSet<_>>()
+        .into_iter()
+        .collect();
+    let gq: Vec<_> = enrolled
+        .iter()
+        .map(|f| joint_quaternions(&f.pose, &bones))
+        .collect();
+    let qq: Vec<_> = queries
+        .iter()
+        .map(|f| joint_quaternions(&f.pose, &bones))
+        .collect();
+    let mut all_pairs = 0.0;
+    for a in &qq {
+        for b in &gq {
+            all_pairs += e_theta(a, b);
+        }
+    }
+    all_pairs /= (qq.len() * gq.len()) as f64;
+    let k = k.min(enrolled.len());
+    let mut spaces = Vec::new();
+    for name in ["x", "z", "z_e", "z_i"] {
+        let g: Vec<Vec<f32>> = enrolled.iter().map(|f| space_of(&f.codes, name)).collect();
+        let (mut top1, mut top3, mut et) = (0usize, 0usize, 0.0);
+        for (qi, q) in queries.iter().enumerate() {
+            let order = ranked(&g, &space_of(&q.codes, name));
+            let mut named: Vec<&str> = Vec::new();
+            for &i in &order {
+                let l = enrolled[i].label.as_str();
+                if !named.contains(&l) {
+                    named.push(l);
+                    if named.len() == 3 {
+                        break;
+                    }
+                }
+            }
+            top1 += usize::from(named.first() == Some(&q.label.as_str()));
+            top3 += usize::from(named.contains(&q.label.as_str()));
+            et += order[..k]
+                .iter()
+                .map(|&i| e_theta(&qq[qi], &gq[i]))
+                .sum::<f64>()
+                / k as f64;
+        }
+        let n = queries.len() as f64;
+        spaces.push(SpaceScore {
+            space: name.to_string(),
+            identity_top1: top1 as f64 / n,
+            identity_top3: top3 as f64 / n,
+            e_theta: if all_pairs > 0.0 {
+                et / n / all_pairs
+            } else {
+                f64::NAN
+            },
+        });
+    }
+    let readout = phenotype_readout(enrolled, queries);
+    let readout_mean = readout.iter().sum::<f64>() / readout.len() as f64;
+    Ok(LiveReport {
+        queries: queries.len(),
+        enrolled: enrolled.len(),
+        people: people.len(),
+        k,
+        chance_top1: 1.0 / p,
+        chance_top3: 3.0f64.min(p) / p,
+        spaces,
+        readout: PHENOTYPE_LABELS
+            .iter()
+            .zip(readout)
+            .map(|(l, v)| (l.to_string(), v))
+            .collect(),
+        readout_mean,
+    })
+}
+
+/// Ridge strength, relative to the mean diagonal of the (standardised)
+/// Gram matrix: enough to keep a fit on a few people stable.
+const RIDGE: f64 = 1e-2;
+
+/// The z_I → phenotype ridge read-out (see the module doc): normalised MSE
+/// per parameter on the queries.
+fn phenotype_readout(enrolled: &[LiveFrame], queries: &[LiveFrame]) -> [f64; 6] {
+    let d = enrolled[0].codes.z_i.len();
+    let n = enrolled.len();
+    // Standardise the codes by the enrolment statistics; a bias column.
+    let mut mean = vec![0.0; d];
+    let mut sd = vec![0.0; d];
+    for f in enrolled {
+        for (j, v) in f.codes.z_i.iter().enumerate() {
+            mean[j] += *v as f64 / n as f64;
+        }
+    }
+    for f in enrolled {
+        for (j, v) in f.codes.z_i.iter().enumerate() {
+            sd[j] += (*v as f64 - mean[j]).powi(2) / n as f64;
+        }
+    }
+    let sd: Vec<f64> = sd.iter().map(|s| s.sqrt().max(1e-9)).collect();
+    let design = |fs: &[LiveFrame]| {
+        DMatrix::from_fn(fs.len(), d + 1, |i, j| {
+            if j == d {
+                1.0
+            } else {
+                (fs[i].codes.z_i.get(j).copied().unwrap_or(0.0) as f64 - mean[j]) / sd[j]
+            }
+        })
+    };
+    let xg = design(enrolled);
+    let xq = design(queries);
+    let mut gram = xg.transpose() * &xg;
+    let lambda = RIDGE * n as f64;
+    for j in 0..d {
+        gram[(j, j)] += lambda; // the bias is not shrunk
+    }
+    let mut out = [f64::NAN; 6];
+    let Some(chol) = gram.cholesky() else {
+        return out;
+    };
+    for (p, o) in out.iter_mut().enumerate() {
+        let y = DMatrix::from_fn(n, 1, |i, _| enrolled[i].phenotype[p]);
+        let w = chol.solve(&(xg.transpose() * y));
+        let pred = &xq * w;
+        let m = queries.len() as f64;
+        let truth: Vec<f64> = queries.iter().map(|f| f.phenotype[p]).collect();
+        let tmean = truth.iter().sum::<f64>() / m;
+        let var = truth.iter().map(|t| (t - tmean).powi(2)).sum::<f64>() / m;
+        let mse = truth
+            .iter()
+            .enumerate()
+            .map(|(i, t)| (pred[(i, 0)] - t).powi(2))
+            .sum::<f64>()
+            / m;
+        *o = if var > 0.0 { mse / var } else { f64::NAN };
+    }
+    out
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn frame(label: &str, phen: Phenotype, bend: f64, z_i: Vec<f32>, z_e: Vec<f32>) -> LiveFrame {
+        let mut pose = PoseSpec::default();
+        pose.bones.insert("upperarm01.L".into(), [bend, 0.0, 0.0]);
+        LiveFrame {
+            sensor: "s".into(),
+            seq: 0,
+            codes: Codes {
+                r: [1.0, 0.0, 0.0, 0.0],
+                x: z_i.clone(),
+                z_r: vec![0.0],
+                z_e,
+                z_i,
+                logvar_r: vec![],
+                logvar_e: vec![],
+                logvar_i: vec![],
+            },
+            label: label.into(),
+            phenotype: phen,
+            pose,
+        }
+    }
+
+    /// Four people; z_I is their height, z_E their arm angle. Queries are
+    /// the same people in other poses. z_I names everyone; z_E names
+    /// nobody reliably but finds the pose exactly (E_θ of the exact pose
+    /// is 0, so the normalised E_θ is 0); the read-out of height is exact
+    /// (a linear function of z_I) up to the ridge.
+    #[test]
+    fn separated_codes_score_as_an_analytic_case_predicts() {
+        let heights = [0.2, 0.4, 0.6, 0.8];
+        let bends = [0.0, 30.0, 60.0];
+        let mut enrolled = Vec::new();
+        let mut queries = Vec::new();
+        for (p, h) in heights.iter().enumerate() {
+            let phen = [0.5, 0.5, 0.5, 0.5, *h, p as f64 / 3.0];
+            let l = format!("p{p}");
+            for (j, b) in bends.iter().enumerate() {
+                enrolled.push(frame(&l, phen, *b, vec![*h as f32], vec![*b as f32]));
+                // Queries hold the poses of another person's enrolment.
+                let qb = bends[(j + p) % 3];
+                queries.push(frame(&l, phen, qb, vec![*h as f32 + 0.01], vec![qb as f32]));
+            }
+        }
+        let r = score(&enrolled, &queries, 1).unwrap();
+        assert_eq!(r.people, 4);
+        assert!((r.chance_top1 - 0.25).abs() < 1e-12 && (r.chance_top3 - 0.75).abs() < 1e-12);
+        let by = |s: &str| r.spaces.iter().find(|x| x.space == s).unwrap().clone();
+        assert_eq!(by("z_i").identity_top1, 1.0);
+        assert!(by("z_e").e_theta.abs() < 1e-12, "{}", by("z_e").e_theta);
+        // Each z_E value is held by all four people: ties go to the lowest
+        // index, person 0, so z_E names a quarter of the queries.
+        assert!((by("z_e").identity_top1 - 0.25).abs() < 1e-12);
+        assert!(by("z_i").e_theta > 0.5, "{}", by("z_i").e_theta);
+        // Height = 0.2 + 0.2·p exactly linear in z_I; proportions = p/3 too.
+        assert!(r.readout["height"] < 0.02, "{:?}", r.readout);
+        assert!(r.readout["proportions"] < 0.02, "{:?}", r.readout);
+        // Constant parameters have no variance: NaN, not a fake figure.
+        assert!(r.readout["gender"].is_nan());
+    }
+
+    /// A code that carries nothing (constant) reads out at the queries'
+    /// variance or worse, and identity falls to ties (the first person).
+    #[test]
+    fn a_constant_code_is_no_better_than_chance() {
+        let mut enrolled = Vec::new();
+        let mut queries = Vec::new();
+        for p in 0..5 {
+            let phen = [0.5, 0.5, 0.5, 0.5, 0.1 * p as f64, 0.5];
+            let l = format!("p{p}");
+            enrolled.push(frame(&l, phen, 10.0, vec![0.0], vec![0.0]));
+            queries.push(frame(&l, phen, 20.0, vec![0.0], vec![0.0]));
+        }
+        let r = score(&enrolled, &queries, 1).unwrap();
+        let zi = r.spaces.iter().find(|x| x.space == "z_i").unwrap();
+        assert!((zi.identity_top1 - 0.2).abs() < 1e-12);
+        assert!(r.readout["height"] >= 1.0 - 1e-9, "{:?}", r.readout);
+    }
+
+    #[test]
+    fn empty_sets_are_an_error() {
+        assert!(score(&[], &[], 3).is_err());
+    }
+}

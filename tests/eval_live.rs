@@ -1,0 +1,139 @@
+//! `scantag eval live` (#13) on the shipped ten-people recordings
+//! (`recordings/ten-*.mcap`, made by `bash recordings/make.sh ten`): a
+//! booth replay fuses every synchronised set, the same way on every run;
+//! every frame is scored; the shipped model's identity figures hold their
+//! measured level; a wrong recording count is a clear error.
+
+#![allow(clippy::unwrap_used, clippy::expect_used)] // test code: a panic is the failure report
+
+use std::path::{Path, PathBuf};
+use std::process::Command;
+
+use scantag::recording::ReplaySource;
+use scantag::sensor::fusion::{BoothSensor, FusedSource, TimeBase};
+use scantag::sensor::Source;
+
+const ROOT: &str = env!("CARGO_MANIFEST_DIR");
+const SENSORS: [&str; 3] = ["front", "back-left", "back-right"];
+
+/// The shipped model's booth identity top-1 by z_I on these recordings
+/// must not fall below this (measured 0.17, chance 0.10; #13's bar for a
+/// model trained on views is 0.85 — raise this when one ships).
+const SHIPPED_BOOTH_TOP1_FLOOR: f64 = 0.15;
+
+fn set(name: &str) -> Vec<PathBuf> {
+    SENSORS
+        .iter()
+        .map(|s| Path::new(ROOT).join(format!("recordings/ten-{name}-{s}.mcap")))
+        .collect()
+}
+
+fn joined(p: &[PathBuf]) -> String {
+    p.iter()
+        .map(|p| p.display().to_string())
+        .collect::<Vec<_>>()
+        .join(",")
+}
+
+fn eval_live(pipeline: &str, enrol: &[PathBuf], query: &[PathBuf]) -> std::process::Output {
+    Command::new(env!("CARGO_BIN_EXE_scantag"))
+        .current_dir(ROOT)
+        .args(["eval", "live", "--json", "--pipeline", pipeline])
+        .args(["--enrol", &joined(enrol), "--query", &joined(query)])
+        .output()
+        .unwrap()
+}
+
+#[test]
+fn a_booth_replay_fuses_every_synchronised_set_in_order() {
+    let sensors = set("query")
+        .iter()
+        .map(|p| BoothSensor {
+            source: Box::new(ReplaySource::open(p, false).unwrap()),
+            extrinsic: scantag::recording::IDENTITY,
+        })
+        .collect();
+    let mut booth = FusedSource::new("booth", sensors, 40_000_000, TimeBase::Device)
+        .unwrap()
+        .lossless(true);
+    let mut n = 0u64;
+    while let Some(f) = booth.next_frame().unwrap() {
+        let truth: serde_json::Value =
+            serde_json::from_str(f.ground_truth.as_deref().unwrap()).unwrap();
+        // Set k holds every sensor's frame k (stamped k/30 s by --sync).
+        assert_eq!(truth["seq"].as_u64(), Some(n), "set {n}");
+        assert_eq!(
+            f.stamp_ns,
+            (n as f64 * 1e9 / 30.0 / 1e3).round() as u64 * 1000
+        );
+        n += 1;
+    }
+    assert_eq!(n, 60);
+    assert_eq!(booth.unmatched, 0);
+}
+
+#[test]
+fn the_shipped_model_on_held_out_people_booth_and_single_sensor() {
+    let booth = eval_live(
+        "pipelines/booth-3-sensors.toml",
+        &set("enrol"),
+        &set("query"),
+    );
+    assert!(
+        booth.status.success(),
+        "{}",
+        String::from_utf8_lossy(&booth.stderr)
+    );
+    let r: serde_json::Value = serde_json::from_slice(&booth.stdout).unwrap();
+    assert_eq!(r["queries"], 60);
+    assert_eq!(r["enrolled"], 60);
+    assert_eq!(r["people"], 10);
+    assert!((r["chance_top1"].as_f64().unwrap() - 0.1).abs() < 1e-12);
+    let space = |r: &serde_json::Value, s: &str| {
+        r["spaces"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .find(|x| x["space"] == s)
+            .unwrap()
+            .clone()
+    };
+    let zi = space(&r, "z_i");
+    let top1 = zi["identity_top1"].as_f64().unwrap();
+    assert!(
+        top1 >= SHIPPED_BOOTH_TOP1_FLOOR,
+        "booth identity top-1 {top1}"
+    );
+    assert!(zi["identity_top3"].as_f64().unwrap() >= top1);
+    // The same evaluation twice: identical (lossless, deterministic replay).
+    let again = eval_live(
+        "pipelines/booth-3-sensors.toml",
+        &set("enrol"),
+        &set("query"),
+    );
+    assert_eq!(booth.stdout, again.stdout);
+
+    let single = eval_live(
+        "pipelines/replay.toml",
+        &set("enrol")[..1],
+        &set("query")[..1],
+    );
+    assert!(single.status.success());
+    let s: serde_json::Value = serde_json::from_slice(&single.stdout).unwrap();
+    assert_eq!(s["queries"], 60);
+    // E_θ is normalised by its all-pairs mean: random retrieval is ~1.
+    let et = space(&s, "z_e")["e_theta"].as_f64().unwrap();
+    assert!(et > 0.0 && et < 1.2, "{et}");
+}
+
+#[test]
+fn a_recording_per_pipeline_source_or_a_clear_error() {
+    let out = eval_live(
+        "pipelines/booth-3-sensors.toml",
+        &set("enrol")[..1],
+        &set("query"),
+    );
+    assert_eq!(out.status.code(), Some(1));
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(err.contains("3 source(s), 1 recording(s)"), "{err}");
+}
