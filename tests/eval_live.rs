@@ -17,9 +17,10 @@ const ROOT: &str = env!("CARGO_MANIFEST_DIR");
 const SENSORS: [&str; 3] = ["front", "back-left", "back-right"];
 
 /// The shipped model's booth identity top-1 by z_I on these recordings
-/// must not fall below this (measured 0.17, chance 0.10; #13's bar for a
-/// model trained on views is 0.85 — raise this when one ships).
-const SHIPPED_BOOTH_TOP1_FLOOR: f64 = 0.15;
+/// must not fall below this (measured 0.32 = 19 of 60, chance 0.10; the
+/// model before it, selected with labels, 0.17). #13's bar is 0.85: raise
+/// this when a model that meets it ships.
+const SHIPPED_BOOTH_TOP1_FLOOR: f64 = 0.25;
 
 fn set(name: &str) -> Vec<PathBuf> {
     SENSORS

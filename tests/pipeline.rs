@@ -14,8 +14,10 @@ use std::sync::Arc;
 use scantag::pipeline::{run, GallerySource, Mode, PipelineConfig, SinkConfig};
 
 const ROOT: &str = env!("CARGO_MANIFEST_DIR");
-/// Required top-1 same-person rate by shape (chance: 1/3; measured 0.628, the
-/// margin leaves room for a few frames to flip on another CPU's float rounding).
+/// Required top-1 same-person rate by shape (chance: 1/3; measured 0.583 with
+/// the metric model shipped for #12 — 0.628 with the label-selected one
+/// before it; the margin leaves room for a few frames to flip on another
+/// CPU's float rounding).
 const SAME_PERSON_AT_LEAST: f64 = 0.55;
 
 #[test]

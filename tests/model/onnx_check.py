@@ -63,10 +63,18 @@ def main():
             src = os.path.join(tmp, f"c{trial}.ply")
             write_ply(src, pts)
             out = json.loads(subprocess.run([args.bin, "encode", src, "--model", model, "--json"], check=True, capture_output=True, text=True).stdout)
-            # The model's preprocessing: all 512 points, centroid, unit sphere (f64 as scantag).
+            # The model's preprocessing (f64 as scantag): all its input
+            # points, centred on the centroid, then scaled into the unit
+            # sphere — or, for "centroid-metric" (#12), left in metres.
             p = pts.astype(np.float64)
             c = p.mean(axis=0)
-            r = np.sqrt(((p - c) ** 2).sum(axis=1).max())
+            norm = card.get("normalization", "centroid")
+            if norm == "centroid":
+                r = np.sqrt(((p - c) ** 2).sum(axis=1).max())
+            elif norm == "centroid-metric":
+                r = 1.0
+            else:
+                sys.exit(f"{model}: normalization {norm!r} has no reference here")
             x = ((p - c) / r).astype(np.float32)[None]
             res = dict(zip([o.name for o in sess.get_outputs()], sess.run(None, {"points": x})))
             codes = out["codes"]
