@@ -222,7 +222,7 @@ pub struct LiveReport {
     pub spaces: Vec<SpaceScore>,
     /// Read-out of z_I: normalised MSE per phenotype parameter.
     pub readout: BTreeMap<String, f64>,
-    /// Their mean.
+    /// Their mean over the parameters that vary among the queries.
     pub readout_mean: f64,
 }
 
@@ -349,7 +349,9 @@ pub fn score(enrolled: &[LiveFrame], queries: &[LiveFrame], k: usize) -> Result<
         });
     }
     let readout = phenotype_readout(enrolled, queries);
-    let readout_mean = readout.iter().sum::<f64>() / readout.len() as f64;
+    // Over the parameters that vary among the queries (NaN otherwise).
+    let finite: Vec<f64> = readout.iter().copied().filter(|v| v.is_finite()).collect();
+    let readout_mean = finite.iter().sum::<f64>() / finite.len() as f64;
     Ok(LiveReport {
         queries: queries.len(),
         enrolled: enrolled.len(),
@@ -489,8 +491,10 @@ mod tests {
         // Height = 0.2 + 0.2·p exactly linear in z_I; proportions = p/3 too.
         assert!(r.readout["height"] < 0.02, "{:?}", r.readout);
         assert!(r.readout["proportions"] < 0.02, "{:?}", r.readout);
-        // Constant parameters have no variance: NaN, not a fake figure.
+        // Constant parameters have no variance: NaN, not a fake figure,
+        // and left out of the mean (height and proportions, both ≈ 0).
         assert!(r.readout["gender"].is_nan());
+        assert!(r.readout_mean < 0.02, "{}", r.readout_mean);
     }
 
     /// A code that carries nothing (constant) reads out at the queries'
