@@ -106,6 +106,10 @@ fn the_shipped_model_on_held_out_people_booth_and_single_sensor() {
         "booth identity top-1 {top1}"
     );
     assert!(zi["identity_top3"].as_f64().unwrap() >= top1);
+    // The one-number baseline is scored too, and the booth's z_I beats it
+    // (measured 0.32 vs 0.22).
+    let height = space(&r, "height")["identity_top1"].as_f64().unwrap();
+    assert!(top1 > height, "z_I {top1} vs height alone {height}");
     // The same evaluation twice: identical (lossless, deterministic replay).
     let again = eval_live(
         "pipelines/booth-3-sensors.toml",

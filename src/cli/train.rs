@@ -223,7 +223,7 @@ fn run_live_eval(l: LiveEvalArgs) -> anyhow::Result<()> {
         println!("{}", serde_json::to_string_pretty(&r)?);
         return Ok(());
     }
-    println!("| | X | z | z_E | z_I | chance |\n|---|---|---|---|---|---|");
+    println!("| | X | z | z_E | z_I | height alone | chance |\n|---|---|---|---|---|---|---|");
     let row = |f: &dyn Fn(&live_eval::SpaceScore) -> f64| {
         r.spaces
             .iter()

@@ -18,6 +18,10 @@
 //!   (1.0 = predicting the queries' mean; ≥ 1 = no information). With few
 //!   people the fit has few distinct targets: read it as a trend.
 //!
+//! - a **baseline**: the same identity and E_θ figures for `height`, the
+//!   vertical extent of the preprocessed cloud in metres — one number the
+//!   sensor measures for free, which the codes should beat.
+//!
 //! Differences from `eval retrieval` (full bodies, leave-one-out): queries
 //! never retrieve from their own set, and truth comes from the recordings.
 
@@ -45,6 +49,10 @@ pub struct LiveFrame {
     pub seq: u64,
     /// The codes the pipeline made.
     pub codes: Codes,
+    /// Vertical extent of the preprocessed world-frame cloud, metres (a
+    /// one-number size cue the sensor gives for free: the `height`
+    /// baseline space).
+    pub extent_z_m: f32,
     /// Who it is.
     pub label: String,
     /// Their phenotype β (raw Anny parameters).
@@ -90,10 +98,18 @@ impl Sink for TruthCollector {
             }
             return Ok(Written::Stored);
         };
+        let (lo, hi) = frame
+            .cloud
+            .points
+            .iter()
+            .fold((f32::INFINITY, f32::NEG_INFINITY), |(lo, hi), p| {
+                (lo.min(p[2]), hi.max(p[2]))
+            });
         let f = LiveFrame {
             sensor: tag.sensor.clone(),
             seq: tag.seq,
             codes,
+            extent_z_m: if hi >= lo { hi - lo } else { 0.0 },
             label: truth.label,
             phenotype: truth.phenotype,
             pose: truth.pose,
@@ -193,7 +209,8 @@ pub fn collect(
 /// Figures of one latent space.
 #[derive(Debug, Clone, Serialize)]
 pub struct SpaceScore {
-    /// `x`, `z`, `z_e` or `z_i`.
+    /// `x`, `z`, `z_e`, `z_i`, or `height` (the cloud's vertical extent
+    /// alone: a baseline the codes should beat).
     pub space: String,
     /// Identity top-1 rate.
     pub identity_top1: f64,
@@ -226,12 +243,15 @@ pub struct LiveReport {
     pub readout_mean: f64,
 }
 
-/// The vector of space `name` (`x`, `z` = z_R ⧺ z_E ⧺ z_I, `z_e`, `z_i`).
-fn space_of(c: &Codes, name: &str) -> Vec<f32> {
+/// The vector of space `name` (`x`, `z` = z_R ⧺ z_E ⧺ z_I, `z_e`, `z_i`,
+/// `height`).
+fn space_of(f: &LiveFrame, name: &str) -> Vec<f32> {
+    let c = &f.codes;
     match name {
         "x" => c.x.clone(),
         "z_e" => c.z_e.clone(),
         "z_i" => c.z_i.clone(),
+        "height" => vec![f.extent_z_m],
         _ => c.z(),
     }
 }
@@ -313,11 +333,11 @@ pub fn score(enrolled: &[LiveFrame], queries: &[LiveFrame], k: usize) -> Result<
     all_pairs /= (qq.len() * gq.len()) as f64;
     let k = k.min(enrolled.len());
     let mut spaces = Vec::new();
-    for name in ["x", "z", "z_e", "z_i"] {
-        let g: Vec<Vec<f32>> = enrolled.iter().map(|f| space_of(&f.codes, name)).collect();
+    for name in ["x", "z", "z_e", "z_i", "height"] {
+        let g: Vec<Vec<f32>> = enrolled.iter().map(|f| space_of(f, name)).collect();
         let (mut top1, mut top3, mut et) = (0usize, 0usize, 0.0);
         for (qi, q) in queries.iter().enumerate() {
-            let order = ranked(&g, &space_of(&q.codes, name));
+            let order = ranked(&g, &space_of(q, name));
             let mut named: Vec<&str> = Vec::new();
             for &i in &order {
                 let l = enrolled[i].label.as_str();
@@ -441,6 +461,7 @@ mod tests {
         LiveFrame {
             sensor: "s".into(),
             seq: 0,
+            extent_z_m: 1.0,
             codes: Codes {
                 r: [1.0, 0.0, 0.0, 0.0],
                 x: z_i.clone(),
