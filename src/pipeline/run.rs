@@ -244,17 +244,13 @@ fn sink_actor(
                     if let Some(old) = slot.sink.take() {
                         let _ = old.finish();
                     }
-                    match reopen {
-                        Some(backoff) => {
+                    // `reopen` is None for a caller's sink (no configuration).
+                    match reopen.zip(slot.cfg.clone()) {
+                        Some((backoff, cfg)) => {
                             slot.attempts += 1;
                             c.sink_restarts.fetch_add(1, Ordering::Relaxed);
                             wait_unless_stopped(backoff, &stop);
-                            let cfg = slot.cfg.as_ref().ok_or_else(|| {
-                                Error::invalid("sink", "a caller's sink cannot be reopened")
-                            });
-                            match cfg.and_then(|cfg| {
-                                open_sink(cfg, slot.attempts, slot.camera_extrinsic)
-                            }) {
+                            match open_sink(&cfg, slot.attempts, slot.camera_extrinsic) {
                                 Ok(s) => slot.sink = Some(s),
                                 Err(e2) => {
                                     tracing::error!(error = %e2, "reopening a sink failed");
