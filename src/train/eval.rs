@@ -88,7 +88,16 @@ fn joint_quaternions(s: &Sample, bones: &[String]) -> Result<Vec<UnitQuaternion<
         .pose
         .as_ref()
         .ok_or_else(|| Error::invalid("data", format!("shape {} has no pose", s.record.id)))?;
-    Ok(bones
+    Ok(pose_quaternions(pose, bones))
+}
+
+/// Joint quaternions of `pose` over `bones` (a bone it does not move is at
+/// identity): what E_θ compares.
+pub(crate) fn pose_quaternions(
+    pose: &crate::body::PoseSpec,
+    bones: &[String],
+) -> Vec<UnitQuaternion<f64>> {
+    bones
         .iter()
         .map(|b| {
             let e = pose.bones.get(b).copied().unwrap_or([0.0; 3]);
@@ -96,7 +105,7 @@ fn joint_quaternions(s: &Sample, bones: &[String]) -> Result<Vec<UnitQuaternion<
                 crate::body::euler_xyz_deg(e),
             ))
         })
-        .collect())
+        .collect()
 }
 
 /// Mean squared difference of two standardised phenotypes.
@@ -135,7 +144,8 @@ fn standardise(betas: &[[f64; 6]]) -> Vec<[f64; 6]> {
         .collect()
 }
 
-fn e_theta(a: &[UnitQuaternion<f64>], b: &[UnitQuaternion<f64>]) -> f64 {
+/// The Table 2 pose error: mean over joints of 1 − |⟨q, q'⟩|.
+pub(crate) fn e_theta(a: &[UnitQuaternion<f64>], b: &[UnitQuaternion<f64>]) -> f64 {
     if a.is_empty() {
         return 0.0;
     }
@@ -296,6 +306,7 @@ pub fn retrieval(
         Split::Test,
         8000.min(data.manifest.params.surface_points),
         Some(n),
+        None,
         progress,
     )?;
     if samples.len() <= k {
@@ -444,8 +455,8 @@ pub fn classify(
     progress: bool,
 ) -> Result<ClassifyTable> {
     let n_t = data.manifest.params.surface_points;
-    let train = load_samples(data, Split::Train, n_t, Some(n_train), progress)?;
-    let test = load_samples(data, Split::Test, n_t, Some(n_test), progress)?;
+    let train = load_samples(data, Split::Train, n_t, Some(n_train), None, progress)?;
+    let test = load_samples(data, Split::Test, n_t, Some(n_test), None, progress)?;
     let label = |s: &Sample| {
         s.record
             .digit

@@ -30,14 +30,16 @@ use std::path::PathBuf;
 use std::sync::atomic::AtomicBool;
 use std::sync::{Arc, Mutex};
 
-use nalgebra::{DMatrix, Rotation3, UnitQuaternion};
+use nalgebra::DMatrix;
 use serde::Serialize;
 
 use crate::body::{Phenotype, PoseSpec, PHENOTYPE_LABELS};
+use crate::gallery::brute_force;
 use crate::model::Codes;
 use crate::pipeline::sinks::{Sink, Written};
 use crate::pipeline::{Mode, PipelineConfig, RunSummary, Tag};
 use crate::sensor::SensorFrame;
+use crate::train::eval::{e_theta, pose_quaternions};
 use crate::{Error, Result};
 
 /// One tagged frame with its ground truth.
@@ -256,46 +258,6 @@ fn space_of(f: &LiveFrame, name: &str) -> Vec<f32> {
     }
 }
 
-fn sq_dist(a: &[f32], b: &[f32]) -> f32 {
-    a.iter().zip(b).map(|(x, y)| (x - y) * (x - y)).sum()
-}
-
-/// Gallery indices by distance to `q` (ties by index, so deterministic).
-fn ranked(gallery: &[Vec<f32>], q: &[f32]) -> Vec<usize> {
-    let mut d: Vec<(f32, usize)> = gallery
-        .iter()
-        .enumerate()
-        .map(|(i, g)| (sq_dist(g, q), i))
-        .collect();
-    d.sort_by(|a, b| a.0.total_cmp(&b.0).then(a.1.cmp(&b.1)));
-    d.into_iter().map(|(_, i)| i).collect()
-}
-
-/// Joint quaternions of `pose` over `bones` (a bone it does not move is at
-/// identity), as `eval retrieval` reads them from a dataset.
-fn joint_quaternions(pose: &PoseSpec, bones: &[String]) -> Vec<UnitQuaternion<f64>> {
-    bones
-        .iter()
-        .map(|b| {
-            let e = pose.bones.get(b).copied().unwrap_or([0.0; 3]);
-            UnitQuaternion::from_rotation_matrix(&Rotation3::from_matrix_unchecked(
-                crate::body::euler_xyz_deg(e),
-            ))
-        })
-        .collect()
-}
-
-fn e_theta(a: &[UnitQuaternion<f64>], b: &[UnitQuaternion<f64>]) -> f64 {
-    if a.is_empty() {
-        return 0.0;
-    }
-    a.iter()
-        .zip(b)
-        .map(|(p, q)| 1.0 - p.coords.dot(&q.coords).abs())
-        .sum::<f64>()
-        / a.len() as f64
-}
-
 /// Scores `queries` against `enrolled` (see the module doc).
 ///
 /// # Errors
@@ -318,11 +280,11 @@ pub fn score(enrolled: &[LiveFrame], queries: &[LiveFrame], k: usize) -> Result<
         .collect();
     let gq: Vec<_> = enrolled
         .iter()
-        .map(|f| joint_quaternions(&f.pose, &bones))
+        .map(|f| pose_quaternions(&f.pose, &bones))
         .collect();
     let qq: Vec<_> = queries
         .iter()
-        .map(|f| joint_quaternions(&f.pose, &bones))
+        .map(|f| pose_quaternions(&f.pose, &bones))
         .collect();
     let mut all_pairs = 0.0;
     for a in &qq {
@@ -337,7 +299,11 @@ pub fn score(enrolled: &[LiveFrame], queries: &[LiveFrame], k: usize) -> Result<
         let g: Vec<Vec<f32>> = enrolled.iter().map(|f| space_of(f, name)).collect();
         let (mut top1, mut top3, mut et) = (0usize, 0usize, 0.0);
         for (qi, q) in queries.iter().enumerate() {
-            let order = ranked(&g, &space_of(q, name));
+            // Every enrolled frame, nearest first (ties by index).
+            let order: Vec<usize> = brute_force(&g, &space_of(q, name), g.len())
+                .into_iter()
+                .map(|h| h.row)
+                .collect();
             let mut named: Vec<&str> = Vec::new();
             for &i in &order {
                 let l = enrolled[i].label.as_str();
