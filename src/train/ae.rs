@@ -21,9 +21,7 @@ use crate::train::config::TrainConfig;
 use crate::train::dataset::{Dataset, Split};
 use crate::train::losses::chamfer_hausdorff;
 use crate::train::nets::Autoencoder;
-use crate::train::samples::{
-    attach_views, augmented_input, augmented_pair, flatten, load_samples, Sample,
-};
+use crate::train::samples::{augmented_input, augmented_pair, flatten, load_samples, Sample};
 
 /// Options of one `scantag train ae` run.
 #[derive(Debug, Clone)]
@@ -174,29 +172,23 @@ pub fn train_ae(run: &AeRun) -> Result<AeSummary> {
     std::fs::create_dir_all(&run.out).map_err(|e| Error::io(&run.out, e))?;
     let data = Dataset::open(&run.data)?;
     tracing::info!(dataset = %run.data.display(), shapes = data.shapes.len(), "loading training shapes");
-    let mut train = load_samples(
+    let views = cfg.views.as_ref().map(|v| (v, cfg.seed));
+    let train = load_samples(
         &data,
         Split::Train,
         cfg.ae.surface_points,
         cfg.ae.max_shapes,
+        views,
         run.progress,
     )?;
-    let mut test = load_samples(
+    let test = load_samples(
         &data,
         Split::Test,
         cfg.ae.surface_points,
         Some(cfg.ae.batch * 4),
+        views,
         false,
     )?;
-    if let Some(v) = &cfg.views {
-        tracing::info!(
-            per_body = v.per_body,
-            booth = v.booth,
-            "rendering virtual scans"
-        );
-        attach_views(&mut train, &data, v, cfg.seed, run.progress)?;
-        attach_views(&mut test, &data, v, cfg.seed, false)?;
-    }
     if train.len() < cfg.ae.batch {
         return Err(Error::invalid(
             "data",

@@ -9,7 +9,8 @@ use rand::Rng;
 use crate::cloud::PointCloud;
 use crate::error::Result;
 use crate::preprocess::{normalize, Centering};
-use crate::train::dataset::{Dataset, ShapeRecord, ShapeSource, Split};
+use crate::train::dataset::{surface_points_of, Dataset, ShapeRecord, ShapeSource, Split};
+use crate::train::views::ViewsConfig;
 
 /// The height axis of the training shapes (Anny bodies stand along +z;
 /// digits are height fields along z).
@@ -28,15 +29,21 @@ pub struct Sample {
 }
 
 /// Loads `split` of a dataset with `n_t` surface points per shape, at most
-/// `limit` shapes (in dataset order), showing progress.
+/// `limit` shapes (in dataset order), on all cores, showing progress.
+/// With `views = Some((cfg, seed))` each shape also gets `cfg.per_body`
+/// virtual scans of the same regenerated mesh (see [`crate::train::views`]),
+/// deterministic from `seed` and the shape id; a shape no view sees keeps
+/// its whole-body points as input.
 ///
 /// # Errors
-/// When the dataset's source or a shape cannot be regenerated.
+/// When the dataset's source or a shape cannot be regenerated, or a view
+/// cannot be preprocessed.
 pub fn load_samples(
     data: &Dataset,
     split: Split,
     n_t: usize,
     limit: Option<usize>,
+    views: Option<(&ViewsConfig, u64)>,
     progress: bool,
 ) -> Result<Vec<Sample>> {
     let source = ShapeSource::open(&data.manifest, None)?;
@@ -57,12 +64,21 @@ pub fn load_samples(
                 s.spawn(move || {
                     part.iter()
                         .map(|rec| {
-                            let c = source.surface_points(rec, n_t)?;
+                            let mesh = source.mesh(rec)?;
+                            let c = surface_points_of(&mesh, rec, n_t)?;
+                            let views = match views {
+                                Some((cfg, seed)) => cfg.render(
+                                    &mesh,
+                                    seed.wrapping_mul(0x9E37_79B9_7F4A_7C15)
+                                        .wrapping_add(rec.id as u64),
+                                )?,
+                                None => Vec::new(),
+                            };
                             bar.inc(1);
                             Ok(Sample {
                                 record: (*rec).clone(),
                                 points: c.points,
-                                views: Vec::new(),
+                                views,
                             })
                         })
                         .collect::<Result<Vec<_>>>()
@@ -87,59 +103,6 @@ pub fn load_samples(
         out.extend(p?);
     }
     Ok(out)
-}
-
-/// Renders `cfg.per_body` virtual scans of every sample (see
-/// [`crate::train::views`]), deterministic from `seed` and the shape id,
-/// on all cores. A shape no view sees keeps its whole-body points as input.
-///
-/// # Errors
-/// When a shape cannot be regenerated or a view preprocessed.
-pub fn attach_views(
-    samples: &mut [Sample],
-    data: &Dataset,
-    cfg: &crate::train::views::ViewsConfig,
-    seed: u64,
-    progress: bool,
-) -> Result<()> {
-    let source = ShapeSource::open(&data.manifest, None)?;
-    let bar = crate::train::progress::bar(samples.len() as u64, "rendering views", progress);
-    let threads = std::thread::available_parallelism()
-        .map(|n| n.get())
-        .unwrap_or(1);
-    let chunk = samples.len().div_ceil(threads.max(1)).max(1);
-    let results: Vec<Result<()>> = std::thread::scope(|s| {
-        let handles: Vec<_> = samples
-            .chunks_mut(chunk)
-            .map(|part| {
-                let (source, bar) = (&source, &bar);
-                s.spawn(move || {
-                    for sample in part.iter_mut() {
-                        let mesh = source.mesh(&sample.record)?;
-                        let view_seed = seed
-                            .wrapping_mul(0x9E37_79B9_7F4A_7C15)
-                            .wrapping_add(sample.record.id as u64);
-                        sample.views = cfg.render(&mesh, view_seed)?;
-                        bar.inc(1);
-                    }
-                    Ok(())
-                })
-            })
-            .collect();
-        handles
-            .into_iter()
-            .map(|h| {
-                h.join().unwrap_or_else(|_| {
-                    Err(crate::Error::invalid(
-                        "views",
-                        "a rendering thread panicked",
-                    ))
-                })
-            })
-            .collect()
-    });
-    bar.finish_and_clear();
-    results.into_iter().collect()
 }
 
 /// Rotates points about the height axis by `angle` radians.

@@ -267,6 +267,7 @@ pub fn train_vae(run: &VaeRun) -> Result<VaeSummary> {
         Split::Train,
         cfg.ae.surface_points,
         cfg.ae.max_shapes.map(|m| m + n_val),
+        cfg.views.as_ref().map(|v| (v, cfg.seed)),
         run.progress,
     )?;
     if n_val > 0 && train.len() <= n_val {
@@ -279,16 +280,7 @@ pub fn train_vae(run: &VaeRun) -> Result<VaeSummary> {
         ));
     }
     // The validation shapes come after the AE's `max_shapes`: neither level trains on them.
-    let mut val = train.split_off(train.len() - n_val);
-    if let Some(v) = &cfg.views {
-        tracing::info!(
-            per_body = v.per_body,
-            booth = v.booth,
-            "rendering virtual scans"
-        );
-        crate::train::samples::attach_views(&mut train, &data, v, cfg.seed, run.progress)?;
-        crate::train::samples::attach_views(&mut val, &data, v, cfg.seed, false)?;
-    }
+    let val = train.split_off(train.len() - n_val);
     let val_truth = if val.is_empty() || val.iter().any(|s| s.record.phenotype.is_none()) {
         None
     } else {

@@ -313,10 +313,19 @@ impl ShapeSource {
     /// # Errors
     /// As [`ShapeSource::mesh`].
     pub fn surface_points(&self, rec: &ShapeRecord, n: usize) -> Result<PointCloud> {
-        let mut c = sample_surface(&self.mesh(rec)?, n, rec.sample_seed)?;
-        c.normals = None;
-        Ok(c)
+        surface_points_of(&self.mesh(rec)?, rec, n)
     }
+}
+
+/// The N_T surface points of `rec` on its already regenerated `mesh`
+/// (what [`ShapeSource::surface_points`] returns).
+///
+/// # Errors
+/// When the mesh cannot be sampled.
+pub fn surface_points_of(mesh: &TriangleMesh, rec: &ShapeRecord, n: usize) -> Result<PointCloud> {
+    let mut c = sample_surface(mesh, n, rec.sample_seed)?;
+    c.normals = None;
+    Ok(c)
 }
 
 /// A fresh RNG for a shape.
