@@ -235,7 +235,6 @@ fn sink_actor(
                         _ => None,
                     };
                     // A daemon sink keeps its client: the next tag is the retry.
-                    let reopen = reopen.filter(|_| slot.cfg.is_some());
                     if matches!(slot.cfg, Some(SinkConfig::Daemon { .. })) && reopen.is_some() {
                         slot.attempts += 1;
                         c.sink_restarts.fetch_add(1, Ordering::Relaxed);
@@ -244,7 +243,7 @@ fn sink_actor(
                     if let Some(old) = slot.sink.take() {
                         let _ = old.finish();
                     }
-                    // `reopen` is None for a caller's sink (no configuration).
+                    // A caller's sink has no configuration to reopen from: it gives up.
                     match reopen.zip(slot.cfg.clone()) {
                         Some((backoff, cfg)) => {
                             slot.attempts += 1;
