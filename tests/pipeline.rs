@@ -34,6 +34,22 @@ fn every_shipped_pipeline_parses() {
 }
 
 #[test]
+fn a_paced_recording_is_still_a_recording_resolved_against_the_file() {
+    // `x.mcap?realtime=1` was live mode with an unresolved path before #15:
+    // two sniffers disagreed on it.
+    let text = "[[source]]\nurl = \"r/x.mcap?realtime=1\"\n[model]\npath = \"m\"\n";
+    let cfg = PipelineConfig::parse(Path::new("p.toml"), text, Path::new("/etc/st")).unwrap();
+    assert_eq!(cfg.mode, scantag::pipeline::Mode::Replay);
+    assert_eq!(
+        cfg.sources[0].spec,
+        scantag::sensor::SourceSpec::Replay {
+            path: "/etc/st/r/x.mcap".into(),
+            realtime: true
+        }
+    );
+}
+
+#[test]
 fn bad_pipeline_files_name_the_line() {
     let p = Path::new("bad.toml");
     let base = "[[source]]\nurl = \"x.mcap\"\n[model]\npath = \"m\"\n";
@@ -61,6 +77,27 @@ fn bad_pipeline_files_name_the_line() {
             "http://",
         ),
         ("[model]\npath = \"m\"\n".to_string(), "source"),
+        (format!("{base}[fusion]\ntime_base = \"gps\"\n"), "line 6"),
+        (
+            format!("{base}[gallery]\npath = \"g\"\nspaces = [\"z\", \"colour\"]\n"),
+            "line 7",
+        ),
+        (
+            "[[source]]\nurl = \"tcp://x\"\n[model]\npath = \"m\"\n".to_string(),
+            "line 2",
+        ),
+        (
+            "[[source]]\nurl = \"x.mcap?realtime=2\"\n[model]\npath = \"m\"\n".to_string(),
+            "line 2",
+        ),
+        (
+            "[[source]]\nurl = \"x.mcap\"\nextrinsic = [0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 1.0]\n[model]\npath = \"m\"\n".to_string(),
+            "line 3",
+        ),
+        (
+            format!("{base}[preprocess]\noutliers = {{ neighbors = 20, std_ratio = inf }}\n"),
+            "line 6",
+        ),
     ] {
         let e = PipelineConfig::parse(p, &text, Path::new("."))
             .err()
@@ -73,10 +110,17 @@ fn bad_pipeline_files_name_the_line() {
     }
 }
 
+fn replay(path: std::path::PathBuf) -> scantag::sensor::SourceSpec {
+    scantag::sensor::SourceSpec::Replay {
+        path,
+        realtime: false,
+    }
+}
+
 fn replay_config(out: &Path) -> PipelineConfig {
     let mut cfg = PipelineConfig::load(&Path::new(ROOT).join("pipelines/replay.toml")).unwrap();
     // Paths in the file are relative to the repository root.
-    cfg.sources[0].url = format!("{ROOT}/recordings/front-3people.mcap");
+    cfg.sources[0].spec = replay(Path::new(ROOT).join("recordings/front-3people.mcap"));
     cfg.model = Path::new(ROOT).join("models/small-bodies");
     if let Some(g) = cfg.gallery.as_mut() {
         g.source = GallerySource::File(Path::new(ROOT).join("recordings/3people-enrolled.gallery"));
@@ -158,7 +202,7 @@ fn tagged_mcap_declares_the_extrinsic_and_replays_to_the_same_tags() {
     assert_eq!(tags_channel.map(|c| c.count), Some(180), "{info:?}");
     // Replay the tagged file, its extrinsic taken from the file itself.
     let mut again = replay_config(&second);
-    again.sources[0].url = tagged.display().to_string();
+    again.sources[0].spec = replay(tagged.clone());
     again.sources[0].extrinsic = Some(info.sensors[0].extrinsic);
     run(&again, Arc::new(AtomicBool::new(false)), false).unwrap();
     let codes = |p: &Path| -> Vec<serde_json::Value> {
@@ -212,7 +256,7 @@ fn a_failing_source_stops_or_restarts_as_the_file_says() {
     let cut = d.path().join("cut.mcap");
     std::fs::write(&cut, &bytes[..bytes.len() / 3]).unwrap();
     let mut cfg = replay_config(&d.path().join("t.jsonl"));
-    cfg.sources[0].url = cut.to_string_lossy().into_owned();
+    cfg.sources[0].spec = replay(cut.clone());
     let s = run(&cfg, Arc::new(AtomicBool::new(false)), false).unwrap();
     let prefix = s.frames_in;
     assert!(prefix > 10 && prefix < 180, "{s:?}");

@@ -7,8 +7,9 @@ use std::time::{Duration, Instant};
 use anyhow::{bail, Context};
 use clap::Args;
 
+use scantag::pipeline::open_source;
 use scantag::recording::{inspect, RecordingWriter, ReplaySource, SensorMeta, IDENTITY};
-use scantag::sensor::{open_source, Source};
+use scantag::sensor::{Source, SourceSpec};
 
 /// `scantag record`.
 #[derive(Debug, Args)]
@@ -47,7 +48,8 @@ pub fn run_record(a: RecordArgs) -> anyhow::Result<()> {
         }
         None => IDENTITY,
     };
-    let mut src = open_source(&a.source).with_context(|| format!("opening {}", a.source))?;
+    let spec: SourceSpec = a.source.parse()?;
+    let mut src = open_source(&spec).with_context(|| format!("opening {}", a.source))?;
     let mut rec = RecordingWriter::create(&a.out)?;
     let t0 = Instant::now();
     let limit = a.seconds.map(Duration::from_secs_f64);

@@ -31,8 +31,10 @@ pub enum Space {
     /// Intrinsic shape `z_I`.
     Shape,
     /// The full code `z = (z_R, z_E, z_I)`.
+    #[serde(alias = "z")]
     Full,
     /// The AE code `X`.
+    #[serde(alias = "x")]
     Ae,
 }
 
@@ -57,6 +59,16 @@ impl Space {
                 ))
             }
         })
+    }
+
+    /// The space's name in files and tags: `pose`, `shape`, `full`, `ae`.
+    pub fn name(self) -> &'static str {
+        match self {
+            Space::Pose => "pose",
+            Space::Shape => "shape",
+            Space::Full => "full",
+            Space::Ae => "ae",
+        }
     }
 
     /// The vector of `codes` in this space.

@@ -10,6 +10,7 @@ use toml::Spanned;
 use crate::error::Location;
 use crate::gallery::Space;
 use crate::preprocess::{Aabb, OutlierParams};
+use crate::sensor::SourceSpec;
 use crate::{Error, Result};
 
 /// Queue policy.
@@ -33,13 +34,29 @@ struct RawPipeline {
     /// Stop after this many tags (default: run to the end).
     max_frames: Option<u64>,
     /// What a failing source or sink does: `stop` (default) or `restart`.
-    on_failure: Option<Spanned<String>>,
+    on_failure: Option<OnFailure>,
     /// Restarts allowed per source/sink with `on_failure = "restart"` (default 5).
     max_restarts: Option<u32>,
     /// Wait before a restart, ms (default 500).
     restart_backoff_ms: Option<u64>,
     /// How long the end of a run waits for the sinks to flush, ms (default 5000).
     sink_flush_timeout_ms: Option<u64>,
+}
+
+/// `pipeline.on_failure` as written (the restart settings are separate keys).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Deserialize)]
+#[serde(rename_all = "lowercase")]
+enum OnFailure {
+    Stop,
+    Restart,
+}
+
+/// `fusion.time_base`: which clock booth frames are matched on.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Deserialize)]
+#[serde(rename_all = "lowercase")]
+enum TimeBaseName {
+    Arrival,
+    Device,
 }
 
 /// Deepest channel queue accepted (frames; each may hold a full cloud).
@@ -79,16 +96,36 @@ fn default_queue() -> Spanned<usize> {
     Spanned::new(0..0, 4)
 }
 
-/// One source of the file.
-#[derive(Debug, Clone, PartialEq, Deserialize)]
+#[derive(Debug, Deserialize)]
 #[serde(deny_unknown_fields)]
-pub struct SourceConfig {
-    /// URL: `serial://...`, `depthai://...`, or a `.mcap` path (relative paths
-    /// are relative to the pipeline file).
-    pub url: String,
-    /// World ← sensor extrinsic, row-major (default identity).
+struct RawSource {
+    url: Spanned<String>,
     #[serde(default)]
+    extrinsic: Option<Spanned<[f64; 16]>>,
+}
+
+/// One source of the file.
+#[derive(Debug, Clone, PartialEq)]
+pub struct SourceConfig {
+    /// What `url` names: `serial://...`, `depthai://...`, or a recording
+    /// (relative paths are relative to the pipeline file).
+    pub spec: SourceSpec,
+    /// World ← sensor extrinsic, row-major (default identity).
     pub extrinsic: Option<[f64; 16]>,
+}
+
+impl SourceConfig {
+    /// A recording at `path` replayed as fast as the pipeline takes it,
+    /// with no extrinsic of its own.
+    pub fn recording(path: impl Into<PathBuf>) -> SourceConfig {
+        SourceConfig {
+            spec: SourceSpec::Replay {
+                path: path.into(),
+                realtime: false,
+            },
+            extrinsic: None,
+        }
+    }
 }
 
 #[derive(Debug, Deserialize)]
@@ -97,7 +134,7 @@ struct RawFusion {
     #[serde(default = "default_tolerance")]
     tolerance_ms: Spanned<f64>,
     #[serde(default)]
-    time_base: Option<Spanned<String>>,
+    time_base: Option<TimeBaseName>,
 }
 
 fn default_tolerance() -> Spanned<f64> {
@@ -143,15 +180,15 @@ struct RawGallery {
     /// …or a running `scantag serve`, queried over HTTP.
     url: Option<Spanned<String>>,
     #[serde(default = "default_spaces")]
-    spaces: Spanned<Vec<String>>,
+    spaces: Vec<Space>,
     #[serde(default = "default_k")]
     k: Spanned<usize>,
     /// Per-request timeout against a daemon, ms (default 2000).
     timeout_ms: Option<u64>,
 }
 
-fn default_spaces() -> Spanned<Vec<String>> {
-    Spanned::new(0..0, vec!["shape".into(), "pose".into()])
+fn default_spaces() -> Vec<Space> {
+    vec![Space::Shape, Space::Pose]
 }
 
 fn default_k() -> Spanned<usize> {
@@ -229,7 +266,7 @@ pub enum GallerySource {
 struct RawFile {
     pipeline: Option<RawPipeline>,
     #[serde(default)]
-    source: Vec<SourceConfig>,
+    source: Vec<RawSource>,
     fusion: Option<RawFusion>,
     #[serde(default)]
     preprocess: RawPreprocess,
@@ -348,46 +385,39 @@ impl PipelineConfig {
                 ),
             ));
         }
-        let on_failure = match p
-            .on_failure
-            .as_ref()
-            .map(|s| (s.get_ref().as_str(), s.span()))
-        {
-            None | Some(("stop", _)) => FailurePolicy::Stop,
-            Some(("restart", _)) => FailurePolicy::Restart {
+        let on_failure = match p.on_failure {
+            None | Some(OnFailure::Stop) => FailurePolicy::Stop,
+            Some(OnFailure::Restart) => FailurePolicy::Restart {
                 max_restarts: p.max_restarts.unwrap_or(5),
                 backoff_ms: p.restart_backoff_ms.unwrap_or(500),
             },
-            Some((o, span)) => {
-                return Err(bad_at(
-                    span,
-                    format!("pipeline.on_failure `{o}` (expected stop or restart)"),
-                ))
-            }
         };
-        let all_recordings = raw
-            .source
-            .iter()
-            .all(|s| s.url.ends_with(".mcap") || s.url.starts_with("replay://"));
-        for s in &raw.source {
-            if let Some(m) = &s.extrinsic {
-                check_extrinsic(m).map_err(|why| {
-                    Error::invalid("extrinsic", format!("source `{}`: {why}", s.url))
-                })?;
-            }
-        }
         let sources = raw
             .source
             .into_iter()
-            .map(|mut s| {
-                if s.url.ends_with(".mcap") && !s.url.contains("://") {
-                    s.url = resolve(base, Path::new(&s.url))
-                        .to_string_lossy()
-                        .into_owned();
-                }
-                s
+            .map(|s| {
+                let mut spec: SourceSpec = s
+                    .url
+                    .get_ref()
+                    .parse()
+                    .map_err(|e: Error| bad_at(s.url.span(), e.to_string()))?;
+                spec.resolve_against(base);
+                let extrinsic = match s.extrinsic {
+                    Some(m) => {
+                        check_extrinsic(m.get_ref()).map_err(|why| {
+                            bad_at(
+                                m.span(),
+                                format!("extrinsic of source `{}`: {why}", s.url.get_ref()),
+                            )
+                        })?;
+                        Some(m.into_inner())
+                    }
+                    None => None,
+                };
+                Ok(SourceConfig { spec, extrinsic })
             })
-            .collect();
+            .collect::<Result<Vec<_>>>()?;
+        let all_recordings = sources.iter().all(|s| s.spec.is_recording());
         let (tol, arrival) = match raw.fusion {
             Some(f) => {
                 let tol = *f.tolerance_ms.get_ref();
@@ -397,20 +427,7 @@ impl PipelineConfig {
                         format!("fusion.tolerance_ms must be positive, got {tol}"),
                     ));
                 }
-                let arrival = match f
-                    .time_base
-                    .as_ref()
-                    .map(|s| (s.get_ref().as_str(), s.span()))
-                {
-                    None | Some(("arrival", _)) => true,
-                    Some(("device", _)) => false,
-                    Some((o, span)) => {
-                        return Err(bad_at(
-                            span,
-                            format!("fusion.time_base `{o}` (expected arrival or device)"),
-                        ))
-                    }
-                };
+                let arrival = f.time_base != Some(TimeBaseName::Device);
                 ((tol * 1e6) as u64, arrival)
             }
             None => (40_000_000, !all_recordings),
@@ -465,13 +482,7 @@ impl PipelineConfig {
                 if *g.k.get_ref() == 0 {
                     return Err(bad_at(g.k.span(), "gallery.k must be at least 1".into()));
                 }
-                let spaces = g
-                    .spaces
-                    .get_ref()
-                    .iter()
-                    .map(|s| Space::parse(s))
-                    .collect::<Result<Vec<_>>>()
-                    .map_err(|e| bad_at(g.spaces.span(), e.to_string()))?;
+                let spaces = g.spaces;
                 let source =
                     match (g.path, g.url) {
                         (Some(p), None) => GallerySource::File(resolve(base, &p)),

@@ -8,11 +8,13 @@ pub mod daemon_client;
 pub mod retrieve;
 mod run;
 pub mod sinks;
+mod sources;
 pub mod stages;
 pub mod stats;
 pub mod tag;
 
 pub use config::{FailurePolicy, GalleryConfig, GallerySource, Mode, PipelineConfig, SinkConfig};
 pub use run::{run, run_with_sinks};
+pub use sources::open_source;
 pub use stats::{RunSummary, StageSummary};
 pub use tag::{Tag, Timing};

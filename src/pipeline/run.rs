@@ -13,65 +13,13 @@ use crossbeam_channel::{bounded, Receiver, Sender};
 use super::config::{FailurePolicy, PipelineConfig, SinkConfig};
 use super::retrieve::Retriever;
 use super::sinks::{open_sink, Sink, Written};
+use super::sources::open_sources;
 use super::stages::{encode_stage, hand_on, preprocess_stage, retrieve_stage, Link, Work};
 use super::stats::{add_stats, Counters, RunSummary};
 use super::tag::Tag;
 use crate::model::Encoder;
-use crate::sensor::fusion::{BoothSensor, FusedSource, TimeBase};
-use crate::sensor::{open_source, Source, SourceStats};
+use crate::sensor::{Source, SourceStats};
 use crate::{Error, Result};
-
-/// One sensor with an extrinsic: its clouds moved into the world frame
-/// (where the model's height axis is Z), as a booth does for each of its sensors.
-struct WorldFrame {
-    inner: Box<dyn Source>,
-    extrinsic: [f64; 16],
-}
-
-impl Source for WorldFrame {
-    fn next_frame(&mut self) -> Result<Option<crate::sensor::SensorFrame>> {
-        let mut f = self.inner.next_frame()?;
-        if let Some(f) = f.as_mut() {
-            crate::sensor::extrinsic::transform_points(&self.extrinsic, &mut f.cloud.points);
-        }
-        Ok(f)
-    }
-    fn stats(&self) -> SourceStats {
-        self.inner.stats()
-    }
-    fn id(&self) -> &str {
-        self.inner.id()
-    }
-}
-
-fn open_sources(cfg: &PipelineConfig) -> Result<Box<dyn Source>> {
-    if let [one] = cfg.sources.as_slice() {
-        let inner = open_source(&one.url)?;
-        return Ok(match one.extrinsic {
-            Some(extrinsic) => Box::new(WorldFrame { inner, extrinsic }),
-            None => inner,
-        });
-    }
-    let sensors = cfg
-        .sources
-        .iter()
-        .map(|s| {
-            Ok(BoothSensor {
-                source: open_source(&s.url)?,
-                extrinsic: s.extrinsic.unwrap_or(crate::recording::IDENTITY),
-            })
-        })
-        .collect::<Result<Vec<_>>>()?;
-    let tb = if cfg.fusion_arrival {
-        TimeBase::Arrival
-    } else {
-        TimeBase::Device
-    };
-    Ok(Box::new(
-        FusedSource::new("booth", sensors, cfg.fusion_tolerance_ns, tb)?
-            .lossless(cfg.mode == super::config::Mode::Replay),
-    ))
-}
 
 /// Sleeps `ms`, waking early when `stop` is set; false if it was.
 fn wait_unless_stopped(ms: u64, stop: &AtomicBool) -> bool {

@@ -208,7 +208,7 @@ pub fn retrieve_stage(
                         // Tags carry id, label and distance; metadata stays in the gallery.
                         m.iter_mut()
                             .for_each(|x| x.metadata = serde_json::Value::Null);
-                        w.matches.insert(format!("{space:?}").to_lowercase(), m);
+                        w.matches.insert(space.name().to_string(), m);
                     }
                     Err(e) => {
                         tracing::warn!(error = %e, ?space, "gallery query failed");

@@ -65,18 +65,8 @@ impl DepthAiConfig {
                 depth_scale_m: 0.001,
             },
         };
-        for kv in query.split('&').filter(|s| !s.is_empty()) {
-            let (k, v) = kv
-                .split_once('=')
-                .ok_or_else(|| Error::invalid("source", format!("`{kv}` is not key=value")))?;
-            let num = || {
-                v.parse::<f32>()
-                    .ok()
-                    .filter(|x| x.is_finite() && *x > 0.0)
-                    .ok_or_else(|| {
-                        Error::invalid("source", format!("{k}=`{v}` is not a positive number"))
-                    })
-            };
+        for (k, v) in super::source_spec::Query::parse(query)? {
+            let num = || super::source_spec::number(k, v, true).map(|x| x as f32);
             match k {
                 "width" => c.width = num()? as u32,
                 "height" => c.height = num()? as u32,

@@ -13,6 +13,7 @@ use std::time::{Duration, Instant};
 use super::depth::{unproject_into, Intrinsics};
 use super::protocol::{code, encode, Decoded, Decoder, Frame, SensorInfo, PROTOCOL_VERSION};
 use super::source::{SensorFrame, Source, SourceStats};
+use super::source_spec::{number, Query};
 use crate::cloud::PointCloud;
 use crate::{Error, Result};
 
@@ -55,24 +56,14 @@ impl SerialConfig {
             rate_hz: None,
             handshake_timeout: Duration::from_secs(3),
         };
-        for kv in query.split('&').filter(|s| !s.is_empty()) {
-            let (k, v) = kv
-                .split_once('=')
-                .ok_or_else(|| Error::invalid("source", format!("`{kv}` is not key=value")))?;
-            let num = |what: &'static str| -> Result<f64> {
-                v.parse::<f64>()
-                    .ok()
-                    .filter(|x| x.is_finite() && *x >= 0.0)
-                    .ok_or_else(|| {
-                        Error::invalid(what, format!("`{v}` is not a non-negative number"))
-                    })
-            };
+        for (k, v) in Query::parse(query)? {
+            let num = || number(k, v, false);
             match k {
-                "baud" => c.baud = num("baud")? as u32,
+                "baud" => c.baud = num()? as u32,
                 "id" => c.id = v.to_string(),
-                "reconnect_s" => c.reconnect_budget = Duration::from_secs_f64(num("reconnect_s")?),
-                "rate" => c.rate_hz = Some(num("rate")? as f32),
-                "handshake_s" => c.handshake_timeout = Duration::from_secs_f64(num("handshake_s")?),
+                "reconnect_s" => c.reconnect_budget = Duration::from_secs_f64(num()?),
+                "rate" => c.rate_hz = Some(num()? as f32),
+                "handshake_s" => c.handshake_timeout = Duration::from_secs_f64(num()?),
                 other => {
                     return Err(Error::invalid(
                         "source",

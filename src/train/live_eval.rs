@@ -153,7 +153,10 @@ pub fn replay_config(
     }
     let mut c = cfg.clone();
     for (s, r) in c.sources.iter_mut().zip(recordings) {
-        s.url = r.display().to_string();
+        s.spec = crate::sensor::SourceSpec::Replay {
+            path: r.clone(),
+            realtime: false,
+        };
     }
     c.mode = Mode::Replay;
     c.fusion_arrival = false;

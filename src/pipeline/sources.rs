@@ -1,0 +1,74 @@
+//! Opening what a pipeline's `[[source]]`s name: one [`SourceSpec`] → one
+//! [`Source`]; one source with an extrinsic is moved into the world frame,
+//! several are fused into a booth.
+
+use super::config::{Mode, PipelineConfig};
+use crate::recording::ReplaySource;
+use crate::sensor::fusion::{BoothSensor, FusedSource, TimeBase};
+use crate::sensor::{Source, SourceSpec, SourceStats};
+use crate::Result;
+
+/// Opens the source a spec names.
+///
+/// # Errors
+/// The source's own open error (device, handshake, file).
+pub fn open_source(spec: &SourceSpec) -> Result<Box<dyn Source>> {
+    Ok(match spec {
+        SourceSpec::Serial(c) => Box::new(crate::sensor::serial::SerialSource::open(c.clone())?),
+        #[cfg(any(feature = "depthai", feature = "depthai-no-native"))]
+        SourceSpec::DepthAi(c) => Box::new(crate::sensor::depthai::DepthAiSource::open(c.clone())?),
+        SourceSpec::Replay { path, realtime } => Box::new(ReplaySource::open(path, *realtime)?),
+    })
+}
+
+/// One sensor with an extrinsic: its clouds moved into the world frame
+/// (where the model's height axis is Z), as a booth does for each of its sensors.
+struct WorldFrame {
+    inner: Box<dyn Source>,
+    extrinsic: [f64; 16],
+}
+
+impl Source for WorldFrame {
+    fn next_frame(&mut self) -> Result<Option<crate::sensor::SensorFrame>> {
+        let mut f = self.inner.next_frame()?;
+        if let Some(f) = f.as_mut() {
+            crate::sensor::extrinsic::transform_points(&self.extrinsic, &mut f.cloud.points);
+        }
+        Ok(f)
+    }
+    fn stats(&self) -> SourceStats {
+        self.inner.stats()
+    }
+    fn id(&self) -> &str {
+        self.inner.id()
+    }
+}
+
+pub(crate) fn open_sources(cfg: &PipelineConfig) -> Result<Box<dyn Source>> {
+    if let [one] = cfg.sources.as_slice() {
+        let inner = open_source(&one.spec)?;
+        return Ok(match one.extrinsic {
+            Some(extrinsic) => Box::new(WorldFrame { inner, extrinsic }),
+            None => inner,
+        });
+    }
+    let sensors = cfg
+        .sources
+        .iter()
+        .map(|s| {
+            Ok(BoothSensor {
+                source: open_source(&s.spec)?,
+                extrinsic: s.extrinsic.unwrap_or(crate::recording::IDENTITY),
+            })
+        })
+        .collect::<Result<Vec<_>>>()?;
+    let tb = if cfg.fusion_arrival {
+        TimeBase::Arrival
+    } else {
+        TimeBase::Device
+    };
+    Ok(Box::new(
+        FusedSource::new("booth", sensors, cfg.fusion_tolerance_ns, tb)?
+            .lossless(cfg.mode == Mode::Replay),
+    ))
+}

@@ -1,0 +1,252 @@
+//! Source URLs, parsed once (#15): [`SourceSpec`] says which kind of source a
+//! URL names and holds its typed options, so the pipeline file, `scantag
+//! record` and the runner never sniff strings again; [`Query`] is the one
+//! `key=value&…` parser every scheme's options go through.
+//!
+//! Schemes: `serial://DEVICE?…` ([`SerialConfig::from_url`]),
+//! `depthai://?…` (with the `depthai` features), and recordings:
+//! `replay://PATH` or any path whose file name ends in `.mcap`, each with an
+//! optional `?realtime=0|1`. `x.mcap?realtime=1` is a recording (the old
+//! sniffers disagreed on it). Opening a spec is the pipeline's job
+//! (`pipeline::open_source`): this module knows no concrete reader, so
+//! `sensor` does not depend on `recording`.
+
+use std::fmt;
+use std::path::{Path, PathBuf};
+use std::str::FromStr;
+
+use super::serial::SerialConfig;
+use crate::{Error, Result};
+
+/// What a source URL names.
+#[derive(Debug, Clone, PartialEq)]
+pub enum SourceSpec {
+    /// A serial depth sensor.
+    Serial(SerialConfig),
+    /// A DepthAI (OAK) device.
+    #[cfg(any(feature = "depthai", feature = "depthai-no-native"))]
+    DepthAi(super::depthai::DepthAiConfig),
+    /// A recording replayed from disk.
+    Replay {
+        /// The `.mcap` file.
+        path: PathBuf,
+        /// Paced at the recorded rate (else as fast as the pipeline takes it).
+        realtime: bool,
+    },
+}
+
+impl SourceSpec {
+    /// True for a recording (pipelines default to replay mode when every
+    /// source is one).
+    pub fn is_recording(&self) -> bool {
+        matches!(self, SourceSpec::Replay { .. })
+    }
+
+    /// A recording's relative path made relative to `base` (the directory of
+    /// the pipeline file); other sources are unchanged.
+    pub fn resolve_against(&mut self, base: &Path) {
+        if let SourceSpec::Replay { path, .. } = self {
+            if path.is_relative() {
+                *path = base.join(&*path);
+            }
+        }
+    }
+}
+
+impl FromStr for SourceSpec {
+    type Err = Error;
+
+    fn from_str(url: &str) -> Result<SourceSpec> {
+        if url.starts_with("serial://") {
+            return Ok(SourceSpec::Serial(SerialConfig::from_url(url)?));
+        }
+        if url.starts_with("depthai://") {
+            #[cfg(any(feature = "depthai", feature = "depthai-no-native"))]
+            return Ok(SourceSpec::DepthAi(
+                super::depthai::DepthAiConfig::from_url(url)?,
+            ));
+            #[cfg(not(any(feature = "depthai", feature = "depthai-no-native")))]
+            return Err(Error::invalid(
+                "source",
+                format!("`{url}`: this build has no DepthAI support (the `depthai` feature)"),
+            ));
+        }
+        let explicit = url.strip_prefix("replay://");
+        let rest = explicit.unwrap_or(url);
+        let (path, query) = rest.split_once('?').unwrap_or((rest, ""));
+        if explicit.is_none() && (url.contains("://") || !path.ends_with(".mcap")) {
+            return Err(Error::invalid(
+                "source",
+                format!(
+                    "`{url}`: expected serial://DEVICE, depthai://, replay://FILE.mcap or a .mcap path"
+                ),
+            ));
+        }
+        if path.is_empty() {
+            return Err(Error::invalid("source", format!("`{url}` names no file")));
+        }
+        let mut realtime = false;
+        for (k, v) in Query::parse(query)? {
+            match k {
+                "realtime" => realtime = flag(k, v)?,
+                other => {
+                    return Err(Error::invalid(
+                        "source",
+                        format!("unknown replay option `{other}` in `{url}`"),
+                    ))
+                }
+            }
+        }
+        Ok(SourceSpec::Replay {
+            path: PathBuf::from(path),
+            realtime,
+        })
+    }
+}
+
+impl fmt::Display for SourceSpec {
+    /// A URL that parses back to the same spec's kind and target (options
+    /// other than `realtime` and `id` are not repeated).
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        match self {
+            SourceSpec::Serial(c) => write!(f, "serial://{}?id={}", c.path.display(), c.id),
+            #[cfg(any(feature = "depthai", feature = "depthai-no-native"))]
+            SourceSpec::DepthAi(c) => write!(f, "depthai://?id={}", c.id),
+            SourceSpec::Replay { path, realtime } => {
+                write!(f, "{}", path.display())?;
+                if *realtime {
+                    write!(f, "?realtime=1")?;
+                }
+                Ok(())
+            }
+        }
+    }
+}
+
+/// A URL's `key=value&…` query, split once for every scheme: empty pieces
+/// are skipped, a piece without `=` or a key given twice is an error.
+pub struct Query;
+
+impl Query {
+    /// The pairs in order.
+    ///
+    /// # Errors
+    /// [`Error::InvalidParameter`] for a piece that is not `key=value` or a
+    /// repeated key.
+    pub fn parse(query: &str) -> Result<Vec<(&str, &str)>> {
+        let mut pairs: Vec<(&str, &str)> = Vec::new();
+        for kv in query.split('&').filter(|s| !s.is_empty()) {
+            let (k, v) = kv
+                .split_once('=')
+                .ok_or_else(|| Error::invalid("source", format!("`{kv}` is not key=value")))?;
+            if pairs.iter().any(|(seen, _)| *seen == k) {
+                return Err(Error::invalid(
+                    "source",
+                    format!("option `{k}` is given twice"),
+                ));
+            }
+            pairs.push((k, v));
+        }
+        Ok(pairs)
+    }
+}
+
+/// A finite number ≥ 0 (`positive`: > 0) given as option `k`.
+///
+/// # Errors
+/// [`Error::InvalidParameter`] naming the option.
+pub fn number(k: &str, v: &str, positive: bool) -> Result<f64> {
+    v.parse::<f64>()
+        .ok()
+        .filter(|x| x.is_finite() && (*x > 0.0 || (!positive && *x == 0.0)))
+        .ok_or_else(|| {
+            let what = if positive { "positive" } else { "non-negative" };
+            Error::invalid("source", format!("{k}=`{v}` is not a {what} number"))
+        })
+}
+
+/// `0`/`1` (or `false`/`true`) given as option `k`.
+///
+/// # Errors
+/// [`Error::InvalidParameter`] naming the option.
+pub fn flag(k: &str, v: &str) -> Result<bool> {
+    match v {
+        "0" | "false" => Ok(false),
+        "1" | "true" => Ok(true),
+        _ => Err(Error::invalid("source", format!("{k}=`{v}` is not 0 or 1"))),
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn recordings_by_path_or_scheme_with_their_one_option() {
+        for (url, path, realtime) in [
+            ("a/b.mcap", "a/b.mcap", false),
+            ("a/b.mcap?realtime=1", "a/b.mcap", true),
+            ("replay://x.bin?realtime=0", "x.bin", false),
+            ("replay:///abs/x.mcap?realtime=true", "/abs/x.mcap", true),
+        ] {
+            let s: SourceSpec = url.parse().unwrap();
+            assert_eq!(
+                s,
+                SourceSpec::Replay {
+                    path: path.into(),
+                    realtime
+                },
+                "{url}"
+            );
+            assert!(s.is_recording());
+        }
+    }
+
+    #[test]
+    fn serial_urls_keep_their_options() {
+        let s: SourceSpec = "serial:///dev/pts/4?id=front&rate=15".parse().unwrap();
+        let SourceSpec::Serial(c) = &s else {
+            panic!("{s:?}")
+        };
+        assert_eq!((c.id.as_str(), c.rate_hz), ("front", Some(15.0)));
+        assert!(!s.is_recording());
+    }
+
+    #[test]
+    fn every_malformed_url_is_refused_with_what_is_wrong() {
+        for (url, says) in [
+            ("tcp://host:1", "expected serial://"),
+            ("frames.bin", "expected serial://"),
+            ("x.mcap?speed=2", "unknown replay option `speed`"),
+            ("x.mcap?realtime=2", "not 0 or 1"),
+            ("x.mcap?realtime", "not key=value"),
+            ("x.mcap?realtime=1&realtime=0", "given twice"),
+            ("replay://", "names no file"),
+            ("serial:///dev/x?baud=fast", "baud"),
+            ("serial:///dev/x?id=a&id=b", "given twice"),
+        ] {
+            let e = url.parse::<SourceSpec>().unwrap_err().to_string();
+            assert!(e.contains(says), "{url}: {e}");
+        }
+    }
+
+    #[test]
+    fn relative_recordings_resolve_against_the_pipeline_file() {
+        let mut s: SourceSpec = "r/x.mcap?realtime=1".parse().unwrap();
+        s.resolve_against(Path::new("/etc/scantag"));
+        assert_eq!(s.to_string(), "/etc/scantag/r/x.mcap?realtime=1");
+        let mut abs: SourceSpec = "/data/x.mcap".parse().unwrap();
+        abs.resolve_against(Path::new("/etc"));
+        assert_eq!(abs.to_string(), "/data/x.mcap");
+    }
+
+    #[test]
+    fn numbers_and_flags_say_which_option_is_bad() {
+        assert_eq!(number("rate", "0", false).unwrap(), 0.0);
+        assert!(number("rate", "0", true).is_err());
+        for bad in ["-1", "inf", "NaN", "x"] {
+            let e = number("rate", bad, false).unwrap_err().to_string();
+            assert!(e.contains("rate="), "{e}");
+        }
+    }
+}
