@@ -18,6 +18,7 @@
 //! ```
 #![warn(missing_docs)]
 
+#[cfg(feature = "bodies")]
 pub mod body;
 pub mod cloud;
 #[cfg(feature = "daemon")]
@@ -29,6 +30,7 @@ pub mod pipeline;
 pub mod preprocess;
 pub mod recording;
 pub mod sensor;
+#[cfg(feature = "bodies")]
 pub mod train;
 
 pub use error::{Error, Result};

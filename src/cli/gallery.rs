@@ -10,7 +10,6 @@ use scantag::gallery::{store, Dims, Entry, Gallery, Space};
 use scantag::model::Encoder;
 use scantag::recording::ReplaySource;
 use scantag::sensor::Source;
-use scantag::train::dataset::{Dataset, ShapeSource, Split};
 
 /// `scantag gallery ...`
 #[derive(Debug, Args)]
@@ -237,6 +236,61 @@ fn import(a: ImportArgs) -> anyhow::Result<()> {
     Ok(())
 }
 
+/// `gallery build` from a dataset folder: its shapes' surface samples.
+#[cfg(feature = "bodies")]
+fn add_from_dataset(
+    a: &BuildArgs,
+    enc: &Encoder,
+    g: &mut Gallery,
+    limit: usize,
+    bar: &indicatif::ProgressBar,
+) -> anyhow::Result<()> {
+    use scantag::train::dataset::{Dataset, ShapeSource, Split};
+    let ds = Dataset::open(&a.from)?;
+    let src = ShapeSource::open(&ds.manifest, None)?;
+    let want = a.split.as_deref().map(|s| {
+        if s == "test" {
+            Split::Test
+        } else {
+            Split::Train
+        }
+    });
+    for rec in ds
+        .shapes
+        .iter()
+        .filter(|r| r.skipped.is_none() && want.is_none_or(|w| r.split == w))
+        .take(limit)
+    {
+        let c = src.surface_points(rec, ds.manifest.params.surface_points)?;
+        let meta =
+            serde_json::json!({"split": rec.split, "phenotype": rec.phenotype, "digit": rec.digit});
+        g.add(entry(
+            enc,
+            format!("shape-{:06}", rec.id),
+            rec.label.clone(),
+            format!("{}#{}", a.from.display(), rec.id),
+            meta,
+            &c,
+        )?)?;
+        bar.inc(1);
+    }
+    Ok(())
+}
+
+#[cfg(not(feature = "bodies"))]
+fn add_from_dataset(
+    a: &BuildArgs,
+    _: &Encoder,
+    _: &mut Gallery,
+    _: usize,
+    _: &indicatif::ProgressBar,
+) -> anyhow::Result<()> {
+    anyhow::bail!(
+        "{} is a dataset; this build reads none (rebuild with the `bodies` feature)",
+        a.from.display()
+    )
+}
+
 fn build(a: BuildArgs) -> anyhow::Result<()> {
     let enc = Encoder::load(&a.model)?;
     let mut g = Gallery::new(Dims::of_model(&enc.card.arch));
@@ -245,33 +299,7 @@ fn build(a: BuildArgs) -> anyhow::Result<()> {
     let limit = a.limit.unwrap_or(usize::MAX);
     let bar = indicatif::ProgressBar::new_spinner();
     if a.from.join("manifest.json").exists() {
-        let ds = Dataset::open(&a.from)?;
-        let src = ShapeSource::open(&ds.manifest, None)?;
-        let want = a.split.as_deref().map(|s| {
-            if s == "test" {
-                Split::Test
-            } else {
-                Split::Train
-            }
-        });
-        for rec in ds
-            .shapes
-            .iter()
-            .filter(|r| r.skipped.is_none() && want.is_none_or(|w| r.split == w))
-            .take(limit)
-        {
-            let c = src.surface_points(rec, ds.manifest.params.surface_points)?;
-            let meta = serde_json::json!({"split": rec.split, "phenotype": rec.phenotype, "digit": rec.digit});
-            g.add(entry(
-                &enc,
-                format!("shape-{:06}", rec.id),
-                rec.label.clone(),
-                format!("{}#{}", a.from.display(), rec.id),
-                meta,
-                &c,
-            )?)?;
-            bar.inc(1);
-        }
+        add_from_dataset(&a, &enc, &mut g, limit, &bar)?;
     } else if a.from.extension().is_some_and(|e| e == "mcap") {
         let (steps, extrinsic) = match &a.pipeline {
             Some(p) => {

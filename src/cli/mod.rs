@@ -2,7 +2,9 @@
 //! the library's config and call it. Output meant for scripts goes to
 //! stdout (one JSON document with `--json`); logs and summaries to stderr.
 
+#[cfg(feature = "bodies")]
 mod body;
+#[cfg(feature = "bodies")]
 mod data;
 mod gallery;
 mod latent;
@@ -40,10 +42,13 @@ pub enum Command {
     /// Print a cloud or mesh file's size, bounds and attributes.
     Info(preprocess::InfoArgs),
     /// Write an Anny body mesh: a phenotype, and a sampled, scripted or rest pose.
+    #[cfg(feature = "bodies")]
     Body(body::BodyArgs),
     /// Print the Laplace–Beltrami spectrum (λ₁..λₙ, raw and ·area) of a mesh as JSON.
+    #[cfg(feature = "bodies")]
     Spectrum(body::SpectrumArgs),
     /// Generate training datasets (bodies, digits) and contact sheets.
+    #[cfg(feature = "bodies")]
     Data(data::DataArgs),
     /// Record a source (serial sensor) into an MCAP file.
     Record(recording::RecordArgs),
@@ -84,8 +89,11 @@ pub fn run(cli: Cli) -> anyhow::Result<()> {
     match cli.command {
         Command::Preprocess(a) => preprocess::run_preprocess(a),
         Command::Info(a) => preprocess::run_info(a),
+        #[cfg(feature = "bodies")]
         Command::Body(a) => body::run_body(a),
+        #[cfg(feature = "bodies")]
         Command::Spectrum(a) => body::run_spectrum(a),
+        #[cfg(feature = "bodies")]
         Command::Data(a) => data::run_data(a),
         Command::Record(a) => recording::run_record(a),
         Command::Inspect(a) => recording::run_inspect(a),
