@@ -5,7 +5,7 @@
 use rand::SeedableRng;
 use rand_distr::{Distribution, StandardNormal};
 
-use super::runtime::Codes;
+use super::encoder::Codes;
 use crate::{Error, Result};
 
 /// A latent group.

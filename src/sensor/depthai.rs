@@ -65,8 +65,8 @@ impl DepthAiConfig {
                 depth_scale_m: 0.001,
             },
         };
-        for (k, v) in super::source_spec::Query::parse(query)? {
-            let num = || super::source_spec::number(k, v, true).map(|x| x as f32);
+        for (k, v) in super::url_query::Query::parse(query)? {
+            let num = || super::url_query::number(k, v, true).map(|x| x as f32);
             match k {
                 "width" => c.width = num()? as u32,
                 "height" => c.height = num()? as u32,

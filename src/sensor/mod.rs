@@ -15,6 +15,7 @@ pub mod serial;
 pub mod simulate;
 mod source;
 pub mod source_spec;
+pub mod url_query;
 
 pub use source::{SensorFrame, Source, SourceStats};
 pub use source_spec::SourceSpec;

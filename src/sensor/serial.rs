@@ -13,7 +13,7 @@ use std::time::{Duration, Instant};
 use super::depth::{unproject_into, Intrinsics};
 use super::protocol::{code, encode, Decoded, Decoder, Frame, SensorInfo, PROTOCOL_VERSION};
 use super::source::{SensorFrame, Source, SourceStats};
-use super::source_spec::{number, Query};
+use super::url_query::{number, Query};
 use crate::cloud::PointCloud;
 use crate::{Error, Result};
 

@@ -1,7 +1,7 @@
 //! Source URLs, parsed once (#15): [`SourceSpec`] says which kind of source a
 //! URL names and holds its typed options, so the pipeline file, `scantag
-//! record` and the runner never sniff strings again; [`Query`] is the one
-//! `key=value&…` parser every scheme's options go through.
+//! record` and the runner never sniff strings again. Every scheme's options
+//! go through the one query parser of [`super::url_query`].
 //!
 //! Schemes: `serial://DEVICE?…` ([`SerialConfig::from_url`]),
 //! `depthai://?…` (with the `depthai` features), and recordings:
@@ -16,6 +16,7 @@ use std::path::{Path, PathBuf};
 use std::str::FromStr;
 
 use super::serial::SerialConfig;
+use super::url_query::{flag, Query};
 use crate::{Error, Result};
 
 /// What a source URL names.
@@ -123,63 +124,10 @@ impl fmt::Display for SourceSpec {
     }
 }
 
-/// A URL's `key=value&…` query, split once for every scheme: empty pieces
-/// are skipped, a piece without `=` or a key given twice is an error.
-pub struct Query;
-
-impl Query {
-    /// The pairs in order.
-    ///
-    /// # Errors
-    /// [`Error::InvalidParameter`] for a piece that is not `key=value` or a
-    /// repeated key.
-    pub fn parse(query: &str) -> Result<Vec<(&str, &str)>> {
-        let mut pairs: Vec<(&str, &str)> = Vec::new();
-        for kv in query.split('&').filter(|s| !s.is_empty()) {
-            let (k, v) = kv
-                .split_once('=')
-                .ok_or_else(|| Error::invalid("source", format!("`{kv}` is not key=value")))?;
-            if pairs.iter().any(|(seen, _)| *seen == k) {
-                return Err(Error::invalid(
-                    "source",
-                    format!("option `{k}` is given twice"),
-                ));
-            }
-            pairs.push((k, v));
-        }
-        Ok(pairs)
-    }
-}
-
-/// A finite number ≥ 0 (`positive`: > 0) given as option `k`.
-///
-/// # Errors
-/// [`Error::InvalidParameter`] naming the option.
-pub fn number(k: &str, v: &str, positive: bool) -> Result<f64> {
-    v.parse::<f64>()
-        .ok()
-        .filter(|x| x.is_finite() && (*x > 0.0 || (!positive && *x == 0.0)))
-        .ok_or_else(|| {
-            let what = if positive { "positive" } else { "non-negative" };
-            Error::invalid("source", format!("{k}=`{v}` is not a {what} number"))
-        })
-}
-
-/// `0`/`1` (or `false`/`true`) given as option `k`.
-///
-/// # Errors
-/// [`Error::InvalidParameter`] naming the option.
-pub fn flag(k: &str, v: &str) -> Result<bool> {
-    match v {
-        "0" | "false" => Ok(false),
-        "1" | "true" => Ok(true),
-        _ => Err(Error::invalid("source", format!("{k}=`{v}` is not 0 or 1"))),
-    }
-}
-
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::sensor::url_query::number;
 
     #[test]
     fn recordings_by_path_or_scheme_with_their_one_option() {

@@ -8,7 +8,7 @@ use burn::module::Module;
 use burn::nn::Linear as BurnLinear;
 
 use crate::error::{Error, Result};
-use crate::model::decoder::{DecoderWeights, Head};
+use crate::model::decoder_weights::{DecoderWeights, Head};
 use crate::model::spec::ModelCard;
 use crate::model::weights::{EncoderWeights, Linear, TNet};
 use crate::train::ae::floats;

@@ -8,11 +8,11 @@ use burn::tensor::Device;
 
 use crate::error::Result;
 use crate::train::ae::floats;
+use crate::train::codes::{batch, CodeSet};
 use crate::train::config::TrainConfig;
 use crate::train::eval::RetrievalTruth;
 use crate::train::losses::{spectral_loss, vae_reconstruction};
 use crate::train::nets::Gdvae;
-use crate::train::vae::{batch, CodeSet};
 
 /// Metric columns a validation adds to the VAE log, in [`ValidationRow::values`] order.
 pub const VALIDATION_COLUMNS: [&str; 7] = [

@@ -283,12 +283,12 @@ pub fn write_folder(
     dir: &Path,
     card: &ModelCard,
     weights: &EncoderWeights,
-    decoder: &super::decoder::DecoderWeights,
+    decoder: &super::decoder_weights::DecoderWeights,
 ) -> Result<()> {
     std::fs::create_dir_all(dir).map_err(|e| Error::io(dir, e))?;
     let bytes = super::onnx::to_bytes(&super::onnx::encoder_model(weights, &card.arch));
     crate::cloud::write_atomically(&dir.join("encoder.onnx"), |w| w.write_all(&bytes))?;
-    let bytes = super::onnx::to_bytes(&super::decoder::decoder_model(decoder, &card.arch));
+    let bytes = super::onnx::to_bytes(&super::decoder_weights::decoder_model(decoder, &card.arch));
     crate::cloud::write_atomically(&dir.join("decoder.onnx"), |w| w.write_all(&bytes))?;
     let json =
         serde_json::to_vec_pretty(card).map_err(|e| Error::invalid("model.json", e.to_string()))?;
