@@ -63,9 +63,11 @@ fn bench(c: &mut Criterion) {
 fn frames(cfg: &PipelineConfig, n: usize) -> Vec<PointCloud> {
     let mut src =
         ReplaySource::open(Path::new("recordings/front-640x400.mcap"), false).expect("recording");
+    // The file's extrinsic if it has one, else the recording's (as `run` does).
     let extrinsic = cfg.sources[0]
         .extrinsic
-        .expect("replay.toml has an extrinsic");
+        .or_else(|| src.extrinsic())
+        .expect("the recording declares an extrinsic");
     (0..n)
         .map(|_| {
             let mut f = src.next_frame().expect("frame").expect("enough frames");

@@ -19,15 +19,20 @@ record() { # name frames [--extrinsic E] sim-args...
   kill "$pid" 2>/dev/null || true; wait "$pid" 2>/dev/null || true; rm -f "$log"
   echo "recordings/$name.mcap: $(stat -c %s "recordings/$name.mcap") bytes"
 }
+# World ← sensor of a sensor at firmware-sim's default eye (0, −2.6, 0.1)
+# looking at the origin: the booth's front sensor. The single-sensor
+# recordings declare it, and replay applies it (pipelines/replay.toml repeats
+# no matrix).
+front=$(grep -A2 'id=front"' pipelines/booth-3-sensors.toml | sed -n 's/^extrinsic = \[\(.*\)\]/\1/p' | tr -d ' ')
 if [ "${1:-all}" != ten ]; then
 # Three simulated people (60 frames each, 3 poses of 20 frames), 320×240 @ 30 fps.
-record front-3people 180 --seed 7 --people 3 --hold 20
+record front-3people 180 --extrinsic "$front" --seed 7 --people 3 --hold 20
 # One person at 640×400, 40 frames, for the larger-frame path.
-record front-640x400 40 --seed 8 --people 1 --hold 20 --width 640 --height 400
+record front-640x400 40 --extrinsic "$front" --seed 8 --people 1 --hold 20 --width 640 --height 400
 # Enrolment: the same three people (seed 7) in three other poses each (pose
 # seed 70), 5 frames per pose; and the gallery pipelines/replay.toml queries,
 # encoded through that pipeline's own preprocessing.
-record enrol-3people 45 --seed 7 --pose-seed 70 --people 3 --hold 5
+record enrol-3people 45 --extrinsic "$front" --seed 7 --pose-seed 70 --people 3 --hold 5
 "$scantag" gallery build --model models/small-bodies --from recordings/enrol-3people.mcap \
   --pipeline pipelines/replay.toml --out recordings/3people-enrolled.gallery
 echo "recordings/3people-enrolled.gallery: $(stat -c %s recordings/3people-enrolled.gallery) bytes"
@@ -38,7 +43,7 @@ fi
 # stamped k/30 s on every sensor, so the three recordings fuse on device
 # time). Enrolment: three poses each (pose seed 1002), 2 frames per pose;
 # queries: three other poses (pose seed 1003). The front sensor alone is the
-# single-sensor case (pipelines/replay.toml's extrinsic).
+# single-sensor case (pipelines/replay.toml).
 booth() { # set pose-seed
   local set=$1 pose_seed=$2 i=0
   for eye in "0,-2.6,0.1" "2.2,1.4,0.3" "-2.2,1.4,-0.2"; do

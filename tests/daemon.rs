@@ -383,7 +383,7 @@ fn a_pipeline_pushes_its_tags_into_the_daemon_and_queries_it() {
     let common = format!(
         "[pipeline]\nmode = \"replay\"\nmax_frames = 24\n\
          [[source]]\nurl = \"{root}/recordings/front-3people.mcap\"\n\
-         [preprocess]\ncrop = {{ min = [-1.5, -1.5, 0.5], max = [1.5, 1.5, 5.0] }}\nvoxel = 0.01\n\
+         [preprocess]\ncrop = {{ min = [-1.0, -1.0, -1.2], max = [1.0, 1.0, 1.2] }}\nvoxel = 0.01\n\
          [model]\npath = \"{}\"\n",
         model().display()
     );

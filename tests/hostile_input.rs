@@ -398,11 +398,12 @@ fn issue_14_3_one_unreadable_entry_does_not_lose_the_file() {
 
 #[test]
 fn issue_14_8_configs_that_would_fail_every_frame_are_refused() {
-    let base = std::fs::read_to_string(root().join("pipelines/replay.toml")).unwrap();
-    let extrinsic = base
-        .lines()
-        .find(|l| l.starts_with("extrinsic = ["))
-        .unwrap();
+    // replay.toml takes its extrinsic from the recording; give it one to spoil.
+    let url = "url = \"recordings/front-3people.mcap\"";
+    let extrinsic = "extrinsic = [1.000000, 0.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 0.0, 1.0]";
+    let base = std::fs::read_to_string(root().join("pipelines/replay.toml"))
+        .unwrap()
+        .replace(url, &format!("{url}\n{extrinsic}"));
     let d = tempfile::tempdir().unwrap();
     let zero = format!("extrinsic = [{}]", ["0.0"; 16].join(", "));
     let nan = extrinsic.replacen("1.000000", "nan", 1);

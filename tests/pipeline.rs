@@ -132,6 +132,42 @@ fn replay_config(out: &Path) -> PipelineConfig {
     cfg
 }
 
+/// The extrinsic `recordings/front-3people.mcap` declares.
+fn recorded_extrinsic() -> [f64; 16] {
+    let info = scantag::recording::inspect(&Path::new(ROOT).join("recordings/front-3people.mcap"))
+        .unwrap();
+    info.sensors[0].extrinsic
+}
+
+#[test]
+fn the_recorded_extrinsic_gives_the_tags_a_hand_copied_one_gives() {
+    // #15: replay.toml no longer repeats the matrix the recording declares.
+    let d = tempfile::tempdir().unwrap();
+    let (from_file, by_hand, none) = (
+        d.path().join("file.jsonl"),
+        d.path().join("hand.jsonl"),
+        d.path().join("identity.jsonl"),
+    );
+    run(
+        &replay_config(&from_file),
+        Arc::new(AtomicBool::new(false)),
+        false,
+    )
+    .unwrap();
+    let mut hand = replay_config(&by_hand);
+    hand.sources[0].extrinsic = Some(recorded_extrinsic());
+    run(&hand, Arc::new(AtomicBool::new(false)), false).unwrap();
+    let text = |p: &Path| std::fs::read_to_string(p).unwrap();
+    assert_eq!(text(&from_file).lines().count(), 180);
+    assert_eq!(text(&from_file), text(&by_hand));
+    // The file's own line still wins: an identity override leaves the cloud
+    // in the camera frame, where the world crop keeps almost nothing.
+    let mut identity = replay_config(&none);
+    identity.sources[0].extrinsic = Some(scantag::recording::IDENTITY);
+    let s = run(&identity, Arc::new(AtomicBool::new(false)), false).unwrap();
+    assert!(s.tags < 180, "{s:?}");
+}
+
 #[test]
 fn replay_is_deterministic_and_lossless() {
     let d = tempfile::tempdir().unwrap();
@@ -186,9 +222,12 @@ fn tagged_mcap_declares_the_extrinsic_and_replays_to_the_same_tags() {
         d.path().join("tagged.mcap"),
     );
     let mut cfg = replay_config(&first);
-    let extrinsic = cfg.sources[0]
-        .extrinsic
-        .expect("replay.toml has an extrinsic");
+    assert_eq!(
+        cfg.sources[0].extrinsic, None,
+        "replay.toml relies on the recording's"
+    );
+    let extrinsic = recorded_extrinsic();
+    assert_ne!(extrinsic, scantag::recording::IDENTITY);
     cfg.sinks.push(SinkConfig::Mcap {
         path: tagged.clone(),
     });
@@ -200,10 +239,9 @@ fn tagged_mcap_declares_the_extrinsic_and_replays_to_the_same_tags() {
     assert_eq!(info.sensors[0].extrinsic, extrinsic);
     let tags_channel = info.channels.iter().find(|c| c.topic == "/tags");
     assert_eq!(tags_channel.map(|c| c.count), Some(180), "{info:?}");
-    // Replay the tagged file, its extrinsic taken from the file itself.
+    // Replay the tagged file: the runner takes its extrinsic from the file.
     let mut again = replay_config(&second);
     again.sources[0].spec = replay(tagged.clone());
-    again.sources[0].extrinsic = Some(info.sensors[0].extrinsic);
     run(&again, Arc::new(AtomicBool::new(false)), false).unwrap();
     let codes = |p: &Path| -> Vec<serde_json::Value> {
         std::fs::read_to_string(p)

@@ -313,6 +313,8 @@ fn build(a: BuildArgs) -> anyhow::Result<()> {
             None => (None, None),
         };
         let mut src = ReplaySource::open(&a.from, false)?;
+        // As `scantag run` does: the pipeline file's extrinsic, else the recording's.
+        let extrinsic = extrinsic.or_else(|| steps.as_ref().and(src.extrinsic()));
         while let Some(mut f) = src.next_frame()? {
             if g.len() >= limit {
                 break;

@@ -310,10 +310,12 @@ pub fn run_with_sinks(
             ));
         }
     }
+    let source = open_sources(cfg)?;
     // A lone source's frames reach the sinks with their camera-frame depth
-    // image; fused booth frames carry only their world-frame cloud.
+    // image and the extrinsic that moved their cloud; fused booth frames
+    // carry only their world-frame cloud.
     let camera_extrinsic = match cfg.sources.as_slice() {
-        [one] => one.extrinsic,
+        [_] => source.extrinsic(),
         _ => None,
     };
     let mut slots = cfg
@@ -334,7 +336,6 @@ pub fn run_with_sinks(
         attempts: 0,
         camera_extrinsic,
     }));
-    let source = open_sources(cfg)?;
     let c = Arc::new(Counters::default());
     let abandon = AtomicBool::new(false);
     let (tx_pre, rx_pre) = bounded::<Work>(cfg.queue);

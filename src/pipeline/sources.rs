@@ -3,7 +3,7 @@
 //! several are fused into a booth.
 
 use super::config::{Mode, PipelineConfig};
-use crate::recording::ReplaySource;
+use crate::recording::{ReplaySource, IDENTITY};
 use crate::sensor::fusion::{BoothSensor, FusedSource, TimeBase};
 use crate::sensor::{Source, SourceSpec, SourceStats};
 use crate::Result;
@@ -42,24 +42,37 @@ impl Source for WorldFrame {
     fn id(&self) -> &str {
         self.inner.id()
     }
+    fn extrinsic(&self) -> Option<[f64; 16]> {
+        Some(self.extrinsic)
+    }
 }
 
+/// The pipeline's sources, opened: a lone one moved into the world frame by
+/// its extrinsic — the file's, else the one its recording declares — and
+/// several fused into a booth (each moved by its own). The extrinsic is
+/// applied here and nowhere else in the pipeline.
+///
+/// # Errors
+/// A source's open error, or a booth that cannot be built.
 pub(crate) fn open_sources(cfg: &PipelineConfig) -> Result<Box<dyn Source>> {
     if let [one] = cfg.sources.as_slice() {
         let inner = open_source(&one.spec)?;
-        return Ok(match one.extrinsic {
-            Some(extrinsic) => Box::new(WorldFrame { inner, extrinsic }),
-            None => inner,
+        return Ok(match one.extrinsic.or_else(|| inner.extrinsic()) {
+            // Identity moves nothing; skipping it keeps every bit (and −0.0) as read.
+            Some(extrinsic) if extrinsic != IDENTITY => Box::new(WorldFrame { inner, extrinsic }),
+            _ => inner,
         });
     }
     let sensors = cfg
         .sources
         .iter()
         .map(|s| {
-            Ok(BoothSensor {
-                source: open_source(&s.spec)?,
-                extrinsic: s.extrinsic.unwrap_or(crate::recording::IDENTITY),
-            })
+            let source = open_source(&s.spec)?;
+            let extrinsic = s
+                .extrinsic
+                .or_else(|| source.extrinsic())
+                .unwrap_or(IDENTITY);
+            Ok(BoothSensor { source, extrinsic })
         })
         .collect::<Result<Vec<_>>>()?;
     let tb = if cfg.fusion_arrival {

@@ -297,6 +297,15 @@ impl Source for ReplaySource {
     fn id(&self) -> &str {
         &self.id
     }
+
+    /// The declared extrinsic of a one-sensor recording (a file of several
+    /// sensors has no single one).
+    fn extrinsic(&self) -> Option<[f64; 16]> {
+        match self.sensors.values().collect::<Vec<_>>().as_slice() {
+            [one] => Some(one.extrinsic),
+            _ => None,
+        }
+    }
 }
 
 /// One channel of [`RecordingInfo`].

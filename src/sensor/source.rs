@@ -63,4 +63,10 @@ pub trait Source: Send {
     fn stats(&self) -> SourceStats;
     /// Sensor id.
     fn id(&self) -> &str;
+    /// World ← sensor, when the source itself knows it (a recording of one
+    /// sensor declares the extrinsic it was recorded with). A pipeline
+    /// file's `extrinsic` overrides it.
+    fn extrinsic(&self) -> Option<[f64; 16]> {
+        None
+    }
 }
