@@ -151,12 +151,12 @@ fn the_recorded_extrinsic_gives_the_tags_a_hand_copied_one_gives() {
     run(
         &replay_config(&from_file),
         Arc::new(AtomicBool::new(false)),
-        false,
+        None,
     )
     .unwrap();
     let mut hand = replay_config(&by_hand);
     hand.sources[0].extrinsic = Some(recorded_extrinsic());
-    run(&hand, Arc::new(AtomicBool::new(false)), false).unwrap();
+    run(&hand, Arc::new(AtomicBool::new(false)), None).unwrap();
     let text = |p: &Path| std::fs::read_to_string(p).unwrap();
     assert_eq!(text(&from_file).lines().count(), 180);
     assert_eq!(text(&from_file), text(&by_hand));
@@ -164,7 +164,7 @@ fn the_recorded_extrinsic_gives_the_tags_a_hand_copied_one_gives() {
     // in the camera frame, where the world crop keeps almost nothing.
     let mut identity = replay_config(&none);
     identity.sources[0].extrinsic = Some(scantag::recording::IDENTITY);
-    let s = run(&identity, Arc::new(AtomicBool::new(false)), false).unwrap();
+    let s = run(&identity, Arc::new(AtomicBool::new(false)), None).unwrap();
     assert!(s.tags < 180, "{s:?}");
 }
 
@@ -172,8 +172,8 @@ fn the_recorded_extrinsic_gives_the_tags_a_hand_copied_one_gives() {
 fn replay_is_deterministic_and_lossless() {
     let d = tempfile::tempdir().unwrap();
     let (a, b) = (d.path().join("a.jsonl"), d.path().join("b.jsonl"));
-    let sa = run(&replay_config(&a), Arc::new(AtomicBool::new(false)), false).unwrap();
-    let sb = run(&replay_config(&b), Arc::new(AtomicBool::new(false)), false).unwrap();
+    let sa = run(&replay_config(&a), Arc::new(AtomicBool::new(false)), None).unwrap();
+    let sb = run(&replay_config(&b), Arc::new(AtomicBool::new(false)), None).unwrap();
     assert_eq!((sa.frames_in, sa.tags), (180, 180), "{sa:?}");
     assert_eq!(sb.tags, 180);
     let (ta, tb) = (
@@ -231,7 +231,7 @@ fn tagged_mcap_declares_the_extrinsic_and_replays_to_the_same_tags() {
     cfg.sinks.push(SinkConfig::Mcap {
         path: tagged.clone(),
     });
-    let s = run(&cfg, Arc::new(AtomicBool::new(false)), false).unwrap();
+    let s = run(&cfg, Arc::new(AtomicBool::new(false)), None).unwrap();
     assert_eq!(s.tags, 180, "{s:?}");
     let info = scantag::recording::inspect(&tagged).unwrap();
     assert!(info.finished && info.damage.is_none(), "{info:?}");
@@ -242,7 +242,7 @@ fn tagged_mcap_declares_the_extrinsic_and_replays_to_the_same_tags() {
     // Replay the tagged file: the runner takes its extrinsic from the file.
     let mut again = replay_config(&second);
     again.sources[0].spec = replay(tagged.clone());
-    run(&again, Arc::new(AtomicBool::new(false)), false).unwrap();
+    run(&again, Arc::new(AtomicBool::new(false)), None).unwrap();
     let codes = |p: &Path| -> Vec<serde_json::Value> {
         std::fs::read_to_string(p)
             .unwrap()
@@ -263,7 +263,7 @@ fn live_mode_accounts_for_every_frame_when_the_encoder_is_slow() {
     cfg.mode = Mode::Live;
     cfg.queue = 1;
     cfg.encoder_delay_ms = 40;
-    let s = run(&cfg, Arc::new(AtomicBool::new(false)), false).unwrap();
+    let s = run(&cfg, Arc::new(AtomicBool::new(false)), None).unwrap();
     let dropped: u64 = s.dropped.values().sum();
     let failed: u64 = s.failed.values().sum();
     assert_eq!(s.frames_in, 180);
@@ -295,7 +295,7 @@ fn a_failing_source_stops_or_restarts_as_the_file_says() {
     std::fs::write(&cut, &bytes[..bytes.len() / 3]).unwrap();
     let mut cfg = replay_config(&d.path().join("t.jsonl"));
     cfg.sources[0].spec = replay(cut.clone());
-    let s = run(&cfg, Arc::new(AtomicBool::new(false)), false).unwrap();
+    let s = run(&cfg, Arc::new(AtomicBool::new(false)), None).unwrap();
     let prefix = s.frames_in;
     assert!(prefix > 10 && prefix < 180, "{s:?}");
     assert_eq!(
@@ -310,7 +310,7 @@ fn a_failing_source_stops_or_restarts_as_the_file_says() {
         max_restarts: 2,
         backoff_ms: 10,
     };
-    let s = run(&cfg, Arc::new(AtomicBool::new(false)), false).unwrap();
+    let s = run(&cfg, Arc::new(AtomicBool::new(false)), None).unwrap();
     assert_eq!(s.source_restarts, 2, "{s:?}");
     assert_eq!(
         s.frames_in,
@@ -339,7 +339,7 @@ fn a_failing_sink_is_reported_and_the_run_ends() {
         },
     ] {
         cfg.on_failure = policy;
-        let s = run(&cfg, Arc::new(AtomicBool::new(false)), false).unwrap();
+        let s = run(&cfg, Arc::new(AtomicBool::new(false)), None).unwrap();
         assert_eq!(s.tags, 0, "{s:?}");
         let restarts = if policy == scantag::pipeline::FailurePolicy::Stop {
             0
@@ -351,4 +351,31 @@ fn a_failing_sink_is_reported_and_the_run_ends() {
         assert!(e.contains("/dev/full"), "{e}");
         assert!(s.frames_in < 180, "the run stopped early: {s:?}");
     }
+}
+
+#[test]
+fn status_lines_go_to_the_callers_callback() {
+    // #15: the library prints nothing; the caller gets about one line a second.
+    let d = tempfile::tempdir().unwrap();
+    let mut cfg = replay_config(&d.path().join("t.jsonl"));
+    cfg.encoder_delay_ms = 15; // 180 frames ≥ 2.7 s
+    let lines = std::sync::Mutex::new(Vec::<String>::new());
+    let collect = |l: &str| lines.lock().unwrap().push(l.to_string());
+    let s = run(&cfg, Arc::new(AtomicBool::new(false)), Some(&collect)).unwrap();
+    assert_eq!(s.tags, 180);
+    let lines = lines.into_inner().unwrap();
+    assert!(
+        (2..=(s.seconds as usize + 1)).contains(&lines.len()),
+        "{} lines in {:.1} s: {lines:?}",
+        lines.len(),
+        s.seconds
+    );
+    let tags = |l: &str| l.split(' ').next().unwrap().parse::<u64>().unwrap();
+    assert!(lines
+        .iter()
+        .all(|l| l.contains("fps") && l.contains("encode")));
+    assert!(
+        lines.windows(2).all(|w| tags(&w[0]) <= tags(&w[1])),
+        "{lines:?}"
+    );
 }

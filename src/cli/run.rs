@@ -35,7 +35,15 @@ pub fn run_pipeline(a: RunArgs) -> anyhow::Result<()> {
     // Ctrl-C / SIGTERM: stop the source; the stages drain and the sinks flush.
     let _ = ctrlc::set_handler(move || s2.store(true, Ordering::Relaxed));
     let status = a.status || std::io::stderr().is_terminal();
-    let summary = run(&cfg, stop, status)?;
+    let redraw = |line: &str| eprint!("\r{line}   ");
+    let summary = run(
+        &cfg,
+        stop,
+        status.then_some(&redraw as &scantag::pipeline::StatusFn),
+    )?;
+    if status {
+        eprintln!();
+    }
     let stages: Vec<String> = summary
         .stages
         .iter()

@@ -14,7 +14,7 @@ pub mod stats;
 pub mod tag;
 
 pub use config::{FailurePolicy, GalleryConfig, GallerySource, Mode, PipelineConfig, SinkConfig};
-pub use run::{run, run_with_sinks};
+pub use run::{run, run_with_sinks, StatusFn};
 pub use sources::open_source;
 pub use stats::{RunSummary, StageSummary};
 pub use tag::{Tag, Timing};

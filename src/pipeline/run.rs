@@ -21,6 +21,11 @@ use crate::model::Encoder;
 use crate::sensor::{Source, SourceStats};
 use crate::{Error, Result};
 
+/// Receives the status line (frames/s, latencies, drops) about once a
+/// second while a pipeline runs; the caller decides where it goes (the CLI
+/// redraws one stderr line). The library prints nothing itself.
+pub type StatusFn<'a> = dyn Fn(&str) + Sync + 'a;
+
 /// Sleeps `ms`, waking early when `stop` is set; false if it was.
 fn wait_unless_stopped(ms: u64, stop: &AtomicBool) -> bool {
     let end = Instant::now() + Duration::from_millis(ms);
@@ -238,7 +243,7 @@ fn supervise(
     c: &Counters,
     stop: &AtomicBool,
     abandon: &AtomicBool,
-    status: bool,
+    status: Option<&StatusFn<'_>>,
     t0: Instant,
     done: impl Fn() -> bool,
 ) {
@@ -252,11 +257,11 @@ fn supervise(
                 abandon.store(true, Ordering::Relaxed);
             }
         }
-        if status && last_t.elapsed() >= Duration::from_secs(1) {
+        if let Some(report) = status.filter(|_| last_t.elapsed() >= Duration::from_secs(1)) {
             let n = c.tags.load(Ordering::Relaxed);
             let fps = (n - last_n) as f64 / last_t.elapsed().as_secs_f64();
             (last_t, last_n) = (Instant::now(), n);
-            eprint!("\r{}   ", c.status_line(fps));
+            report(&c.status_line(fps));
         }
     }
 }
@@ -275,7 +280,11 @@ fn give_up(error: &Mutex<Option<String>>, stop: &AtomicBool, message: String) {
 /// # Errors
 /// Setup failures (model, gallery, sink files, opening the source). Errors
 /// while running are counted and reported in the summary.
-pub fn run(cfg: &PipelineConfig, stop: Arc<AtomicBool>, status: bool) -> Result<RunSummary> {
+pub fn run(
+    cfg: &PipelineConfig,
+    stop: Arc<AtomicBool>,
+    status: Option<&StatusFn<'_>>,
+) -> Result<RunSummary> {
     run_with_sinks(cfg, Vec::new(), stop, status)
 }
 
@@ -289,7 +298,7 @@ pub fn run_with_sinks(
     cfg: &PipelineConfig,
     extra: Vec<Box<dyn Sink>>,
     stop: Arc<AtomicBool>,
-    status: bool,
+    status: Option<&StatusFn<'_>>,
 ) -> Result<RunSummary> {
     let t0 = Instant::now();
     let encoder = Encoder::load(&cfg.model)?;
@@ -405,9 +414,6 @@ pub fn run_with_sinks(
             "a sink did not finish within {} ms; its last tags may be lost",
             cfg.sink_flush_timeout_ms
         ));
-    }
-    if status {
-        eprintln!();
     }
     let mut summary = RunSummary::of(&c, t0.elapsed().as_secs_f64(), source_stats);
     summary.source_error = source_error;

@@ -185,7 +185,7 @@ pub fn collect(
         &c,
         vec![Box::new(sink.clone())],
         Arc::new(AtomicBool::new(false)),
-        false,
+        None,
     )?;
     let names = || {
         recordings
