@@ -154,6 +154,12 @@ fn damaged_recording_replays_up_to_the_damage_and_says_where() {
         err.contains("recording damaged") && err.contains("cut.mcap"),
         "{err}"
     );
+    // A typed error (#15), placed after the last frame replayed.
+    assert!(
+        err.contains(&format!("frame {}: ", back.len())),
+        "{err} ({} frames back)",
+        back.len()
+    );
     assert!(
         back.len() >= 40 && back.len() < frames.len(),
         "{} frames recovered",

@@ -15,6 +15,7 @@ use serde::Serialize;
 
 use super::scan::{scan, Event, Message};
 use super::SensorMeta;
+use crate::error::Location;
 use crate::sensor::depth::{unproject, Intrinsics};
 use crate::sensor::protocol::DepthImage;
 use crate::sensor::{SensorFrame, Source, SourceStats};
@@ -49,7 +50,7 @@ fn topic_parts(topic: &str) -> Option<(&str, &str)> {
     t.rsplit_once('/')
 }
 
-type Item = std::result::Result<SensorFrame, String>;
+type Item = Result<SensorFrame>;
 
 /// Decodes the file's messages into frames, in log-time order of writing.
 /// Damaged chunks are skipped (their frames are lost, the rest replayed);
@@ -89,10 +90,16 @@ fn decode_loop(
         return;
     }
     if let Some(d) = report.damage() {
-        let _ = tx.send(Err(format!(
-            "{}: recording damaged ({frames} frames replayed, last good capture time {:.3} s): {d}",
-            path.display(),
-            last_ns as f64 * 1e-9
+        let _ = tx.send(Err(Error::parse(
+            &path,
+            Location::Element {
+                kind: "frame",
+                index: frames as usize,
+            },
+            format!(
+                "recording damaged ({frames} frames replayed, last good capture time {:.3} s): {d}",
+                last_ns as f64 * 1e-9
+            ),
         )));
     }
 }
@@ -104,7 +111,18 @@ fn decode_message(
     msg: &Message<'_>,
     sensors: &BTreeMap<String, SensorMeta>,
     truth: &mut HashMap<(String, u64), String>,
-) -> std::result::Result<Option<SensorFrame>, String> {
+) -> Result<Option<SensorFrame>> {
+    // Where a bad message sits: the channel and its sequence number.
+    let bad = |m: String| {
+        Error::parse(
+            path,
+            Location::Element {
+                kind: "message",
+                index: msg.sequence as usize,
+            },
+            format!("{}: {m}", msg.channel.topic),
+        )
+    };
     let Some((sensor, kind)) = topic_parts(&msg.channel.topic) else {
         return Ok(None);
     };
@@ -121,31 +139,20 @@ fn decode_message(
             return Ok(None);
         }
         "depth" => {
-            let img: RawImage = prost::Message::decode(&msg.data[..]).map_err(|e| {
-                format!(
-                    "{}: bad RawImage on {}: {e}",
-                    path.display(),
-                    msg.channel.topic
-                )
-            })?;
+            let img: RawImage = prost::Message::decode(&msg.data[..])
+                .map_err(|e| bad(format!("bad RawImage: {e}")))?;
             let Some(k) = sensors.get(sensor).and_then(|m| m.intrinsics) else {
-                return Err(format!(
-                    "{}: no intrinsics recorded for sensor `{sensor}`",
-                    path.display()
-                ));
+                return Err(bad(format!("no intrinsics recorded for sensor `{sensor}`")));
             };
             if img.encoding != "16UC1"
                 || img.width > u16::MAX as u32
                 || img.height > u16::MAX as u32
                 || img.data.len() != img.width as usize * img.height as usize * 2
             {
-                return Err(format!(
-                    "{}: depth image on {} is not 16UC1 {}×{}",
-                    path.display(),
-                    msg.channel.topic,
-                    img.width,
-                    img.height
-                ));
+                return Err(bad(format!(
+                    "depth image is not 16UC1 {}×{}",
+                    img.width, img.height
+                )));
             }
             let depth = DepthImage {
                 seq: seq as u32,
@@ -171,13 +178,8 @@ fn decode_message(
             }
         }
         "points" => {
-            let pc: PointCloud = prost::Message::decode(&msg.data[..]).map_err(|e| {
-                format!(
-                    "{}: bad PointCloud on {}: {e}",
-                    path.display(),
-                    msg.channel.topic
-                )
-            })?;
+            let pc: PointCloud = prost::Message::decode(&msg.data[..])
+                .map_err(|e| bad(format!("bad PointCloud: {e}")))?;
             let offset = |n: &str| {
                 pc.fields
                     .iter()
@@ -185,7 +187,7 @@ fn decode_message(
                     .map(|f| f.offset as usize)
             };
             let (Some(ox), Some(oy), Some(oz)) = (offset("x"), offset("y"), offset("z")) else {
-                return Err(format!("{}: PointCloud without x/y/z", path.display()));
+                return Err(bad("PointCloud without x/y/z".into()));
             };
             let stride = pc.point_stride as usize;
             let f = |b: &[u8], o: usize| f32::from_le_bytes([b[o], b[o + 1], b[o + 2], b[o + 3]]);
@@ -276,12 +278,9 @@ impl Source for ReplaySource {
                 self.stats.frames += 1;
                 Ok(Some(f))
             }
-            Ok(Err(msg)) => {
+            Ok(Err(e)) => {
                 self.done = true;
-                Err(Error::Unprocessable {
-                    operation: "replay",
-                    message: msg,
-                })
+                Err(e)
             }
             Err(_) => {
                 self.done = true;
