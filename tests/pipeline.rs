@@ -181,6 +181,22 @@ fn replay_is_deterministic_and_lossless() {
         std::fs::read_to_string(&b).unwrap(),
     );
     assert_eq!(ta, tb, "two replays must give identical tags");
+    // Each stage's thread CPU (Linux): positive, and all of it together no
+    // more than the wall time on every core of the machine.
+    let cores = std::thread::available_parallelism().unwrap().get() as f64;
+    let mut cpu_s = 0.0;
+    for (name, st) in &sa.stages {
+        let per = st
+            .cpu_ms_per_frame
+            .unwrap_or_else(|| panic!("{name}: no CPU time"));
+        assert!(per > 0.0, "{name}: {per}");
+        cpu_s += per * (st.processed + st.failed) as f64 / 1e3;
+    }
+    assert!(
+        cpu_s <= sa.seconds * cores * 1.05,
+        "{cpu_s:.3} CPU s in {:.3} s on {cores} cores",
+        sa.seconds
+    );
     let tags: Vec<serde_json::Value> = ta
         .lines()
         .map(|l| serde_json::from_str(l).unwrap())

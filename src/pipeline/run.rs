@@ -143,7 +143,13 @@ fn sink_actor(
 ) {
     for w in rx.iter() {
         let t = Instant::now();
-        let Some(codes) = w.codes else { continue };
+        let Some(codes) = w.codes else {
+            // The encoder fills every frame it hands on; should one come
+            // without codes, it is a failure, counted, never a silent skip.
+            tracing::error!(seq = w.frame.seq, "a frame reached the sinks without codes");
+            c.sink.failed.fetch_add(1, Ordering::Relaxed);
+            continue;
+        };
         let mut timing = w.timing.clone();
         timing.total_ms = w.start.elapsed().as_secs_f64() * 1e3;
         let truth_label = w
@@ -224,6 +230,9 @@ fn sink_actor(
         } else {
             c.sink.failed.fetch_add(1, Ordering::Relaxed);
         }
+    }
+    if let Some(ns) = super::stats::thread_cpu_ns() {
+        c.sink.cpu_ns.store(ns, Ordering::Relaxed);
     }
     for slot in slots {
         if let Some(s) = slot.sink {

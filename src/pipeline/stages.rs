@@ -158,6 +158,9 @@ fn stage_loop(link: Link<'_>, name: &str, mut job: impl FnMut(&mut Work) -> crat
             break;
         }
     }
+    if let Some(ns) = super::stats::thread_cpu_ns() {
+        link.me.cpu_ns.store(ns, Ordering::Relaxed);
+    }
 }
 
 /// Preprocessing: crop, voxel grid, outlier removal. An empty result skips the frame.

@@ -54,6 +54,22 @@ pub struct StageCounters {
     pub failed: AtomicU64,
     /// Time spent on each frame in this stage.
     pub latency: Latency,
+    /// CPU time of the stage's thread over the run, ns (0 where the
+    /// platform does not say; see [`thread_cpu_ns`]).
+    pub cpu_ns: AtomicU64,
+}
+
+/// CPU time the calling thread has used, ns: the first field of Linux's
+/// `/proc/thread-self/schedstat` (time on a CPU, from the scheduler).
+/// `None` elsewhere. Read once per stage at the end of a run (#16 item 5:
+/// what a stage costs on one core, apart from what it waited).
+pub fn thread_cpu_ns() -> Option<u64> {
+    std::fs::read_to_string("/proc/thread-self/schedstat")
+        .ok()?
+        .split_whitespace()
+        .next()?
+        .parse()
+        .ok()
 }
 
 /// The stages, in pipeline order, as named in summaries.
@@ -128,6 +144,9 @@ pub struct StageSummary {
     pub p50_ms: f64,
     /// 99th percentile, ms.
     pub p99_ms: f64,
+    /// CPU time of the stage's thread per frame it handled, ms (`None`
+    /// where the platform does not report thread CPU time).
+    pub cpu_ms_per_frame: Option<f64>,
 }
 
 /// What a run did.
@@ -168,6 +187,22 @@ pub struct RunSummary {
     pub sink_error: Option<String>,
     /// Peak resident memory of the process, KiB (Linux `VmHWM`).
     pub peak_rss_kib: Option<u64>,
+    /// CPU time of the whole process so far, s (Linux `/proc/self/stat`
+    /// user + system, 10 ms ticks): with the stages' own figures, what the
+    /// rest (source decoding, helper threads, setup) costs.
+    pub process_cpu_s: Option<f64>,
+}
+
+/// User + system CPU time of this process, s (Linux; `None` elsewhere).
+/// Assumes the usual 100 ticks per second of `/proc`.
+pub fn process_cpu_s() -> Option<f64> {
+    let stat = std::fs::read_to_string("/proc/self/stat").ok()?;
+    // Fields after the parenthesised command name; utime and stime are the
+    // 14th and 15th fields of the line, the 12th and 13th after it.
+    let rest = stat.rsplit_once(')')?.1;
+    let f: Vec<&str> = rest.split_whitespace().collect();
+    let ticks = f.get(11)?.parse::<u64>().ok()? + f.get(12)?.parse::<u64>().ok()?;
+    Some(ticks as f64 / 100.0)
 }
 
 impl RunSummary {
@@ -185,6 +220,14 @@ impl RunSummary {
                         failed: s.failed.load(Ordering::Relaxed),
                         p50_ms: s.latency.quantile_ms(0.5),
                         p99_ms: s.latency.quantile_ms(0.99),
+                        cpu_ms_per_frame: {
+                            let (cpu, n) = (
+                                s.cpu_ns.load(Ordering::Relaxed),
+                                s.processed.load(Ordering::Relaxed)
+                                    + s.failed.load(Ordering::Relaxed),
+                            );
+                            (cpu > 0 && n > 0).then(|| cpu as f64 / 1e6 / n as f64)
+                        },
                     },
                 )
             })
@@ -208,6 +251,7 @@ impl RunSummary {
             source_error: None,
             sink_error: None,
             peak_rss_kib: peak_rss_kib(),
+            process_cpu_s: process_cpu_s(),
         }
     }
 }

@@ -288,15 +288,21 @@ pub(crate) fn mean_knn_distances(points: &[[f32; 3]], k: usize, threads: usize) 
     bounds.push(n);
     let mut sorted_out = vec![0f64; n];
     let fallback = Fallback::new();
-    std::thread::scope(|s| {
-        let mut rest: &mut [f64] = &mut sorted_out;
-        for w in bounds.windows(2) {
-            let (mine, tail) = rest.split_at_mut(w[1] - w[0]);
-            rest = tail;
-            let (grid, fallback, start) = (&grid, &fallback, w[0]);
-            s.spawn(move || scan_cells(grid, fallback, k, start, mine));
-        }
-    });
+    if let [start, _] = bounds[..] {
+        // One share: on the calling thread (no spawn; on a pinned core its
+        // CPU time is the caller's).
+        scan_cells(&grid, &fallback, k, start, &mut sorted_out);
+    } else {
+        std::thread::scope(|s| {
+            let mut rest: &mut [f64] = &mut sorted_out;
+            for w in bounds.windows(2) {
+                let (mine, tail) = rest.split_at_mut(w[1] - w[0]);
+                rest = tail;
+                let (grid, fallback, start) = (&grid, &fallback, w[0]);
+                s.spawn(move || scan_cells(grid, fallback, k, start, mine));
+            }
+        });
+    }
     let mut out = vec![0f64; n];
     for (pos, &i) in grid.order.iter().enumerate() {
         out[i as usize] = sorted_out[pos];
