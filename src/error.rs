@@ -95,6 +95,16 @@ pub enum Error {
         /// HTTP status and the service's message, or the transport error.
         message: String,
     },
+    /// One sensor of several (a booth) failed; `error` is its own error,
+    /// kept typed. As with [`Error::Io`], the message already holds it, so
+    /// it is not also the [`std::error::Error::source`].
+    #[error("sensor `{sensor}`: {error}")]
+    Sensor {
+        /// The sensor's id.
+        sensor: String,
+        /// What the sensor's source failed with.
+        error: Box<Error>,
+    },
     /// The input is valid but the operation cannot be applied to it.
     #[error("{operation}: {message}")]
     Unprocessable {

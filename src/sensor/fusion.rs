@@ -46,7 +46,7 @@ pub enum TimeBase {
 enum Msg {
     Frame(Box<SensorFrame>),
     End,
-    Failed(String),
+    Failed(Error),
 }
 
 /// A fused multi-sensor source.
@@ -55,6 +55,8 @@ pub struct FusedSource {
     rxs: Vec<Receiver<Msg>>,
     lossless: bool,
     extrinsics: Vec<[f64; 16]>,
+    /// Each sensor's id, for its errors.
+    sensor_ids: Vec<String>,
     pending: Vec<Option<SensorFrame>>,
     ended: Vec<bool>,
     tolerance_ns: u64,
@@ -85,9 +87,11 @@ impl FusedSource {
         let n = sensors.len();
         let mut extrinsics = Vec::with_capacity(n);
         let mut rxs = Vec::with_capacity(n);
+        let mut sensor_ids = Vec::with_capacity(n);
         let start = std::time::Instant::now();
         for (i, s) in sensors.into_iter().enumerate() {
             extrinsics.push(s.extrinsic);
+            sensor_ids.push(s.source.id().to_string());
             // Small per-sensor buffering: live sources are already lossy upstream.
             let (tx, rx) = bounded(4);
             rxs.push(rx);
@@ -103,7 +107,7 @@ impl FusedSource {
                             Msg::Frame(Box::new(f))
                         }
                         Ok(None) => Msg::End,
-                        Err(e) => Msg::Failed(e.to_string()),
+                        Err(e) => Msg::Failed(e),
                     };
                     let last = !matches!(msg, Msg::Frame(..));
                     if tx.send(msg).is_err() || last {
@@ -117,6 +121,7 @@ impl FusedSource {
             rxs,
             lossless: false,
             extrinsics,
+            sensor_ids,
             pending: (0..n).map(|_| None).collect(),
             ended: vec![false; n],
             tolerance_ns,
@@ -203,9 +208,9 @@ impl Source for FusedSource {
                 }
                 Ok(Msg::End) | Err(_) => self.ended[i] = true,
                 Ok(Msg::Failed(e)) => {
-                    return Err(Error::Unprocessable {
-                        operation: "booth",
-                        message: format!("sensor {i} failed: {e}"),
+                    return Err(Error::Sensor {
+                        sensor: self.sensor_ids[i].clone(),
+                        error: Box::new(e),
                     })
                 }
             }
@@ -218,5 +223,115 @@ impl Source for FusedSource {
 
     fn id(&self) -> &str {
         &self.id
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// Frames stamped 0, 33 ms, 66 ms, …, then the end or an error.
+    struct Scripted {
+        id: String,
+        left: u64,
+        fail_at_end: bool,
+        seq: u64,
+    }
+
+    impl Source for Scripted {
+        fn next_frame(&mut self) -> Result<Option<SensorFrame>> {
+            if self.left == 0 {
+                return if self.fail_at_end {
+                    Err(Error::Unprocessable {
+                        operation: "read",
+                        message: "cable pulled".into(),
+                    })
+                } else {
+                    Ok(None)
+                };
+            }
+            self.left -= 1;
+            self.seq += 1;
+            Ok(Some(SensorFrame {
+                sensor: self.id.clone(),
+                seq: self.seq,
+                stamp_ns: self.seq * 33_000_000,
+                width: 0,
+                height: 0,
+                cloud: PointCloud::from_points(vec![[self.seq as f32, 0.0, 0.0]]),
+                ground_truth: None,
+                depth: None,
+                intrinsics: None,
+            }))
+        }
+        fn stats(&self) -> SourceStats {
+            SourceStats::default()
+        }
+        fn id(&self) -> &str {
+            &self.id
+        }
+    }
+
+    fn booth(fail_second: bool) -> FusedSource {
+        let sensor = |id: &str, fail| BoothSensor {
+            source: Box::new(Scripted {
+                id: id.into(),
+                left: 3,
+                fail_at_end: fail,
+                seq: 0,
+            }),
+            extrinsic: [
+                1.0, 0.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 0.0, 1.0,
+            ],
+        };
+        FusedSource::new(
+            "booth",
+            vec![sensor("front", false), sensor("back", fail_second)],
+            5_000_000,
+            TimeBase::Device,
+        )
+        .unwrap()
+        .lossless(true)
+    }
+
+    #[test]
+    fn synchronised_sensors_fuse_frame_by_frame() {
+        let mut b = booth(false);
+        let mut fused = Vec::new();
+        while let Some(f) = b.next_frame().unwrap() {
+            fused.push((f.seq, f.stamp_ns, f.cloud.len()));
+        }
+        assert_eq!(
+            fused,
+            vec![(0, 33_000_000, 2), (1, 66_000_000, 2), (2, 99_000_000, 2)]
+        );
+    }
+
+    #[test]
+    fn a_failing_sensor_is_named_and_its_error_kept_typed() {
+        let mut b = booth(true);
+        let mut frames = 0;
+        let err = loop {
+            match b.next_frame() {
+                Ok(Some(_)) => frames += 1,
+                Ok(None) => panic!("the failure was lost"),
+                Err(e) => break e,
+            }
+        };
+        assert!(frames <= 3);
+        match &err {
+            Error::Sensor { sensor, error } => {
+                assert_eq!(sensor, "back");
+                assert!(matches!(
+                    **error,
+                    Error::Unprocessable {
+                        operation: "read",
+                        ..
+                    }
+                ));
+            }
+            other => panic!("{other:?}"),
+        }
+        assert_eq!(err.to_string(), "sensor `back`: read: cable pulled");
     }
 }
