@@ -95,6 +95,17 @@ pub enum Error {
         /// HTTP status and the service's message, or the transport error.
         message: String,
     },
+    /// A device answered, but not as the protocol says (a refused command,
+    /// no answer within the handshake timeout, an unexpected frame, a link
+    /// that dropped mid-handshake). I/O errors of the link itself stay
+    /// [`Error::Io`].
+    #[error("{}: protocol: {message}", device.display())]
+    Protocol {
+        /// The device path.
+        device: PathBuf,
+        /// What the device did.
+        message: String,
+    },
     /// One sensor of several (a booth) failed; `error` is its own error,
     /// kept typed. As with [`Error::Io`], the message already holds it, so
     /// it is not also the [`std::error::Error::source`].

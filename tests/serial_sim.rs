@@ -316,3 +316,24 @@ fn a_three_sensor_booth_fuses_into_one_world_cloud_on_the_body() {
     }
     assert_eq!(fused, 30);
 }
+
+#[test]
+fn a_refused_command_is_a_protocol_error_not_an_io_error() {
+    // #15: the simulator refuses a rate above its maximum (60 fps by default).
+    let sim = start_sim(&["--frames", "100"]);
+    let err = SerialSource::open(
+        SerialConfig::from_url(&format!("serial://{}?rate=500", sim.port)).unwrap(),
+    )
+    .err()
+    .expect("a rate of 500 fps is refused");
+    match &err {
+        scantag::Error::Protocol { device, message } => {
+            assert_eq!(device.display().to_string(), sim.port);
+            assert!(
+                message.contains("refused command") && message.contains("rate 500"),
+                "{message}"
+            );
+        }
+        other => panic!("{other:?}"),
+    }
+}

@@ -139,6 +139,14 @@ impl SerialSource {
         Error::io(&self.config.path, std::io::Error::other(e.to_string()))
     }
 
+    /// The device broke the handshake (not an I/O failure of the link).
+    fn protocol_err(&self, message: impl Into<String>) -> Error {
+        Error::Protocol {
+            device: self.config.path.clone(),
+            message: message.into(),
+        }
+    }
+
     fn send(&mut self, f: &Frame) -> Result<()> {
         let bytes = encode(f);
         let port = self
@@ -191,16 +199,18 @@ impl SerialSource {
                     return Ok(f);
                 }
                 if let Frame::Nack(c, why) = &f {
-                    return Err(self.io_err(format!("device refused command {c:#04x}: {why}")));
+                    return Err(
+                        self.protocol_err(format!("device refused command {c:#04x}: {why}"))
+                    );
                 }
             }
             if Instant::now() > deadline {
                 return Err(
-                    self.io_err(format!("no answer within {timeout:?} during the handshake"))
+                    self.protocol_err(format!("no answer within {timeout:?} during the handshake"))
                 );
             }
             if !self.pump() {
-                return Err(self.io_err("disconnected during the handshake"));
+                return Err(self.protocol_err("disconnected during the handshake"));
             }
         }
     }
@@ -218,7 +228,7 @@ impl SerialSource {
         self.send(&Frame::Hello(PROTOCOL_VERSION))?;
         let info = match self.wait_for(|f| matches!(f, Frame::Info(_)), timeout)? {
             Frame::Info(i) => i,
-            _ => return Err(self.io_err("unexpected handshake frame")),
+            _ => return Err(self.protocol_err("unexpected handshake frame")),
         };
         if let Some(hz) = self.config.rate_hz {
             self.send(&Frame::SetRate(hz))?;
