@@ -332,16 +332,8 @@ fn build(a: BuildArgs) -> anyhow::Result<()> {
                     continue;
                 }
             }
-            let truth: serde_json::Value = f
-                .ground_truth
-                .as_deref()
-                .and_then(|t| serde_json::from_str(t).ok())
-                .unwrap_or_default();
-            let label = truth
-                .get("label")
-                .and_then(|l| l.as_str())
-                .unwrap_or(&f.sensor)
-                .to_string();
+            let truth = f.truth();
+            let label = f.truth_label().unwrap_or_else(|| f.sensor.clone());
             g.add(entry(
                 &enc,
                 format!("{}-{}", f.sensor, f.seq),

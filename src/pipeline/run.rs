@@ -152,12 +152,7 @@ fn sink_actor(
         };
         let mut timing = w.timing.clone();
         timing.total_ms = w.start.elapsed().as_secs_f64() * 1e3;
-        let truth_label = w
-            .frame
-            .ground_truth
-            .as_deref()
-            .and_then(|t| serde_json::from_str::<serde_json::Value>(t).ok())
-            .and_then(|v| v.get("label").and_then(|l| l.as_str()).map(str::to_string));
+        let truth_label = w.frame.truth_label();
         let tag = Tag {
             sensor: w.frame.sensor.clone(),
             seq: w.frame.seq,

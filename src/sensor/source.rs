@@ -35,6 +35,25 @@ pub struct SensorFrame {
     pub intrinsics: Option<Intrinsics>,
 }
 
+impl SensorFrame {
+    /// The frame's ground truth parsed (`Null` when there is none or it is
+    /// not JSON).
+    pub fn truth(&self) -> serde_json::Value {
+        self.ground_truth
+            .as_deref()
+            .and_then(|t| serde_json::from_str(t).ok())
+            .unwrap_or_default()
+    }
+
+    /// The ground truth's `label` (the simulated person), if it has one.
+    pub fn truth_label(&self) -> Option<String> {
+        self.truth()
+            .get("label")
+            .and_then(|l| l.as_str())
+            .map(str::to_string)
+    }
+}
+
 /// Counters every source keeps.
 #[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Serialize)]
 pub struct SourceStats {
