@@ -166,6 +166,18 @@ fn the_recorded_extrinsic_gives_the_tags_a_hand_copied_one_gives() {
     identity.sources[0].extrinsic = Some(scantag::recording::IDENTITY);
     let s = run(&identity, Arc::new(AtomicBool::new(false)), None).unwrap();
     assert!(s.tags < 180, "{s:?}");
+    // …and, without the crop, a recording of that run declares the
+    // extrinsic it applied, not the one the source recording declares.
+    let tagged = d.path().join("identity.mcap");
+    identity.crop = None;
+    identity.max_frames = Some(5);
+    identity.sinks.push(SinkConfig::Mcap {
+        path: tagged.clone(),
+    });
+    let s = run(&identity, Arc::new(AtomicBool::new(false)), None).unwrap();
+    assert_eq!(s.tags, 5, "{s:?}");
+    let info = scantag::recording::inspect(&tagged).unwrap();
+    assert_eq!(info.sensors[0].extrinsic, scantag::recording::IDENTITY);
 }
 
 #[test]

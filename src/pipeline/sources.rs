@@ -31,7 +31,8 @@ struct WorldFrame {
 impl Source for WorldFrame {
     fn next_frame(&mut self) -> Result<Option<crate::sensor::SensorFrame>> {
         let mut f = self.inner.next_frame()?;
-        if let Some(f) = f.as_mut() {
+        // Identity moves nothing; skipping it keeps every bit (and −0.0) as read.
+        if let Some(f) = f.as_mut().filter(|_| self.extrinsic != IDENTITY) {
             crate::sensor::extrinsic::transform_points(&self.extrinsic, &mut f.cloud.points);
         }
         Ok(f)
@@ -57,10 +58,11 @@ impl Source for WorldFrame {
 pub(crate) fn open_sources(cfg: &PipelineConfig) -> Result<Box<dyn Source>> {
     if let [one] = cfg.sources.as_slice() {
         let inner = open_source(&one.spec)?;
+        // Wrapped whenever an extrinsic applies, so `extrinsic()` reports the
+        // one applied (the file's override, not the recording's) to the sinks.
         return Ok(match one.extrinsic.or_else(|| inner.extrinsic()) {
-            // Identity moves nothing; skipping it keeps every bit (and −0.0) as read.
-            Some(extrinsic) if extrinsic != IDENTITY => Box::new(WorldFrame { inner, extrinsic }),
-            _ => inner,
+            Some(extrinsic) => Box::new(WorldFrame { inner, extrinsic }),
+            None => inner,
         });
     }
     let sensors = cfg
