@@ -12,6 +12,7 @@ use std::sync::atomic::AtomicBool;
 use std::sync::Arc;
 
 use scantag::pipeline::{run, GallerySource, Mode, PipelineConfig, SinkConfig};
+use scantag::sensor::SourceSpec;
 
 const ROOT: &str = env!("CARGO_MANIFEST_DIR");
 /// Required top-1 same-person rate by shape (chance: 1/3; measured 0.583 with
@@ -110,17 +111,11 @@ fn bad_pipeline_files_name_the_line() {
     }
 }
 
-fn replay(path: std::path::PathBuf) -> scantag::sensor::SourceSpec {
-    scantag::sensor::SourceSpec::Replay {
-        path,
-        realtime: false,
-    }
-}
-
 fn replay_config(out: &Path) -> PipelineConfig {
     let mut cfg = PipelineConfig::load(&Path::new(ROOT).join("pipelines/replay.toml")).unwrap();
     // Paths in the file are relative to the repository root.
-    cfg.sources[0].spec = replay(Path::new(ROOT).join("recordings/front-3people.mcap"));
+    cfg.sources[0].spec =
+        SourceSpec::recording(Path::new(ROOT).join("recordings/front-3people.mcap"));
     cfg.model = Path::new(ROOT).join("models/small-bodies");
     if let Some(g) = cfg.gallery.as_mut() {
         g.source = GallerySource::File(Path::new(ROOT).join("recordings/3people-enrolled.gallery"));
@@ -130,6 +125,11 @@ fn replay_config(out: &Path) -> PipelineConfig {
         no_timing: true,
     }];
     cfg
+}
+
+/// Runs `cfg` to the end of its source, no status line.
+fn run_to_end(cfg: &PipelineConfig) -> scantag::pipeline::RunSummary {
+    run(cfg, Arc::new(AtomicBool::new(false)), None).unwrap()
 }
 
 /// The extrinsic `recordings/front-3people.mcap` declares.
@@ -148,15 +148,10 @@ fn the_recorded_extrinsic_gives_the_tags_a_hand_copied_one_gives() {
         d.path().join("hand.jsonl"),
         d.path().join("identity.jsonl"),
     );
-    run(
-        &replay_config(&from_file),
-        Arc::new(AtomicBool::new(false)),
-        None,
-    )
-    .unwrap();
+    run_to_end(&replay_config(&from_file));
     let mut hand = replay_config(&by_hand);
     hand.sources[0].extrinsic = Some(recorded_extrinsic());
-    run(&hand, Arc::new(AtomicBool::new(false)), None).unwrap();
+    run_to_end(&hand);
     let text = |p: &Path| std::fs::read_to_string(p).unwrap();
     assert_eq!(text(&from_file).lines().count(), 180);
     assert_eq!(text(&from_file), text(&by_hand));
@@ -164,7 +159,7 @@ fn the_recorded_extrinsic_gives_the_tags_a_hand_copied_one_gives() {
     // in the camera frame, where the world crop keeps almost nothing.
     let mut identity = replay_config(&none);
     identity.sources[0].extrinsic = Some(scantag::recording::IDENTITY);
-    let s = run(&identity, Arc::new(AtomicBool::new(false)), None).unwrap();
+    let s = run_to_end(&identity);
     assert!(s.tags < 180, "{s:?}");
     // …and, without the crop, a recording of that run declares the
     // extrinsic it applied, not the one the source recording declares.
@@ -174,7 +169,7 @@ fn the_recorded_extrinsic_gives_the_tags_a_hand_copied_one_gives() {
     identity.sinks.push(SinkConfig::Mcap {
         path: tagged.clone(),
     });
-    let s = run(&identity, Arc::new(AtomicBool::new(false)), None).unwrap();
+    let s = run_to_end(&identity);
     assert_eq!(s.tags, 5, "{s:?}");
     let info = scantag::recording::inspect(&tagged).unwrap();
     assert_eq!(info.sensors[0].extrinsic, scantag::recording::IDENTITY);
@@ -184,8 +179,8 @@ fn the_recorded_extrinsic_gives_the_tags_a_hand_copied_one_gives() {
 fn replay_is_deterministic_and_lossless() {
     let d = tempfile::tempdir().unwrap();
     let (a, b) = (d.path().join("a.jsonl"), d.path().join("b.jsonl"));
-    let sa = run(&replay_config(&a), Arc::new(AtomicBool::new(false)), None).unwrap();
-    let sb = run(&replay_config(&b), Arc::new(AtomicBool::new(false)), None).unwrap();
+    let sa = run_to_end(&replay_config(&a));
+    let sb = run_to_end(&replay_config(&b));
     assert_eq!((sa.frames_in, sa.tags), (180, 180), "{sa:?}");
     assert_eq!(sb.tags, 180);
     let (ta, tb) = (
@@ -259,7 +254,7 @@ fn tagged_mcap_declares_the_extrinsic_and_replays_to_the_same_tags() {
     cfg.sinks.push(SinkConfig::Mcap {
         path: tagged.clone(),
     });
-    let s = run(&cfg, Arc::new(AtomicBool::new(false)), None).unwrap();
+    let s = run_to_end(&cfg);
     assert_eq!(s.tags, 180, "{s:?}");
     let info = scantag::recording::inspect(&tagged).unwrap();
     assert!(info.finished && info.damage.is_none(), "{info:?}");
@@ -269,8 +264,8 @@ fn tagged_mcap_declares_the_extrinsic_and_replays_to_the_same_tags() {
     assert_eq!(tags_channel.map(|c| c.count), Some(180), "{info:?}");
     // Replay the tagged file: the runner takes its extrinsic from the file.
     let mut again = replay_config(&second);
-    again.sources[0].spec = replay(tagged.clone());
-    run(&again, Arc::new(AtomicBool::new(false)), None).unwrap();
+    again.sources[0].spec = SourceSpec::recording(tagged.clone());
+    run_to_end(&again);
     let codes = |p: &Path| -> Vec<serde_json::Value> {
         std::fs::read_to_string(p)
             .unwrap()
@@ -291,7 +286,7 @@ fn live_mode_accounts_for_every_frame_when_the_encoder_is_slow() {
     cfg.mode = Mode::Live;
     cfg.queue = 1;
     cfg.encoder_delay_ms = 40;
-    let s = run(&cfg, Arc::new(AtomicBool::new(false)), None).unwrap();
+    let s = run_to_end(&cfg);
     let dropped: u64 = s.dropped.values().sum();
     let failed: u64 = s.failed.values().sum();
     assert_eq!(s.frames_in, 180);
@@ -322,8 +317,8 @@ fn a_failing_source_stops_or_restarts_as_the_file_says() {
     let cut = d.path().join("cut.mcap");
     std::fs::write(&cut, &bytes[..bytes.len() / 3]).unwrap();
     let mut cfg = replay_config(&d.path().join("t.jsonl"));
-    cfg.sources[0].spec = replay(cut.clone());
-    let s = run(&cfg, Arc::new(AtomicBool::new(false)), None).unwrap();
+    cfg.sources[0].spec = SourceSpec::recording(cut.clone());
+    let s = run_to_end(&cfg);
     let prefix = s.frames_in;
     assert!(prefix > 10 && prefix < 180, "{s:?}");
     assert_eq!(
@@ -338,7 +333,7 @@ fn a_failing_source_stops_or_restarts_as_the_file_says() {
         max_restarts: 2,
         backoff_ms: 10,
     };
-    let s = run(&cfg, Arc::new(AtomicBool::new(false)), None).unwrap();
+    let s = run_to_end(&cfg);
     assert_eq!(s.source_restarts, 2, "{s:?}");
     assert_eq!(
         s.frames_in,
@@ -367,7 +362,7 @@ fn a_failing_sink_is_reported_and_the_run_ends() {
         },
     ] {
         cfg.on_failure = policy;
-        let s = run(&cfg, Arc::new(AtomicBool::new(false)), None).unwrap();
+        let s = run_to_end(&cfg);
         assert_eq!(s.tags, 0, "{s:?}");
         let restarts = if policy == scantag::pipeline::FailurePolicy::Stop {
             0

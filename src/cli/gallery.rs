@@ -301,20 +301,21 @@ fn build(a: BuildArgs) -> anyhow::Result<()> {
     if a.from.join("manifest.json").exists() {
         add_from_dataset(&a, &enc, &mut g, limit, &bar)?;
     } else if a.from.extension().is_some_and(|e| e == "mcap") {
+        let mut src = ReplaySource::open(&a.from, false)?;
+        // As `scantag run` does: the pipeline's preprocessing, and its file's
+        // extrinsic, else the recording's. Without a pipeline, neither.
         let (steps, extrinsic) = match &a.pipeline {
             Some(p) => {
                 let cfg = scantag::pipeline::PipelineConfig::load(p)
                     .with_context(|| format!("reading {}", p.display()))?;
+                let file = cfg.sources.first().and_then(|s| s.extrinsic);
                 (
                     Some(cfg.preprocess_steps()),
-                    cfg.sources.first().and_then(|s| s.extrinsic),
+                    file.or_else(|| src.extrinsic()),
                 )
             }
             None => (None, None),
         };
-        let mut src = ReplaySource::open(&a.from, false)?;
-        // As `scantag run` does: the pipeline file's extrinsic, else the recording's.
-        let extrinsic = extrinsic.or_else(|| steps.as_ref().and(src.extrinsic()));
         while let Some(mut f) = src.next_frame()? {
             if g.len() >= limit {
                 break;

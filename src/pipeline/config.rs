@@ -114,20 +114,6 @@ pub struct SourceConfig {
     pub extrinsic: Option<[f64; 16]>,
 }
 
-impl SourceConfig {
-    /// A recording at `path` replayed as fast as the pipeline takes it,
-    /// with no extrinsic of its own.
-    pub fn recording(path: impl Into<PathBuf>) -> SourceConfig {
-        SourceConfig {
-            spec: SourceSpec::Replay {
-                path: path.into(),
-                realtime: false,
-            },
-            extrinsic: None,
-        }
-    }
-}
-
 #[derive(Debug, Deserialize)]
 #[serde(deny_unknown_fields)]
 struct RawFusion {

@@ -300,8 +300,9 @@ impl Source for ReplaySource {
     /// The declared extrinsic of a one-sensor recording (a file of several
     /// sensors has no single one).
     fn extrinsic(&self) -> Option<[f64; 16]> {
-        match self.sensors.values().collect::<Vec<_>>().as_slice() {
-            [one] => Some(one.extrinsic),
+        let mut declared = self.sensors.values();
+        match (declared.next(), declared.next()) {
+            (Some(one), None) => Some(one.extrinsic),
             _ => None,
         }
     }

@@ -65,7 +65,7 @@ impl DepthAiConfig {
                 depth_scale_m: 0.001,
             },
         };
-        for (k, v) in super::url_query::Query::parse(query)? {
+        for (k, v) in super::url_query::pairs(query)? {
             let num = || super::url_query::number(k, v, true).map(|x| x as f32);
             match k {
                 "width" => c.width = num()? as u32,

@@ -13,7 +13,7 @@ use std::time::{Duration, Instant};
 use super::depth::{unproject_into, Intrinsics};
 use super::protocol::{code, encode, Decoded, Decoder, Frame, SensorInfo, PROTOCOL_VERSION};
 use super::source::{SensorFrame, Source, SourceStats};
-use super::url_query::{number, Query};
+use super::url_query::{number, pairs};
 use crate::cloud::PointCloud;
 use crate::{Error, Result};
 
@@ -56,7 +56,7 @@ impl SerialConfig {
             rate_hz: None,
             handshake_timeout: Duration::from_secs(3),
         };
-        for (k, v) in Query::parse(query)? {
+        for (k, v) in pairs(query)? {
             let num = || number(k, v, false);
             match k {
                 "baud" => c.baud = num()? as u32,

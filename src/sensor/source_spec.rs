@@ -11,12 +11,11 @@
 //! (`pipeline::open_source`): this module knows no concrete reader, so
 //! `sensor` does not depend on `recording`.
 
-use std::fmt;
 use std::path::{Path, PathBuf};
 use std::str::FromStr;
 
 use super::serial::SerialConfig;
-use super::url_query::{flag, Query};
+use super::url_query::{flag, pairs};
 use crate::{Error, Result};
 
 /// What a source URL names.
@@ -37,6 +36,14 @@ pub enum SourceSpec {
 }
 
 impl SourceSpec {
+    /// A recording at `path`, replayed as fast as the pipeline takes it.
+    pub fn recording(path: impl Into<PathBuf>) -> SourceSpec {
+        SourceSpec::Replay {
+            path: path.into(),
+            realtime: false,
+        }
+    }
+
     /// True for a recording (pipelines default to replay mode when every
     /// source is one).
     pub fn is_recording(&self) -> bool {
@@ -87,7 +94,7 @@ impl FromStr for SourceSpec {
             return Err(Error::invalid("source", format!("`{url}` names no file")));
         }
         let mut realtime = false;
-        for (k, v) in Query::parse(query)? {
+        for (k, v) in pairs(query)? {
             match k {
                 "realtime" => realtime = flag(k, v)?,
                 other => {
@@ -102,25 +109,6 @@ impl FromStr for SourceSpec {
             path: PathBuf::from(path),
             realtime,
         })
-    }
-}
-
-impl fmt::Display for SourceSpec {
-    /// A URL that parses back to the same spec's kind and target (options
-    /// other than `realtime` and `id` are not repeated).
-    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
-        match self {
-            SourceSpec::Serial(c) => write!(f, "serial://{}?id={}", c.path.display(), c.id),
-            #[cfg(any(feature = "depthai", feature = "depthai-no-native"))]
-            SourceSpec::DepthAi(c) => write!(f, "depthai://?id={}", c.id),
-            SourceSpec::Replay { path, realtime } => {
-                write!(f, "{}", path.display())?;
-                if *realtime {
-                    write!(f, "?realtime=1")?;
-                }
-                Ok(())
-            }
-        }
     }
 }
 
@@ -182,10 +170,16 @@ mod tests {
     fn relative_recordings_resolve_against_the_pipeline_file() {
         let mut s: SourceSpec = "r/x.mcap?realtime=1".parse().unwrap();
         s.resolve_against(Path::new("/etc/scantag"));
-        assert_eq!(s.to_string(), "/etc/scantag/r/x.mcap?realtime=1");
+        assert_eq!(
+            s,
+            SourceSpec::Replay {
+                path: "/etc/scantag/r/x.mcap".into(),
+                realtime: true
+            }
+        );
         let mut abs: SourceSpec = "/data/x.mcap".parse().unwrap();
         abs.resolve_against(Path::new("/etc"));
-        assert_eq!(abs.to_string(), "/data/x.mcap");
+        assert_eq!(abs, SourceSpec::recording("/data/x.mcap"));
     }
 
     #[test]

@@ -4,32 +4,26 @@
 
 use crate::{Error, Result};
 
-/// A URL's `key=value&…` query, split once for every scheme: empty pieces
-/// are skipped, a piece without `=` or a key given twice is an error.
-pub struct Query;
-
-impl Query {
-    /// The pairs in order.
-    ///
-    /// # Errors
-    /// [`Error::InvalidParameter`] for a piece that is not `key=value` or a
-    /// repeated key.
-    pub fn parse(query: &str) -> Result<Vec<(&str, &str)>> {
-        let mut pairs: Vec<(&str, &str)> = Vec::new();
-        for kv in query.split('&').filter(|s| !s.is_empty()) {
-            let (k, v) = kv
-                .split_once('=')
-                .ok_or_else(|| Error::invalid("source", format!("`{kv}` is not key=value")))?;
-            if pairs.iter().any(|(seen, _)| *seen == k) {
-                return Err(Error::invalid(
-                    "source",
-                    format!("option `{k}` is given twice"),
-                ));
-            }
-            pairs.push((k, v));
+/// The `key=value` pairs of a URL's query, in order: empty pieces are
+/// skipped, a piece without `=` or a key given twice is an error.
+///
+/// # Errors
+/// [`Error::InvalidParameter`] naming the piece or the key.
+pub fn pairs(query: &str) -> Result<Vec<(&str, &str)>> {
+    let mut pairs: Vec<(&str, &str)> = Vec::new();
+    for kv in query.split('&').filter(|s| !s.is_empty()) {
+        let (k, v) = kv
+            .split_once('=')
+            .ok_or_else(|| Error::invalid("source", format!("`{kv}` is not key=value")))?;
+        if pairs.iter().any(|(seen, _)| *seen == k) {
+            return Err(Error::invalid(
+                "source",
+                format!("option `{k}` is given twice"),
+            ));
         }
-        Ok(pairs)
+        pairs.push((k, v));
     }
+    Ok(pairs)
 }
 
 /// A finite number ≥ 0 (`positive`: > 0) given as option `k`.

@@ -153,10 +153,7 @@ pub fn replay_config(
     }
     let mut c = cfg.clone();
     for (s, r) in c.sources.iter_mut().zip(recordings) {
-        s.spec = crate::sensor::SourceSpec::Replay {
-            path: r.clone(),
-            realtime: false,
-        };
+        s.spec = crate::sensor::SourceSpec::recording(r.clone());
     }
     c.mode = Mode::Replay;
     c.fusion_arrival = false;
