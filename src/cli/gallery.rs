@@ -9,7 +9,7 @@ use scantag::cloud::{self, CloudFormat, PointCloud};
 use scantag::gallery::{store, Dims, Entry, Gallery, Space};
 use scantag::model::Encoder;
 use scantag::recording::ReplaySource;
-use scantag::sensor::Source;
+use scantag::sensor::{SensorFrame, Source};
 
 /// `scantag gallery ...`
 #[derive(Debug, Args)]
@@ -334,7 +334,7 @@ fn build(a: BuildArgs) -> anyhow::Result<()> {
                 }
             }
             let truth = f.truth();
-            let label = f.truth_label().unwrap_or_else(|| f.sensor.clone());
+            let label = SensorFrame::label_in(&truth).unwrap_or_else(|| f.sensor.clone());
             g.add(entry(
                 &enc,
                 format!("{}-{}", f.sensor, f.seq),

@@ -47,7 +47,12 @@ impl SensorFrame {
 
     /// The ground truth's `label` (the simulated person), if it has one.
     pub fn truth_label(&self) -> Option<String> {
-        self.truth()
+        Self::label_in(&self.truth())
+    }
+
+    /// The `label` of ground truth already parsed with [`SensorFrame::truth`].
+    pub fn label_in(truth: &serde_json::Value) -> Option<String> {
+        truth
             .get("label")
             .and_then(|l| l.as_str())
             .map(str::to_string)
