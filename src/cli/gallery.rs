@@ -291,6 +291,71 @@ fn add_from_dataset(
     )
 }
 
+/// A recording's frames through the pipeline's own stages, run in order on
+/// this thread: `scantag run`'s extrinsic (the pipeline file's, else the
+/// recording's) and preprocess stage, then its encode stage. Without a
+/// pipeline, neither extrinsic nor cleaning: the model's own steps only.
+/// Resampling takes seed 0 for every frame (as the shipped galleries were
+/// built), where `run` takes the frame's sequence number.
+fn add_from_recording(
+    a: &BuildArgs,
+    enc: &Encoder,
+    g: &mut Gallery,
+    limit: usize,
+    bar: &indicatif::ProgressBar,
+) -> anyhow::Result<()> {
+    use scantag::pipeline::encode::EncodeStage;
+    use scantag::pipeline::prepare::{PreprocessStage, ResampleSeed};
+    use scantag::pipeline::{Envelope, Stage};
+    let replay: Box<dyn Source> = Box::new(ReplaySource::open(&a.from, false)?);
+    let (mut src, geometry) = match &a.pipeline {
+        Some(p) => {
+            let cfg = scantag::pipeline::PipelineConfig::load(p)
+                .with_context(|| format!("reading {}", p.display()))?;
+            let file = cfg.sources.first().and_then(|s| s.extrinsic);
+            (
+                scantag::pipeline::in_world_frame(replay, file),
+                cfg.preprocess_steps(),
+            )
+        }
+        None => (replay, Default::default()),
+    };
+    let mut pre = PreprocessStage::new(geometry, &enc.card, ResampleSeed::Fixed(0));
+    let mut encode = EncodeStage::new(enc.clone(), std::time::Duration::ZERO);
+    while let Some(f) = src.next_frame()? {
+        if g.len() >= limit {
+            break;
+        }
+        let Envelope { header, payload } = Envelope::capture(f, None);
+        let Some(prepared) = pre
+            .process(&header, payload)
+            .with_context(|| format!("preprocessing frame {}", header.seq))?
+        else {
+            tracing::warn!(
+                seq = header.seq,
+                "nothing left after preprocessing; skipped"
+            );
+            continue;
+        };
+        let source = format!("{}#{}", a.from.display(), header.seq);
+        let encoded = encode
+            .process(&header, prepared)
+            .with_context(|| format!("encoding {source}"))?
+            .context("the encode stage kept no codes")?;
+        let frame = &encoded.capture.frame;
+        let truth = frame.truth();
+        g.add(Entry {
+            id: format!("{}-{}", header.sensor, header.seq),
+            label: SensorFrame::label_in(&truth).unwrap_or_else(|| header.sensor.clone()),
+            metadata: truth,
+            source,
+            codes: encoded.codes,
+        })?;
+        bar.inc(1);
+    }
+    Ok(())
+}
+
 fn build(a: BuildArgs) -> anyhow::Result<()> {
     let enc = Encoder::load(&a.model)?;
     let mut g = Gallery::new(Dims::of_model(&enc.card.arch));
@@ -301,50 +366,7 @@ fn build(a: BuildArgs) -> anyhow::Result<()> {
     if a.from.join("manifest.json").exists() {
         add_from_dataset(&a, &enc, &mut g, limit, &bar)?;
     } else if a.from.extension().is_some_and(|e| e == "mcap") {
-        let mut src = ReplaySource::open(&a.from, false)?;
-        // As `scantag run` does: the pipeline's preprocessing, and its file's
-        // extrinsic, else the recording's. Without a pipeline, neither.
-        let (steps, extrinsic) = match &a.pipeline {
-            Some(p) => {
-                let cfg = scantag::pipeline::PipelineConfig::load(p)
-                    .with_context(|| format!("reading {}", p.display()))?;
-                let file = cfg.sources.first().and_then(|s| s.extrinsic);
-                (
-                    Some(cfg.preprocess_steps()),
-                    file.or_else(|| src.extrinsic()),
-                )
-            }
-            None => (None, None),
-        };
-        while let Some(mut f) = src.next_frame()? {
-            if g.len() >= limit {
-                break;
-            }
-            if let Some(m) = &extrinsic {
-                scantag::sensor::extrinsic::transform_points(m, &mut f.cloud.points);
-            }
-            if let Some(steps) = &steps {
-                f.cloud = steps
-                    .run(&f.cloud)
-                    .with_context(|| format!("preprocessing frame {}", f.seq))?
-                    .0;
-                if f.cloud.is_empty() {
-                    tracing::warn!(seq = f.seq, "nothing left after preprocessing; skipped");
-                    continue;
-                }
-            }
-            let truth = f.truth();
-            let label = SensorFrame::label_in(&truth).unwrap_or_else(|| f.sensor.clone());
-            g.add(entry(
-                &enc,
-                format!("{}-{}", f.sensor, f.seq),
-                label,
-                format!("{}#{}", a.from.display(), f.seq),
-                truth,
-                &f.cloud,
-            )?)?;
-            bar.inc(1);
-        }
+        add_from_recording(&a, &enc, &mut g, limit, &bar)?;
     } else if a.from.is_dir() {
         let mut files: Vec<PathBuf> = std::fs::read_dir(&a.from)
             .with_context(|| format!("listing {}", a.from.display()))?

@@ -240,8 +240,19 @@ impl Encoder {
             .collect())
     }
 
-    /// The model's own preprocessing (finite points, its point count by a
-    /// seeded random subset, its normalisation), then [`Encoder::encode`].
+    /// The model's own preprocessing: finite points, its point count by a
+    /// seeded random subset, its normalisation. What [`Encoder::encode`]
+    /// expects; the pipeline runs it in its preprocess stage.
+    pub fn input_steps(card: &ModelCard, seed: u64) -> crate::preprocess::Steps {
+        crate::preprocess::Steps {
+            points: Some((card.input_points, crate::preprocess::Resampling::Random)),
+            normalize: Some(card.normalization),
+            seed,
+            ..Default::default()
+        }
+    }
+
+    /// [`Encoder::input_steps`], then [`Encoder::encode`].
     ///
     /// # Errors
     /// When nothing is left to encode, or inference fails.
@@ -250,16 +261,7 @@ impl Encoder {
         cloud: &crate::cloud::PointCloud,
         seed: u64,
     ) -> Result<(Codes, crate::preprocess::StepsReport)> {
-        let steps = crate::preprocess::Steps {
-            points: Some((
-                self.card.input_points,
-                crate::preprocess::Resampling::Random,
-            )),
-            normalize: Some(self.card.normalization),
-            seed,
-            ..Default::default()
-        };
-        let (c, report) = steps.run(cloud)?;
+        let (c, report) = Encoder::input_steps(&self.card, seed).run(cloud)?;
         Ok((self.encode(&c.points)?, report))
     }
 

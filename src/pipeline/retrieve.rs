@@ -1,8 +1,17 @@
-//! Where the retrieve stage looks: a gallery file loaded into the process
-//! (kd-trees built once), or a `scantag serve` daemon over HTTP.
+//! The retrieve stage: the top-k gallery matches per configured space,
+//! and the frame's [`Tag`]. Where it looks: a gallery file loaded into the
+//! process (kd-trees built once), or a `scantag serve` daemon over HTTP.
+
+use std::collections::BTreeMap;
+use std::sync::atomic::Ordering;
+use std::sync::Arc;
 
 use super::config::{GalleryConfig, GallerySource};
 use super::daemon_client::DaemonClient;
+use super::envelope::{Encoded, Header, Tagged};
+use super::stage::Stage;
+use super::stats::{Counters, StageId};
+use super::tag::Tag;
 use crate::gallery::{store, Gallery, Match, Space};
 use crate::model::Codes;
 use crate::Result;
@@ -39,5 +48,86 @@ impl Retriever {
             Retriever::Local(g) => g.query(space, &space.vector(codes), k),
             Retriever::Daemon(d) => d.query(space, codes, k),
         }
+    }
+}
+
+/// Looks up every configured space and writes the tag. A failed lookup
+/// leaves that space out of the tag (counted in `lookup_failures`) but
+/// keeps the tag.
+pub struct RetrieveStage {
+    retriever: Option<Retriever>,
+    spaces: Vec<Space>,
+    k: usize,
+    counters: Arc<Counters>,
+}
+
+impl RetrieveStage {
+    /// Without a retriever, tags carry codes and no matches.
+    pub fn new(
+        retriever: Option<Retriever>,
+        spaces: Vec<Space>,
+        k: usize,
+        counters: Arc<Counters>,
+    ) -> RetrieveStage {
+        RetrieveStage {
+            retriever,
+            spaces,
+            k,
+            counters,
+        }
+    }
+
+    fn matches(&self, codes: &Codes) -> BTreeMap<String, Vec<Match>> {
+        let mut all = BTreeMap::new();
+        let Some(r) = &self.retriever else {
+            return all;
+        };
+        for &space in &self.spaces {
+            match r.query(space, codes, self.k) {
+                Ok(mut m) => {
+                    // Tags carry id, label and distance; metadata stays in the gallery.
+                    m.iter_mut()
+                        .for_each(|x| x.metadata = serde_json::Value::Null);
+                    all.insert(space.name().to_string(), m);
+                }
+                Err(e) => {
+                    tracing::warn!(error = %e, ?space, "gallery query failed");
+                    self.counters
+                        .lookup_failures
+                        .fetch_add(1, Ordering::Relaxed);
+                }
+            }
+        }
+        all
+    }
+}
+
+impl Stage for RetrieveStage {
+    type In = Encoded;
+    type Out = Tagged;
+    const ID: StageId = StageId::Retrieve;
+
+    fn process(&mut self, h: &Header, e: Encoded) -> Result<Option<Tagged>> {
+        let frame = &e.capture.frame;
+        let tag = Tag {
+            sensor: h.sensor.clone(),
+            seq: h.seq,
+            stamp_ns: h.stamp_ns,
+            points_in: e.capture.points_in,
+            points_out: frame.cloud.len(),
+            similarity: Some(e.similarity),
+            z_r: e.codes.z_r.clone(),
+            z_e: e.codes.z_e.clone(),
+            z_i: e.codes.z_i.clone(),
+            matches: self.matches(&e.codes),
+            truth_label: frame.truth_label(),
+            // The sink stage adds the timing: this stage's own is not known yet.
+            timing: None,
+            codes: Some(e.codes),
+        };
+        Ok(Some(Tagged {
+            capture: e.capture,
+            tag,
+        }))
     }
 }

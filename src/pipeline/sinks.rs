@@ -1,8 +1,9 @@
 //! Where tags go: JSON lines (a file or stdout), MCAP (the frames with their
 //! tags on `/tags`, so a tagged recording opens in Foxglove), or a
 //! `scantag serve` daemon (each tag becomes a gallery entry). Every sink is
-//! opened from its `[[sink]]` section and can be reopened after a failure
-//! (`on_failure = "restart"`) without losing what it already wrote.
+//! opened from its `[[sink]]` section and says how it recovers from a failed
+//! write ([`Recovery`]): files are reopened without losing what they already
+//! hold (`on_failure = "restart"`), a daemon's client is kept.
 
 use std::collections::HashSet;
 use std::io::Write;
@@ -10,9 +11,9 @@ use std::path::{Path, PathBuf};
 
 use super::config::SinkConfig;
 use super::daemon_client::{DaemonClient, Pushed};
+use super::envelope::Capture;
 use super::tag::Tag;
 use crate::recording::{RecordingWriter, SensorMeta, IDENTITY};
-use crate::sensor::SensorFrame;
 use crate::{Error, Result};
 
 /// What a write did.
@@ -24,13 +25,28 @@ pub enum Written {
     Duplicate,
 }
 
+/// What the pipeline does after a sink's write failed, when its failure
+/// policy allows a restart.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Recovery {
+    /// Close it and open it again from its configuration (after the backoff).
+    Reopen,
+    /// Keep it: the next write is the retry (a stateless network client).
+    Retry,
+}
+
 /// A tag consumer.
 pub trait Sink: Send {
-    /// Writes one tag (and, where the sink keeps them, its frame).
+    /// Writes one tag (and, where the sink keeps them, the frame it was made
+    /// from).
     ///
     /// # Errors
     /// When the write fails; the pipeline counts it and applies its policy.
-    fn write(&mut self, tag: &Tag, frame: &SensorFrame) -> Result<Written>;
+    fn write(&mut self, tag: &Tag, capture: &Capture) -> Result<Written>;
+    /// How this sink recovers from a failed write.
+    fn recovery(&self) -> Recovery {
+        Recovery::Reopen
+    }
     /// Flushes and closes.
     ///
     /// # Errors
@@ -42,17 +58,9 @@ pub trait Sink: Send {
 /// lines append to the same file; MCAP, which cannot be appended to,
 /// continues in `<name>.<attempt>.mcap`).
 ///
-/// `camera_extrinsic` is the world ← camera transform of a lone source: the
-/// MCAP sink declares it for the depth images it writes (the pipeline moved
-/// their clouds into the world frame, not the images).
-///
 /// # Errors
 /// When the file cannot be created or the token variable is unset.
-pub fn open_sink(
-    cfg: &SinkConfig,
-    attempt: u32,
-    camera_extrinsic: Option<[f64; 16]>,
-) -> Result<Box<dyn Sink>> {
+pub fn open_sink(cfg: &SinkConfig, attempt: u32) -> Result<Box<dyn Sink>> {
     Ok(match cfg {
         SinkConfig::Jsonl { path, no_timing } => {
             Box::new(JsonlSink::open(path, *no_timing, attempt)?)
@@ -66,7 +74,6 @@ pub fn open_sink(
             Box::new(McapSink {
                 writer: RecordingWriter::create(&path)?,
                 declared: HashSet::new(),
-                camera_extrinsic: camera_extrinsic.unwrap_or(IDENTITY),
             })
         }
         SinkConfig::Daemon {
@@ -133,7 +140,7 @@ impl JsonlSink {
 }
 
 impl Sink for JsonlSink {
-    fn write(&mut self, tag: &Tag, _frame: &SensorFrame) -> Result<Written> {
+    fn write(&mut self, tag: &Tag, _: &Capture) -> Result<Written> {
         let mut line = tag.to_json(!self.no_timing);
         line.push('\n');
         self.out
@@ -148,25 +155,25 @@ impl Sink for JsonlSink {
     }
 }
 
-/// MCAP: the frame (depth image when it came with one, else the cloud as
-/// the source delivered it) and its tag.
+/// MCAP: the frame (depth image when it came with one, else the cleaned
+/// world-frame cloud) and its tag.
 struct McapSink {
     writer: RecordingWriter,
     declared: HashSet<String>,
-    /// World ← camera of the depth images written (the pipeline moved the
-    /// clouds, not the images); clouds are written in the world frame.
-    camera_extrinsic: [f64; 16],
 }
 
 impl Sink for McapSink {
-    fn write(&mut self, tag: &Tag, frame: &SensorFrame) -> Result<Written> {
+    fn write(&mut self, tag: &Tag, capture: &Capture) -> Result<Written> {
+        let frame = &capture.frame;
         if self.declared.insert(frame.sensor.clone()) {
             self.writer.add_sensor(SensorMeta {
                 id: frame.sensor.clone(),
-                extrinsic: if frame.depth.is_some() {
-                    self.camera_extrinsic
-                } else {
-                    IDENTITY
+                // A depth image is in the camera frame: declare where the
+                // camera was (the pipeline moved the cloud, not the image).
+                // Clouds are written in the world frame.
+                extrinsic: match (&frame.depth, capture.world_from_camera) {
+                    (Some(_), Some(m)) => m,
+                    _ => IDENTITY,
                 },
                 intrinsics: frame.intrinsics,
             })?;
@@ -190,7 +197,7 @@ struct DaemonSink {
 }
 
 impl Sink for DaemonSink {
-    fn write(&mut self, tag: &Tag, _frame: &SensorFrame) -> Result<Written> {
+    fn write(&mut self, tag: &Tag, _: &Capture) -> Result<Written> {
         let Some(codes) = &tag.codes else {
             return Err(Error::invalid(
                 "sink",
@@ -210,6 +217,11 @@ impl Sink for DaemonSink {
                 Pushed::AlreadyThere => Written::Duplicate,
             },
         )
+    }
+
+    fn recovery(&self) -> Recovery {
+        // The client holds no connection state worth rebuilding.
+        Recovery::Retry
     }
 
     fn finish(self: Box<Self>) -> Result<()> {

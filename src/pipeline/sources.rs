@@ -48,6 +48,21 @@ impl Source for WorldFrame {
     }
 }
 
+/// A lone source moved into the world frame by `file_extrinsic` (a pipeline
+/// file's), else by the extrinsic the source declares; unchanged when
+/// neither says.
+pub fn in_world_frame(
+    inner: Box<dyn Source>,
+    file_extrinsic: Option<[f64; 16]>,
+) -> Box<dyn Source> {
+    // Wrapped whenever an extrinsic applies, so `extrinsic()` reports the
+    // one applied (the file's override, not the recording's) to the sinks.
+    match file_extrinsic.or_else(|| inner.extrinsic()) {
+        Some(extrinsic) => Box::new(WorldFrame { inner, extrinsic }),
+        None => inner,
+    }
+}
+
 /// The pipeline's sources, opened: a lone one moved into the world frame by
 /// its extrinsic — the file's, else the one its recording declares — and
 /// several fused into a booth (each moved by its own). The extrinsic is
@@ -55,15 +70,9 @@ impl Source for WorldFrame {
 ///
 /// # Errors
 /// A source's open error, or a booth that cannot be built.
-pub(crate) fn open_sources(cfg: &PipelineConfig) -> Result<Box<dyn Source>> {
+pub fn open_sources(cfg: &PipelineConfig) -> Result<Box<dyn Source>> {
     if let [one] = cfg.sources.as_slice() {
-        let inner = open_source(&one.spec)?;
-        // Wrapped whenever an extrinsic applies, so `extrinsic()` reports the
-        // one applied (the file's override, not the recording's) to the sinks.
-        return Ok(match one.extrinsic.or_else(|| inner.extrinsic()) {
-            Some(extrinsic) => Box::new(WorldFrame { inner, extrinsic }),
-            None => inner,
-        });
+        return Ok(in_world_frame(open_source(&one.spec)?, one.extrinsic));
     }
     let sensors = cfg
         .sources

@@ -75,6 +75,26 @@ pub fn thread_cpu_ns() -> Option<u64> {
 /// The stages, in pipeline order, as named in summaries.
 pub const STAGES: [&str; 4] = ["preprocess", "encode", "retrieve", "sink"];
 
+/// Which stage: the key of its counters and of its latency in the tag.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum StageId {
+    /// Crop, voxel grid, outliers, the model's resampling and normalisation.
+    Preprocess,
+    /// The encoder.
+    Encode,
+    /// Gallery lookups.
+    Retrieve,
+    /// Every sink.
+    Sink,
+}
+
+impl StageId {
+    /// Its name in summaries, spans and the status line (one of [`STAGES`]).
+    pub fn name(self) -> &'static str {
+        STAGES[self as usize]
+    }
+}
+
 /// Counters of every stage, shared with the status line.
 #[derive(Debug, Default)]
 pub struct Counters {
@@ -103,15 +123,25 @@ pub struct Counters {
 }
 
 impl Counters {
+    /// The counters of a stage.
+    pub fn get(&self, id: StageId) -> &StageCounters {
+        match id {
+            StageId::Preprocess => &self.preprocess,
+            StageId::Encode => &self.encode,
+            StageId::Retrieve => &self.retrieve,
+            StageId::Sink => &self.sink,
+        }
+    }
+
     /// The counters of a stage by its [`STAGES`] name.
     pub fn stage(&self, name: &str) -> Option<&StageCounters> {
-        match name {
-            "preprocess" => Some(&self.preprocess),
-            "encode" => Some(&self.encode),
-            "retrieve" => Some(&self.retrieve),
-            "sink" => Some(&self.sink),
-            _ => None,
-        }
+        Some(match name {
+            "preprocess" => &self.preprocess,
+            "encode" => &self.encode,
+            "retrieve" => &self.retrieve,
+            "sink" => &self.sink,
+            _ => return None,
+        })
     }
 
     /// One status line: tags, fps, drops and p50/p99 per stage.

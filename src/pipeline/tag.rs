@@ -4,8 +4,10 @@ use std::collections::BTreeMap;
 
 use serde::Serialize;
 
+use super::stats::StageId;
 use crate::gallery::Match;
 use crate::model::Codes;
+use crate::preprocess::Similarity;
 
 /// Per-stage latencies of one frame, ms.
 #[derive(Debug, Clone, Default, PartialEq, Serialize)]
@@ -18,6 +20,18 @@ pub struct Timing {
     pub retrieve_ms: f64,
     /// From leaving the source to reaching the sinks (queueing included).
     pub total_ms: f64,
+}
+
+impl Timing {
+    /// Sets one stage's latency (the sinks' is part of no tag).
+    pub fn record(&mut self, stage: StageId, ms: f64) {
+        match stage {
+            StageId::Preprocess => self.preprocess_ms = ms,
+            StageId::Encode => self.encode_ms = ms,
+            StageId::Retrieve => self.retrieve_ms = ms,
+            StageId::Sink => {}
+        }
+    }
 }
 
 /// One tag: what the pipeline says about one frame.
@@ -33,6 +47,11 @@ pub struct Tag {
     pub points_in: usize,
     /// Points after preprocessing (before the model's resampling).
     pub points_out: usize,
+    /// World → model frame, `p' = (p − center) · scale`, as the model's
+    /// normalisation applied it: maps decoded shapes back into the world
+    /// (`None` in tags made outside a pipeline).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub similarity: Option<Similarity>,
     /// z_R mean.
     pub z_r: Vec<f32>,
     /// Pose code (z_E mean).

@@ -37,8 +37,8 @@ use crate::body::{Phenotype, PoseSpec, PHENOTYPE_LABELS};
 use crate::gallery::brute_force;
 use crate::model::Codes;
 use crate::pipeline::sinks::{Sink, Written};
+use crate::pipeline::Capture;
 use crate::pipeline::{Mode, PipelineConfig, RunSummary, Tag};
-use crate::sensor::SensorFrame;
 use crate::train::eval::{e_theta, pose_quaternions};
 use crate::{Error, Result};
 
@@ -89,7 +89,8 @@ impl TruthCollector {
 }
 
 impl Sink for TruthCollector {
-    fn write(&mut self, tag: &Tag, frame: &SensorFrame) -> Result<Written> {
+    fn write(&mut self, tag: &Tag, capture: &Capture) -> Result<Written> {
+        let frame = &capture.frame;
         let truth = frame
             .ground_truth
             .as_deref()

@@ -1,0 +1,41 @@
+//! The encode stage: a model-ready cloud in, its codes out (tract).
+
+use std::time::Duration;
+
+use super::envelope::{Encoded, Header, Prepared};
+use super::stage::Stage;
+use super::stats::StageId;
+use crate::model::Encoder;
+use crate::Result;
+
+/// Runs the encoder on the prepared points.
+pub struct EncodeStage {
+    encoder: Encoder,
+    delay: Duration,
+}
+
+impl EncodeStage {
+    /// `delay` slows every frame down on purpose (tests of the live queue
+    /// policy, `pipeline.encoder_delay_ms`).
+    pub fn new(encoder: Encoder, delay: Duration) -> EncodeStage {
+        EncodeStage { encoder, delay }
+    }
+}
+
+impl Stage for EncodeStage {
+    type In = Prepared;
+    type Out = Encoded;
+    const ID: StageId = StageId::Encode;
+
+    fn process(&mut self, _: &Header, p: Prepared) -> Result<Option<Encoded>> {
+        if !self.delay.is_zero() {
+            std::thread::sleep(self.delay);
+        }
+        let codes = self.encoder.encode(&p.points)?;
+        Ok(Some(Encoded {
+            capture: p.capture,
+            similarity: p.similarity,
+            codes,
+        }))
+    }
+}
