@@ -404,7 +404,7 @@ impl Stage for Moody {
         if h.seq == 4 {
             return Err(scantag::Error::invalid("moody", "four"));
         }
-        assert!(h.seq % 2 == 0, "odd");
+        assert!(h.seq.is_multiple_of(2), "odd");
         Ok(Some(x * 10))
     }
 }
