@@ -99,6 +99,48 @@ fn bad_pipeline_files_name_the_line() {
             format!("{base}[preprocess]\noutliers = {{ neighbors = 20, std_ratio = inf }}\n"),
             "line 6",
         ),
+        (
+            format!("{base}[preprocess]\noutliers = {{ neighbors = 20, std_ratio = 0.0 }}\n"),
+            "line 6",
+        ),
+        (
+            format!("{base}[preprocess]\noutliers = {{ neighbors = 0, std_ratio = 2.0 }}\n"),
+            "line 6",
+        ),
+        (
+            format!("{base}[preprocess]\noutliers = {{ neighbors = 1001, std_ratio = 2.0 }}\n"),
+            "line 6",
+        ),
+        (format!("{base}[preprocess]\nvoxel = 11.0\n"), "line 6"),
+        (format!("{base}[preprocess]\nvoxel = nan\n"), "line 6"),
+        (
+            format!("{base}[preprocess]\ncrop = {{ min = [1.0, 0.0, 0.0], max = [0.0, 1.0, 1.0] }}\n"),
+            "line 6",
+        ),
+        (format!("{base}[pipeline]\nqueue = 1025\n"), "line 6"),
+        (format!("{base}[fusion]\ntolerance_ms = 0.0\n"), "line 6"),
+        (format!("{base}[fusion]\ntolerance_ms = nan\n"), "line 6"),
+        (
+            "[[source]]\nurl = \"serial:///dev/ttyACM0?baud=0\"\n[model]\npath = \"m\"\n".to_string(),
+            "line 2",
+        ),
+        (
+            "[[source]]\nurl = \"serial:///dev/ttyACM0?baud=9600&baud=115200\"\n[model]\npath = \"m\"\n".to_string(),
+            "line 2",
+        ),
+        (
+            "[[source]]\nurl = \"serial:///dev/ttyACM0?rate=0\"\n[model]\npath = \"m\"\n".to_string(),
+            "line 2",
+        ),
+        (
+            "[[source]]\nurl = \"serial:///dev/ttyACM0?handshake_s=0\"\n[model]\npath = \"m\"\n".to_string(),
+            "line 2",
+        ),
+        (
+            "[[source]]\nurl = \"serial:///dev/ttyACM0?baud=9600.5\"\n[model]\npath = \"m\"\n".to_string(),
+            "line 2",
+        ),
+        ("[[source]]\nurl = \"x.mcap\"\n".to_string(), "model"),
     ] {
         let e = PipelineConfig::parse(p, &text, Path::new("."))
             .err()

@@ -29,6 +29,8 @@
 //! counters and the summary.
 
 pub mod config;
+mod config_check;
+mod config_file;
 pub mod daemon_client;
 pub mod encode;
 pub mod envelope;

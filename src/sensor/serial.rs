@@ -57,13 +57,20 @@ impl SerialConfig {
             handshake_timeout: Duration::from_secs(3),
         };
         for (k, v) in pairs(query)? {
+            // Zero is a budget for reconnecting (none), not a baud rate, a
+            // frame rate or a handshake time: those would fail every open.
             let num = || number(k, v, false);
+            let positive = || number(k, v, true);
             match k {
-                "baud" => c.baud = num()? as u32,
+                "baud" => {
+                    c.baud = v.parse::<u32>().ok().filter(|&b| b > 0).ok_or_else(|| {
+                        Error::invalid("source", format!("baud=`{v}` is not a positive integer"))
+                    })?
+                }
                 "id" => c.id = v.to_string(),
                 "reconnect_s" => c.reconnect_budget = Duration::from_secs_f64(num()?),
-                "rate" => c.rate_hz = Some(num()? as f32),
-                "handshake_s" => c.handshake_timeout = Duration::from_secs_f64(num()?),
+                "rate" => c.rate_hz = Some(positive()? as f32),
+                "handshake_s" => c.handshake_timeout = Duration::from_secs_f64(positive()?),
                 other => {
                     return Err(Error::invalid(
                         "source",
