@@ -288,6 +288,7 @@ fn tiny_recording(dir: &Path) -> Vec<u8> {
             ground_truth: Some(format!("{{\"seq\":{seq}}}")),
             depth: Some(Arc::new(img)),
             intrinsics: Some(K),
+            members: Vec::new(),
         })
         .unwrap();
         w.flush().unwrap();

@@ -42,6 +42,7 @@ fn frame(seq: u64, points: Vec<[f32; 3]>) -> SensorFrame {
         ground_truth: None,
         depth: None,
         intrinsics: None,
+        members: Vec::new(),
     }
 }
 

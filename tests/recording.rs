@@ -49,6 +49,7 @@ fn depth_frame(sensor: &str, seq: u64) -> SensorFrame {
         ground_truth: Some(format!("{{\"seq\":{seq}}}")),
         depth: Some(Arc::new(img)),
         intrinsics: Some(K),
+        members: Vec::new(),
     }
 }
 
@@ -67,6 +68,7 @@ fn cloud_frame(sensor: &str, seq: u64) -> SensorFrame {
         ground_truth: None,
         depth: None,
         intrinsics: None,
+        members: Vec::new(),
     }
 }
 

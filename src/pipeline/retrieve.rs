@@ -119,6 +119,7 @@ impl Stage for RetrieveStage {
             z_r: e.codes.z_r.clone(),
             z_e: e.codes.z_e.clone(),
             z_i: e.codes.z_i.clone(),
+            members: frame.members.clone(),
             matches: self.matches(&e.codes),
             truth_label: frame.truth_label(),
             // The sink stage adds the timing: this stage's own is not known yet.

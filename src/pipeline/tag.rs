@@ -8,6 +8,7 @@ use super::stats::StageId;
 use crate::gallery::Match;
 use crate::model::Codes;
 use crate::preprocess::Similarity;
+use crate::sensor::MemberStamp;
 
 /// Per-stage latencies of one frame, ms.
 #[derive(Debug, Clone, Default, PartialEq, Serialize)]
@@ -58,6 +59,10 @@ pub struct Tag {
     pub z_e: Vec<f32>,
     /// Shape code (z_I mean).
     pub z_i: Vec<f32>,
+    /// A booth frame's members: each sensor's sequence number and capture
+    /// stamp on its own clock (`stamp_ns` is the booth's).
+    #[serde(skip_serializing_if = "Vec::is_empty")]
+    pub members: Vec<MemberStamp>,
     /// Top-k gallery matches per space.
     pub matches: BTreeMap<String, Vec<Match>>,
     /// Ground-truth label, when the source knows it.

@@ -175,6 +175,7 @@ fn decode_message(
                 ground_truth: truth.remove(&(sensor.to_string(), seq)),
                 depth: Some(Arc::new(depth)),
                 intrinsics: Some(k),
+                members: Vec::new(),
             }
         }
         "points" => {
@@ -209,6 +210,7 @@ fn decode_message(
                 ground_truth: truth.remove(&(sensor.to_string(), seq)),
                 depth: None,
                 intrinsics: None,
+                members: Vec::new(),
             }
         }
         _ => return Ok(None),

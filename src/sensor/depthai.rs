@@ -209,6 +209,7 @@ impl Source for DepthAiSource {
                     ground_truth: None,
                     depth: Some(Arc::new(img)),
                     intrinsics: Some(k),
+                    members: Vec::new(),
                 }))
             }
             Ok(Err(e)) => Err(e),

@@ -19,10 +19,13 @@
 //! waits (per-sensor channels): every set of a recording is fused, in the
 //! same way on every run.
 
+use std::sync::Arc;
+use std::time::Instant;
+
 use crossbeam_channel::{bounded, Receiver, Select};
 
 use super::extrinsic::transform_points;
-use super::{SensorFrame, Source, SourceStats};
+use super::{MemberStamp, SensorFrame, Source, SourceStats};
 use crate::cloud::PointCloud;
 use crate::{Error, Result};
 
@@ -43,8 +46,31 @@ pub enum TimeBase {
     Arrival,
 }
 
+/// The host clock arrival stamps are read from, ns since some start.
+/// Injected so a test can say when frames arrive.
+pub trait Clock: Send + Sync {
+    /// Now, ns.
+    fn now_ns(&self) -> u64;
+}
+
+/// Monotonic host time since the booth started.
+struct SinceStart(Instant);
+
+impl Clock for SinceStart {
+    fn now_ns(&self) -> u64 {
+        self.0.elapsed().as_nanos() as u64
+    }
+}
+
+/// A member's frame and the stamp it is matched on (its capture stamp, or
+/// its arrival time on the booth's clock).
+struct Pending {
+    match_ns: u64,
+    frame: SensorFrame,
+}
+
 enum Msg {
-    Frame(Box<SensorFrame>),
+    Frame(Box<Pending>),
     End,
     Failed(Error),
 }
@@ -57,7 +83,7 @@ pub struct FusedSource {
     extrinsics: Vec<[f64; 16]>,
     /// Each sensor's id, for its errors.
     sensor_ids: Vec<String>,
-    pending: Vec<Option<SensorFrame>>,
+    pending: Vec<Option<Pending>>,
     ended: Vec<bool>,
     tolerance_ns: u64,
     seq: u64,
@@ -68,7 +94,8 @@ pub struct FusedSource {
 
 impl FusedSource {
     /// Starts one reader thread per sensor. `tolerance_ns` is the largest
-    /// spread of capture times fused into one step.
+    /// spread of capture times fused into one step. Arrival times are read
+    /// from the host's monotonic clock.
     ///
     /// # Errors
     /// [`Error::InvalidParameter`] for an empty booth.
@@ -77,6 +104,21 @@ impl FusedSource {
         sensors: Vec<BoothSensor>,
         tolerance_ns: u64,
         time_base: TimeBase,
+    ) -> Result<FusedSource> {
+        let clock = Arc::new(SinceStart(Instant::now()));
+        FusedSource::with_clock(id, sensors, tolerance_ns, time_base, clock)
+    }
+
+    /// As [`FusedSource::new`], with arrival times read from `clock`.
+    ///
+    /// # Errors
+    /// As [`FusedSource::new`].
+    pub fn with_clock(
+        id: &str,
+        sensors: Vec<BoothSensor>,
+        tolerance_ns: u64,
+        time_base: TimeBase,
+        clock: Arc<dyn Clock>,
     ) -> Result<FusedSource> {
         if sensors.is_empty() {
             return Err(Error::invalid(
@@ -88,7 +130,6 @@ impl FusedSource {
         let mut extrinsics = Vec::with_capacity(n);
         let mut rxs = Vec::with_capacity(n);
         let mut sensor_ids = Vec::with_capacity(n);
-        let start = std::time::Instant::now();
         for (i, s) in sensors.into_iter().enumerate() {
             extrinsics.push(s.extrinsic);
             sensor_ids.push(s.source.id().to_string());
@@ -96,15 +137,19 @@ impl FusedSource {
             let (tx, rx) = bounded(4);
             rxs.push(rx);
             let mut src = s.source;
+            let clock = clock.clone();
             std::thread::Builder::new()
                 .name(format!("booth-{i}"))
                 .spawn(move || loop {
                     let msg = match src.next_frame() {
-                        Ok(Some(mut f)) => {
-                            if time_base == TimeBase::Arrival {
-                                f.stamp_ns = start.elapsed().as_nanos() as u64;
-                            }
-                            Msg::Frame(Box::new(f))
+                        Ok(Some(frame)) => {
+                            // The capture stamp stays in the frame; the
+                            // arrival time is only what it is matched on.
+                            let match_ns = match time_base {
+                                TimeBase::Arrival => clock.now_ns(),
+                                TimeBase::Device => frame.stamp_ns,
+                            };
+                            Msg::Frame(Box::new(Pending { match_ns, frame }))
                         }
                         Ok(None) => Msg::End,
                         Err(e) => Msg::Failed(e),
@@ -142,7 +187,7 @@ impl FusedSource {
         if self.pending.iter().any(Option::is_none) {
             return None;
         }
-        let stamps: Vec<u64> = self.pending.iter().flatten().map(|f| f.stamp_ns).collect();
+        let stamps: Vec<u64> = self.pending.iter().flatten().map(|p| p.match_ns).collect();
         let (lo, hi) = (stamps.iter().min().copied()?, stamps.iter().max().copied()?);
         if hi - lo > self.tolerance_ns {
             // Drop the oldest; its partners are newer than it can match.
@@ -153,11 +198,17 @@ impl FusedSource {
         }
         let mut cloud = PointCloud::default();
         let mut truth = None;
-        for (i, f) in self.pending.iter_mut().enumerate() {
-            let mut f = f.take()?;
+        let mut members = Vec::with_capacity(self.pending.len());
+        for (i, p) in self.pending.iter_mut().enumerate() {
+            let mut f = p.take()?.frame;
             transform_points(&self.extrinsics[i], &mut f.cloud.points);
             cloud.points.extend_from_slice(&f.cloud.points);
             truth = truth.or(f.ground_truth);
+            members.push(MemberStamp {
+                sensor: f.sensor,
+                seq: f.seq,
+                stamp_ns: f.stamp_ns,
+            });
         }
         let frame = SensorFrame {
             sensor: self.id.clone(),
@@ -169,6 +220,7 @@ impl FusedSource {
             ground_truth: truth,
             depth: None,
             intrinsics: None,
+            members,
         };
         self.seq += 1;
         self.stats.frames += 1;
@@ -201,8 +253,8 @@ impl Source for FusedSource {
             let op = sel.select();
             let i = listen[op.index()];
             match op.recv(&self.rxs[i]) {
-                Ok(Msg::Frame(f)) => {
-                    if self.pending[i].replace(*f).is_some() {
+                Ok(Msg::Frame(p)) => {
+                    if self.pending[i].replace(*p).is_some() {
                         self.unmatched += 1;
                     }
                 }
@@ -262,6 +314,7 @@ mod tests {
                 ground_truth: None,
                 depth: None,
                 intrinsics: None,
+                members: Vec::new(),
             }))
         }
         fn stats(&self) -> SourceStats {
@@ -292,6 +345,98 @@ mod tests {
         )
         .unwrap()
         .lossless(true)
+    }
+
+    /// A host clock that stands still.
+    struct Frozen(u64);
+
+    impl Clock for Frozen {
+        fn now_ns(&self) -> u64 {
+            self.0
+        }
+    }
+
+    #[test]
+    fn arrival_fusion_keeps_every_members_capture_stamp() {
+        // Device clocks 10 s apart: matched on device time nothing fuses;
+        // on (frozen) arrival time every set does, stamped on the booth's
+        // clock, each member keeping its own seq and capture stamp.
+        let sensor = |id: &str, offset_s: u64| BoothSensor {
+            source: Box::new(Offset {
+                inner: Scripted {
+                    id: id.into(),
+                    left: 3,
+                    fail_at_end: false,
+                    seq: 0,
+                },
+                offset_ns: offset_s * 1_000_000_000,
+            }),
+            extrinsic: [
+                1.0, 0.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 0.0, 1.0,
+            ],
+        };
+        let run = |tb| {
+            let mut b = FusedSource::with_clock(
+                "booth",
+                vec![sensor("front", 0), sensor("back", 10)],
+                5_000_000,
+                tb,
+                Arc::new(Frozen(7)),
+            )
+            .unwrap()
+            .lossless(true);
+            let mut fused = Vec::new();
+            while let Some(f) = b.next_frame().unwrap() {
+                fused.push(f);
+            }
+            (fused, b.unmatched)
+        };
+        let (fused, unmatched) = run(TimeBase::Device);
+        assert!(fused.is_empty());
+        assert_eq!(unmatched, 3);
+        let (fused, _) = run(TimeBase::Arrival);
+        assert_eq!(fused.len(), 3);
+        for (k, f) in fused.iter().enumerate() {
+            let n = k as u64 + 1;
+            assert_eq!(f.stamp_ns, 7);
+            assert_eq!(
+                f.members,
+                vec![
+                    MemberStamp {
+                        sensor: "front".into(),
+                        seq: n,
+                        stamp_ns: n * 33_000_000
+                    },
+                    MemberStamp {
+                        sensor: "back".into(),
+                        seq: n,
+                        stamp_ns: 10_000_000_000 + n * 33_000_000
+                    },
+                ]
+            );
+        }
+    }
+
+    /// A source whose device clock starts `offset_ns` later.
+    struct Offset {
+        inner: Scripted,
+        offset_ns: u64,
+    }
+
+    impl Source for Offset {
+        fn next_frame(&mut self) -> Result<Option<SensorFrame>> {
+            let f = self.inner.next_frame()?;
+            Ok(f.map(|mut f| {
+                f.stamp_ns += self.offset_ns;
+                f
+            }))
+        }
+        fn stats(&self) -> SourceStats {
+            SourceStats::default()
+        }
+        fn id(&self) -> &str {
+            self.inner.id()
+        }
     }
 
     #[test]

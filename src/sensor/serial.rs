@@ -326,6 +326,7 @@ impl Source for SerialSource {
                             ground_truth: truth,
                             depth: Some(std::sync::Arc::new(img)),
                             intrinsics: Some(intrinsics),
+                            members: Vec::new(),
                         }));
                     }
                     Frame::Error(c, m) => {

@@ -33,6 +33,22 @@ pub struct SensorFrame {
     pub depth: Option<Arc<DepthImage>>,
     /// Intrinsics of `depth`.
     pub intrinsics: Option<Intrinsics>,
+    /// A fused booth frame's members, each with its own sequence number and
+    /// device capture stamp (kept when the booth matched on arrival times and
+    /// stamped the fused frame on its own clock); empty for one sensor's frame.
+    pub members: Vec<MemberStamp>,
+}
+
+/// Which frame of which sensor went into a fused frame, and when it was
+/// captured on that sensor's clock.
+#[derive(Debug, Clone, PartialEq, Eq, Serialize)]
+pub struct MemberStamp {
+    /// The member sensor's id.
+    pub sensor: String,
+    /// Its sequence number.
+    pub seq: u64,
+    /// Its capture time on its own device clock, ns.
+    pub stamp_ns: u64,
 }
 
 impl SensorFrame {
