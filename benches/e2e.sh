@@ -14,13 +14,16 @@
 #   bash benches/e2e.sh [FRAMES]     (default 600 frames = 20 s per paced run)
 #   E2E_WORK=DIR keeps (and reuses) the recordings; E2E_ONLY="640x400:1" runs one row pair;
 #   E2E_VOXEL=0.02 sets the voxel edge (default 0.01 m, as the shipped pipelines);
-#   E2E_QUEUE=2 the channel depth (default 4).
+#   E2E_QUEUE=2 the channel depth (default 4); E2E_SCANTAG=BIN, E2E_SIM=BIN other builds.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 frames=${1:-600}
-cargo build -q --release --no-default-features -p scantag -p firmware-sim
-sim=target/release/firmware-sim
-scantag=target/release/scantag
+# E2E_SCANTAG / E2E_SIM run other builds (a before/after pair in one session).
+if [ -z "${E2E_SCANTAG:-}" ]; then
+  cargo build -q --release --no-default-features -p scantag -p firmware-sim
+fi
+sim=${E2E_SIM:-target/release/firmware-sim}
+scantag=${E2E_SCANTAG:-target/release/scantag}
 if [ -n "${E2E_WORK:-}" ]; then
   work=$E2E_WORK; mkdir -p "$work"
 else
