@@ -174,6 +174,70 @@ fn run_to_end(cfg: &PipelineConfig) -> scantag::pipeline::RunSummary {
     run(cfg, Arc::new(AtomicBool::new(false)), None).unwrap()
 }
 
+/// The tags `pipelines/replay.toml` gave when the pipeline became typed
+/// stages (#15): the same bytes as the build before that redesign, once the
+/// new `similarity` and `members` fields are taken out (checked then with
+/// both release builds). Rewrite with `SCANTAG_BLESS=1 cargo test --test
+/// pipeline replay_tags_match` after a change that is meant to move them.
+const GOLDEN_TAGS: &str = "tests/data/replay-tags.jsonl";
+
+/// Codes may differ in their last bits on another CPU (tract picks its
+/// kernels at run time); everything the geometry decides must not.
+const CODE_TOLERANCE: f64 = 1e-3;
+
+#[test]
+fn replay_tags_match_the_golden_file() {
+    let d = tempfile::tempdir().unwrap();
+    let out = d.path().join("tags.jsonl");
+    run_to_end(&replay_config(&out));
+    let golden_path = Path::new(ROOT).join(GOLDEN_TAGS);
+    let got = std::fs::read_to_string(&out).unwrap();
+    if std::env::var_os("SCANTAG_BLESS").is_some() {
+        std::fs::write(&golden_path, &got).unwrap();
+    }
+    let want = std::fs::read_to_string(&golden_path).unwrap();
+    assert_eq!(got.lines().count(), want.lines().count());
+    let mut same_top = 0;
+    for (i, (g, w)) in got.lines().zip(want.lines()).enumerate() {
+        let g: serde_json::Value = serde_json::from_str(g).unwrap();
+        let w: serde_json::Value = serde_json::from_str(w).unwrap();
+        for key in [
+            "sensor",
+            "seq",
+            "stamp_ns",
+            "points_in",
+            "points_out",
+            "truth_label",
+        ] {
+            assert_eq!(g[key], w[key], "tag {i}: {key}");
+        }
+        let floats = |v: &serde_json::Value| -> Vec<f64> {
+            v.as_array()
+                .unwrap()
+                .iter()
+                .map(|x| x.as_f64().unwrap())
+                .collect()
+        };
+        for key in ["z_r", "z_e", "z_i"] {
+            let (a, b) = (floats(&g[key]), floats(&w[key]));
+            assert_eq!(a.len(), b.len(), "tag {i}: {key}");
+            for (x, y) in a.iter().zip(&b) {
+                assert!((x - y).abs() <= CODE_TOLERANCE, "tag {i}: {key} {x} vs {y}");
+            }
+        }
+        // The similarity comes from the preprocessed cloud alone: exact.
+        assert_eq!(g["similarity"], w["similarity"], "tag {i}: similarity");
+        let top = |v: &serde_json::Value, space: &str| v["matches"][space][0]["id"].clone();
+        same_top += usize::from(top(&g, "shape") == top(&w, "shape"));
+    }
+    // A near-tie may flip on another CPU's rounding; a regression flips many.
+    let n = want.lines().count();
+    assert!(
+        same_top + 3 >= n,
+        "{same_top} of {n} top shape matches as recorded"
+    );
+}
+
 /// The extrinsic `recordings/front-3people.mcap` declares.
 fn recorded_extrinsic() -> [f64; 16] {
     let info = scantag::recording::inspect(&Path::new(ROOT).join("recordings/front-3people.mcap"))
