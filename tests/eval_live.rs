@@ -37,12 +37,71 @@ fn joined(p: &[PathBuf]) -> String {
 }
 
 fn eval_live(pipeline: &str, enrol: &[PathBuf], query: &[PathBuf]) -> std::process::Output {
+    eval_live_with(pipeline, enrol, query, &[])
+}
+
+fn eval_live_with(
+    pipeline: &str,
+    enrol: &[PathBuf],
+    query: &[PathBuf],
+    extra: &[&str],
+) -> std::process::Output {
     Command::new(env!("CARGO_BIN_EXE_scantag"))
         .current_dir(ROOT)
         .args(["eval", "live", "--json", "--pipeline", pipeline])
         .args(["--enrol", &joined(enrol), "--query", &joined(query)])
+        .args(extra)
         .output()
         .unwrap()
+}
+
+/// The ceiling (#13): each frame's true body's spectrum names the person
+/// (measured 1.00 with 3–20 eigenvalues on these recordings; a wrong pose
+/// or phenotype read from the truth would scatter it), and is read out of
+/// the codes: not out of z_E (the pose code; measured 0.98 with 5
+/// eigenvalues).
+#[test]
+fn the_true_spectrum_is_the_ceiling_of_a_spectral_code() {
+    let out = eval_live_with(
+        "pipelines/replay.toml",
+        &set("enrol")[..1],
+        &set("query")[..1],
+        &["--true-spectrum", "5"],
+    );
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let r: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+    let spectrum = r["spaces"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .find(|x| x["space"] == "spectrum")
+        .expect("a spectrum space")
+        .clone();
+    let top1 = spectrum["identity_top1"].as_f64().unwrap();
+    assert!(top1 >= 0.9, "identity by the true spectrum {top1}");
+    let readout = &r["spectrum_readout"];
+    for space in ["x", "z_e", "z_i"] {
+        assert!(readout[space].as_f64().is_some(), "{readout}");
+    }
+    let ze = readout["z_e"].as_f64().unwrap();
+    assert!(ze > 0.8, "the pose code reads out the spectrum at {ze}");
+    // Without the flag there is no such space.
+    let plain = eval_live(
+        "pipelines/replay.toml",
+        &set("enrol")[..1],
+        &set("query")[..1],
+    );
+    let p: serde_json::Value = serde_json::from_slice(&plain.stdout).unwrap();
+    assert!(p["spaces"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .all(|x| x["space"] != "spectrum"));
+    assert!(p.get("spectrum_readout").is_none());
 }
 
 #[test]

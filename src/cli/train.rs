@@ -208,6 +208,14 @@ pub struct LiveEvalArgs {
     /// JSON on stdout (default: a Markdown table).
     #[arg(long)]
     pub json: bool,
+    /// Also score the true body's Laplace–Beltrami spectrum (this many
+    /// eigenvalues, from each frame's recorded phenotype and pose): the
+    /// ceiling of a code tied to the spectrum. 0: not scored.
+    #[arg(long, default_value_t = 0)]
+    pub true_spectrum: usize,
+    /// The Anny model file (for --true-spectrum).
+    #[arg(long, default_value = scantag::body::DEFAULT_MODEL_PATH)]
+    pub body_model: PathBuf,
 }
 
 fn run_live_eval(l: LiveEvalArgs) -> anyhow::Result<()> {
@@ -218,12 +226,27 @@ fn run_live_eval(l: LiveEvalArgs) -> anyhow::Result<()> {
         live_eval::collect(&cfg, &l.enrol, l.model.as_ref()).context("replaying the enrolment")?;
     let (queries, _) =
         live_eval::collect(&cfg, &l.query, l.model.as_ref()).context("replaying the queries")?;
+    let (mut enrolled, mut queries) = (enrolled, queries);
+    if l.true_spectrum > 0 {
+        let model = scantag::body::BodyModel::load(&l.body_model)
+            .with_context(|| format!("loading {}", l.body_model.display()))?;
+        for set in [&mut enrolled, &mut queries] {
+            scantag::train::live_spectrum::add_true_spectra(set, &model, l.true_spectrum)
+                .context("the true bodies' spectra")?;
+        }
+    }
     let r = live_eval::score(&enrolled, &queries, l.k)?;
     if l.json {
         println!("{}", serde_json::to_string_pretty(&r)?);
         return Ok(());
     }
-    println!("| | X | z | z_E | z_I | height alone | chance |\n|---|---|---|---|---|---|---|");
+    let ceiling = if l.true_spectrum > 0 {
+        " true spectrum |"
+    } else {
+        ""
+    };
+    let rule = "---|".repeat(r.spaces.len() + 2);
+    println!("| | X | z | z_E | z_I | height alone |{ceiling} chance |\n|{rule}");
     let row = |f: &dyn Fn(&live_eval::SpaceScore) -> f64| {
         r.spaces
             .iter()
@@ -258,6 +281,17 @@ fn run_live_eval(l: LiveEvalArgs) -> anyhow::Result<()> {
         values.join(" | "),
         r.readout_mean
     );
+    if !r.spectrum_readout.is_empty() {
+        let cells: Vec<String> = r
+            .spectrum_readout
+            .iter()
+            .map(|(space, v)| format!("{space} {v:.2}"))
+            .collect();
+        println!(
+            "\nTrue log spectrum read out (ridge, MSE / variance, mean over eigenvalues): {}",
+            cells.join(", ")
+        );
+    }
     eprintln!(
         "{} query frames against {} enrolled frames of {} people; identity by the nearest enrolled frame per person; E_θ divided by its all-pairs mean",
         r.queries, r.enrolled, r.people

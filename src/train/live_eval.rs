@@ -20,7 +20,10 @@
 //!
 //! - a **baseline**: the same identity and E_θ figures for `height`, the
 //!   vertical extent of the preprocessed cloud in metres — one number the
-//!   sensor measures for free, which the codes should beat.
+//!   sensor measures for free, which the codes should beat;
+//! - on request, a **ceiling**: the same for `spectrum`, the true body's
+//!   Laplace–Beltrami spectrum ([`super::live_spectrum`]), what a code tied
+//!   to the spectrum could reach.
 //!
 //! Differences from `eval retrieval` (full bodies, leave-one-out): queries
 //! never retrieve from their own set, and truth comes from the recordings.
@@ -55,6 +58,10 @@ pub struct LiveFrame {
     /// one-number size cue the sensor gives for free: the `height`
     /// baseline space).
     pub extent_z_m: f32,
+    /// log(λᵢ·A) of the frame's true body (empty unless
+    /// [`super::live_spectrum::add_true_spectra`] filled it): the
+    /// `spectrum` space, the ceiling of a code tied to the spectrum.
+    pub true_spectrum: Vec<f32>,
     /// Who it is.
     pub label: String,
     /// Their phenotype β (raw Anny parameters).
@@ -113,6 +120,7 @@ impl Sink for TruthCollector {
             seq: tag.seq,
             codes,
             extent_z_m: if hi >= lo { hi - lo } else { 0.0 },
+            true_spectrum: Vec::new(),
             label: truth.label,
             phenotype: truth.phenotype,
             pose: truth.pose,
@@ -244,10 +252,15 @@ pub struct LiveReport {
     pub readout: BTreeMap<String, f64>,
     /// Their mean over the parameters that vary among the queries.
     pub readout_mean: f64,
+    /// With true spectra: a ridge read-out of the log spectrum from `x`,
+    /// `z_e` and `z_i` (same fit as `readout`), normalised MSE averaged
+    /// over the eigenvalues — which code still holds the spectrum.
+    #[serde(skip_serializing_if = "BTreeMap::is_empty")]
+    pub spectrum_readout: BTreeMap<String, f64>,
 }
 
 /// The vector of space `name` (`x`, `z` = z_R ⧺ z_E ⧺ z_I, `z_e`, `z_i`,
-/// `height`).
+/// `height`, `spectrum`).
 fn space_of(f: &LiveFrame, name: &str) -> Vec<f32> {
     let c = &f.codes;
     match name {
@@ -255,6 +268,7 @@ fn space_of(f: &LiveFrame, name: &str) -> Vec<f32> {
         "z_e" => c.z_e.clone(),
         "z_i" => c.z_i.clone(),
         "height" => vec![f.extent_z_m],
+        "spectrum" => f.true_spectrum.clone(),
         _ => c.z(),
     }
 }
@@ -296,7 +310,16 @@ pub fn score(enrolled: &[LiveFrame], queries: &[LiveFrame], k: usize) -> Result<
     all_pairs /= (qq.len() * gq.len()) as f64;
     let k = k.min(enrolled.len());
     let mut spaces = Vec::new();
-    for name in ["x", "z", "z_e", "z_i", "height"] {
+    // The true spectrum is a space only when every frame has one.
+    let with_spectrum = enrolled
+        .iter()
+        .chain(queries)
+        .all(|f| !f.true_spectrum.is_empty());
+    let names = ["x", "z", "z_e", "z_i", "height", "spectrum"];
+    for name in names
+        .into_iter()
+        .filter(|&n| n != "spectrum" || with_spectrum)
+    {
         let g: Vec<Vec<f32>> = enrolled.iter().map(|f| space_of(f, name)).collect();
         let (mut top1, mut top3, mut et) = (0usize, 0usize, 0.0);
         for (qi, q) in queries.iter().enumerate() {
@@ -337,8 +360,24 @@ pub fn score(enrolled: &[LiveFrame], queries: &[LiveFrame], k: usize) -> Result<
     }
     let readout = phenotype_readout(enrolled, queries);
     // Over the parameters that vary among the queries (NaN otherwise).
-    let finite: Vec<f64> = readout.iter().copied().filter(|v| v.is_finite()).collect();
-    let readout_mean = finite.iter().sum::<f64>() / finite.len() as f64;
+    let readout_mean = finite_mean(&readout);
+    // Where does the spectrum get lost: how well each code predicts it.
+    let spectrum_readout = if with_spectrum {
+        ["x", "z_e", "z_i"]
+            .into_iter()
+            .map(|name| {
+                let nmse = ridge_readout(
+                    enrolled,
+                    queries,
+                    |f| space_of(f, name),
+                    |f| f.true_spectrum.iter().map(|&v| v as f64).collect(),
+                );
+                (name.to_string(), finite_mean(&nmse))
+            })
+            .collect()
+    } else {
+        BTreeMap::new()
+    };
     Ok(LiveReport {
         queries: queries.len(),
         enrolled: enrolled.len(),
@@ -353,6 +392,7 @@ pub fn score(enrolled: &[LiveFrame], queries: &[LiveFrame], k: usize) -> Result<
             .map(|(l, v)| (l.to_string(), v))
             .collect(),
         readout_mean,
+        spectrum_readout,
     })
 }
 
@@ -363,59 +403,100 @@ const RIDGE: f64 = 1e-2;
 /// The z_I → phenotype ridge read-out (see the module doc): normalised MSE
 /// per parameter on the queries.
 fn phenotype_readout(enrolled: &[LiveFrame], queries: &[LiveFrame]) -> [f64; 6] {
-    let d = enrolled[0].codes.z_i.len();
+    let nmse = ridge_readout(
+        enrolled,
+        queries,
+        |f| f.codes.z_i.clone(),
+        |f| f.phenotype.to_vec(),
+    );
+    let mut out = [f64::NAN; 6];
+    for (o, v) in out.iter_mut().zip(nmse) {
+        *o = v;
+    }
+    out
+}
+
+/// A ridge regression from `input` to each component of `target`, fitted
+/// on `enrolled` (inputs standardised by its statistics, an unshrunk
+/// bias), scored on `queries`: MSE / variance per component (1.0 = no
+/// better than the queries' mean; NaN where a component does not vary or
+/// the fit is singular).
+fn ridge_readout(
+    enrolled: &[LiveFrame],
+    queries: &[LiveFrame],
+    input: impl Fn(&LiveFrame) -> Vec<f32>,
+    target: impl Fn(&LiveFrame) -> Vec<f64>,
+) -> Vec<f64> {
+    let xs: Vec<Vec<f32>> = enrolled.iter().map(&input).collect();
+    let xq: Vec<Vec<f32>> = queries.iter().map(&input).collect();
+    let yg: Vec<Vec<f64>> = enrolled.iter().map(&target).collect();
+    let yq: Vec<Vec<f64>> = queries.iter().map(&target).collect();
+    let d = xs.first().map_or(0, Vec::len);
+    let t = yg.first().map_or(0, Vec::len);
     let n = enrolled.len();
-    // Standardise the codes by the enrolment statistics; a bias column.
     let mut mean = vec![0.0; d];
     let mut sd = vec![0.0; d];
-    for f in enrolled {
-        for (j, v) in f.codes.z_i.iter().enumerate() {
+    for x in &xs {
+        for (j, v) in x.iter().take(d).enumerate() {
             mean[j] += *v as f64 / n as f64;
         }
     }
-    for f in enrolled {
-        for (j, v) in f.codes.z_i.iter().enumerate() {
+    for x in &xs {
+        for (j, v) in x.iter().take(d).enumerate() {
             sd[j] += (*v as f64 - mean[j]).powi(2) / n as f64;
         }
     }
     let sd: Vec<f64> = sd.iter().map(|s| s.sqrt().max(1e-9)).collect();
-    let design = |fs: &[LiveFrame]| {
-        DMatrix::from_fn(fs.len(), d + 1, |i, j| {
+    let design = |rows: &[Vec<f32>]| {
+        DMatrix::from_fn(rows.len(), d + 1, |i, j| {
             if j == d {
                 1.0
             } else {
-                (fs[i].codes.z_i.get(j).copied().unwrap_or(0.0) as f64 - mean[j]) / sd[j]
+                (rows[i].get(j).copied().unwrap_or(0.0) as f64 - mean[j]) / sd[j]
             }
         })
     };
-    let xg = design(enrolled);
-    let xq = design(queries);
+    let xg = design(&xs);
+    let xq = design(&xq);
     let mut gram = xg.transpose() * &xg;
     let lambda = RIDGE * n as f64;
     for j in 0..d {
         gram[(j, j)] += lambda; // the bias is not shrunk
     }
-    let mut out = [f64::NAN; 6];
     let Some(chol) = gram.cholesky() else {
-        return out;
+        return vec![f64::NAN; t];
     };
-    for (p, o) in out.iter_mut().enumerate() {
-        let y = DMatrix::from_fn(n, 1, |i, _| enrolled[i].phenotype[p]);
-        let w = chol.solve(&(xg.transpose() * y));
-        let pred = &xq * w;
-        let m = queries.len() as f64;
-        let truth: Vec<f64> = queries.iter().map(|f| f.phenotype[p]).collect();
-        let tmean = truth.iter().sum::<f64>() / m;
-        let var = truth.iter().map(|t| (t - tmean).powi(2)).sum::<f64>() / m;
-        let mse = truth
-            .iter()
-            .enumerate()
-            .map(|(i, t)| (pred[(i, 0)] - t).powi(2))
-            .sum::<f64>()
-            / m;
-        *o = if var > 0.0 { mse / var } else { f64::NAN };
-    }
-    out
+    (0..t)
+        .map(|c| {
+            let y = DMatrix::from_fn(n, 1, |i, _| yg[i].get(c).copied().unwrap_or(0.0));
+            let w = chol.solve(&(xg.transpose() * y));
+            let pred = &xq * w;
+            let m = queries.len() as f64;
+            let truth: Vec<f64> = yq
+                .iter()
+                .map(|y| y.get(c).copied().unwrap_or(0.0))
+                .collect();
+            let tmean = truth.iter().sum::<f64>() / m;
+            let var = truth.iter().map(|t| (t - tmean).powi(2)).sum::<f64>() / m;
+            let mse = truth
+                .iter()
+                .enumerate()
+                .map(|(i, t)| (pred[(i, 0)] - t).powi(2))
+                .sum::<f64>()
+                / m;
+            if var > 0.0 {
+                mse / var
+            } else {
+                f64::NAN
+            }
+        })
+        .collect()
+}
+
+/// The mean of the finite values (NaN when there are none).
+fn finite_mean(v: &[f64]) -> f64 {
+    let finite: Vec<f64> = v.iter().copied().filter(|v| v.is_finite()).collect();
+    finite.iter().sum::<f64>() / finite.len() as f64
 }
 
 #[cfg(test)]
@@ -429,6 +510,7 @@ mod tests {
             sensor: "s".into(),
             seq: 0,
             extent_z_m: 1.0,
+            true_spectrum: Vec::new(),
             codes: Codes {
                 r: [1.0, 0.0, 0.0, 0.0],
                 x: z_i.clone(),
@@ -501,6 +583,42 @@ mod tests {
         let zi = r.spaces.iter().find(|x| x.space == "z_i").unwrap();
         assert!((zi.identity_top1 - 0.2).abs() < 1e-12);
         assert!(r.readout["height"] >= 1.0 - 1e-9, "{:?}", r.readout);
+    }
+
+    /// With true spectra on every frame, the spectrum becomes a space and
+    /// is read out of each code: a spectrum that is a linear function of
+    /// z_I reads out of z_I (almost exactly, the ridge shrinks a little)
+    /// and not out of z_E (the pose, which varies within each person).
+    /// Without spectra neither appears.
+    #[test]
+    fn true_spectra_add_a_ceiling_space_and_a_read_out() {
+        let mut enrolled = Vec::new();
+        let mut queries = Vec::new();
+        for p in 0..5 {
+            let h = 0.1 * p as f64;
+            let phen = [0.5, 0.5, 0.5, 0.5, h, 0.5];
+            let l = format!("p{p}");
+            for b in [0.0f32, 40.0, 80.0] {
+                let mut e = frame(&l, phen, b as f64, vec![h as f32], vec![b]);
+                let mut q = frame(&l, phen, b as f64 + 5.0, vec![h as f32], vec![b + 5.0]);
+                for f in [&mut e, &mut q] {
+                    f.true_spectrum = vec![2.0 * h as f32 + 1.0, -(h as f32)];
+                }
+                enrolled.push(e);
+                queries.push(q);
+            }
+        }
+        let r = score(&enrolled, &queries, 1).unwrap();
+        let sp = r.spaces.iter().find(|x| x.space == "spectrum").unwrap();
+        assert_eq!(sp.identity_top1, 1.0);
+        assert!(r.spectrum_readout["z_i"] < 0.02, "{:?}", r.spectrum_readout);
+        assert!(r.spectrum_readout["z_e"] > 0.9, "{:?}", r.spectrum_readout);
+        for f in enrolled.iter_mut() {
+            f.true_spectrum.clear();
+        }
+        let r = score(&enrolled, &queries, 1).unwrap();
+        assert!(r.spaces.iter().all(|x| x.space != "spectrum"));
+        assert!(r.spectrum_readout.is_empty());
     }
 
     #[test]

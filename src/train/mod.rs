@@ -22,6 +22,8 @@ pub mod export;
 #[cfg(feature = "train")]
 pub mod live_eval;
 #[cfg(feature = "train")]
+pub mod live_spectrum;
+#[cfg(feature = "train")]
 pub mod losses;
 #[cfg(feature = "train")]
 pub mod metrics;
