@@ -1,7 +1,8 @@
 //! Encoder latency (one frame) and throughput (batches of 8) with tract on
 //! the committed trained model, at N = 1024 and 2048 points; and exact
 //! gallery queries (k = 5) at 10k / 100k / 1M entries per space against
-//! brute force. `benches/compare_onnxruntime.py` times onnxruntime on the
+//! brute force, and on codes shaped like real ones (`GALLERY_CODES`, #16
+//! item 3). `benches/compare_onnxruntime.py` times onnxruntime on the
 //! same file for the ratio in BENCHMARKS.md.
 
 #![allow(clippy::unwrap_used, clippy::expect_used)] // bench code
@@ -74,5 +75,83 @@ fn gallery(c: &mut Criterion) {
     g.finish();
 }
 
-criterion_group!(benches, encoder, gallery);
+/// Codes shaped like real ones for the wide spaces (#16 item 3): with
+/// `GALLERY_CODES=FILE` (a gallery of real codes, e.g. `scantag gallery
+/// build --model models/small-bodies --from data/bodies`), a Gaussian with
+/// the mean and full covariance of its X and z codes, 1M draws; the index
+/// (a kd-tree of principal components, checked exactly, when the codes
+/// allow one) against the flat scan it replaces. Skipped without the file.
+fn gallery_real_codes(c: &mut Criterion) {
+    use nalgebra::{DMatrix, DVector};
+    use rand_distr::{Distribution, StandardNormal};
+    use scantag::gallery::{scan_flat, Space};
+    let Some(file) = std::env::var_os("GALLERY_CODES") else {
+        eprintln!("gallery_real_codes: set GALLERY_CODES=FILE (a gallery of real codes)");
+        return;
+    };
+    let real = scantag::gallery::store::load(Path::new(&file)).unwrap();
+    let n = std::env::var("GALLERY_ROWS")
+        .ok()
+        .and_then(|v| v.parse().ok())
+        .unwrap_or(1_000_000usize);
+    let mut g = c.benchmark_group("gallery_real_k5");
+    g.sample_size(20);
+    for (space, name) in [(Space::Full, "full"), (Space::Ae, "ae")] {
+        let codes: Vec<Vec<f64>> = real
+            .entries()
+            .map(|e| {
+                space
+                    .vector(&e.codes)
+                    .iter()
+                    .map(|&v| f64::from(v))
+                    .collect()
+            })
+            .collect();
+        let dim = codes[0].len();
+        let m = codes.len() as f64;
+        let mean = DVector::from_fn(dim, |j, _| codes.iter().map(|c| c[j]).sum::<f64>() / m);
+        let cov = DMatrix::from_fn(dim, dim, |a, b| {
+            codes
+                .iter()
+                .map(|c| (c[a] - mean[a]) * (c[b] - mean[b]))
+                .sum::<f64>()
+                / m
+        }) + DMatrix::identity(dim, dim) * 1e-9;
+        let l = cov.cholesky().unwrap().l();
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(dim as u64);
+        let mut draw = || -> Vec<f32> {
+            let z = DVector::from_fn(dim, |_, _| StandardNormal.sample(&mut rng));
+            (&mean + &l * z).iter().map(|&v| v as f32).collect()
+        };
+        let flat: Vec<f32> = (0..n).flat_map(|_| draw()).collect();
+        let queries: Vec<Vec<f32>> = (0..16).map(|_| draw()).collect();
+        let idx = SpaceIndex::build_with_pca(dim, flat.clone());
+        eprintln!(
+            "{name} ({dim}-d, {n} rows): variance outside 12 components {:?}",
+            idx.pca_residual_share()
+        );
+        // Exactness on these very codes, before timing them.
+        for q in &queries {
+            assert_eq!(idx.nearest(q, 5), scan_flat(&flat, dim, q, 5, |_| true));
+        }
+        let id = format!("{name}_{dim}d");
+        g.bench_function(BenchmarkId::new(format!("{id}_index"), n), |b| {
+            let mut i = 0;
+            b.iter(|| {
+                i = (i + 1) % queries.len();
+                idx.nearest(&queries[i], 5)
+            })
+        });
+        g.bench_function(BenchmarkId::new(format!("{id}_scan"), n), |b| {
+            let mut i = 0;
+            b.iter(|| {
+                i = (i + 1) % queries.len();
+                scan_flat(&flat, dim, &queries[i], 5, |_| true)
+            })
+        });
+    }
+    g.finish();
+}
+
+criterion_group!(benches, encoder, gallery, gallery_real_codes);
 criterion_main!(benches);

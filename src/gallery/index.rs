@@ -1,7 +1,10 @@
 //! Exact k-nearest-neighbour search over one latent space of an immutable
-//! set of rows: a kiddo kd-tree for low dimensions, a flat scan above
-//! [`KD_MAX_DIM`] where a kd-tree stops paying (measured: 20-d, 50k
-//! entries, kd 0.96 ms vs brute 0.85 ms). Both are exact; ties order by row.
+//! set of rows: a kiddo kd-tree for low dimensions ([`super::kd`]); above
+//! [`KD_MAX_DIM`], where a kd-tree stops paying (measured: 20-d, 50k
+//! entries, kd 0.96 ms vs brute 0.85 ms), a kd-tree of principal
+//! components checked exactly ([`super::pca`]) when the codes have a low
+//! intrinsic dimension and the gallery is large, else a flat scan. All are
+//! exact; ties order by row.
 //!
 //! [`brute_force`] is the slow, obvious twin every fast path is tested
 //! against; [`scan_flat`] is the scan the index (and the gallery's delta of
@@ -11,96 +14,25 @@
 use std::collections::BinaryHeap;
 use std::num::NonZeroUsize;
 
-use kiddo::{ImmutableKdTree, SquaredEuclidean};
-
-/// Largest dimension indexed by a kd-tree.
-pub const KD_MAX_DIM: usize = 12;
-
-/// One neighbour: row into the vectors and squared distance.
-#[derive(Debug, Clone, Copy, PartialEq)]
-pub struct Hit {
-    /// Row of the vector.
-    pub row: usize,
-    /// Squared Euclidean distance.
-    pub dist_sq: f32,
-}
-
-impl Eq for Hit {}
-
-impl PartialOrd for Hit {
-    fn partial_cmp(&self, other: &Self) -> Option<std::cmp::Ordering> {
-        Some(self.cmp(other))
-    }
-}
-
-impl Ord for Hit {
-    /// Nearer first; equal distances by row.
-    fn cmp(&self, other: &Self) -> std::cmp::Ordering {
-        self.dist_sq
-            .total_cmp(&other.dist_sq)
-            .then(self.row.cmp(&other.row))
-    }
-}
-
-macro_rules! kd_enum {
-    ($($k:literal => $v:ident),*) => {
-        enum Kd { $($v(ImmutableKdTree<f32, $k>)),* }
-        fn build_kd(dim: usize, flat: &[f32]) -> Option<Kd> {
-            match dim {
-                $($k => {
-                    let pts: Vec<[f32; $k]> = flat
-                        .chunks_exact($k)
-                        .map(|r| std::array::from_fn(|i| r[i]))
-                        .collect();
-                    ImmutableKdTree::new_from_slice(&pts).ok().map(Kd::$v)
-                })*
-                _ => None,
-            }
-        }
-        fn query_kd(kd: &Kd, q: &[f32], k: NonZeroUsize) -> Vec<Hit> {
-            match kd {
-                $(Kd::$v(t) => {
-                    let q: [f32; $k] = std::array::from_fn(|i| q[i]);
-                    t.query(&q).nearest_n::<SquaredEuclidean<f32>>(k).execute()
-                        .into_iter().map(|r| Hit { row: r.item as usize, dist_sq: r.distance }).collect()
-                })*
-            }
-        }
-    };
-}
-
-kd_enum!(1 => K1, 2 => K2, 3 => K3, 4 => K4, 5 => K5, 6 => K6, 7 => K7, 8 => K8, 9 => K9, 10 => K10, 11 => K11, 12 => K12);
+pub use super::hit::Hit;
+use super::hit::{dist_sq, dist_sq_within};
+pub use super::kd::KD_MAX_DIM;
+use super::kd::{build_kd_tree, query_kd_tree, KdTree};
+use super::pca::PcaIndex;
 
 /// An index over fixed-dimension vectors (immutable once built).
 pub struct SpaceIndex {
     dim: usize,
     flat: Vec<f32>,
-    kd: Option<Kd>,
+    kd: Option<KdTree>,
+    /// Wider than [`KD_MAX_DIM`] with a low intrinsic dimension: a
+    /// kd-tree of principal components, checked exactly ([`PcaIndex`]).
+    pca: Option<PcaIndex>,
 }
 
-/// Squared distance.
-pub fn dist_sq(a: &[f32], b: &[f32]) -> f32 {
-    a.iter().zip(b).map(|(x, y)| (x - y) * (x - y)).sum()
-}
-
-/// [`dist_sq`], abandoned as soon as the running sum reaches `bound`
-/// (`None`): checked every 8 terms, summed in the same order as
-/// [`dist_sq`], so a returned distance is bit for bit the same and an
-/// abandoned row was never nearer than `bound` (a sum of squares only
-/// grows). In 21 and 64 dimensions most rows of a large gallery are
-/// abandoned after the first block (BENCHMARKS.md, "Gallery queries").
-pub fn dist_sq_within(a: &[f32], b: &[f32], bound: f32) -> Option<f32> {
-    let mut acc = 0.0f32;
-    for (ca, cb) in a.chunks(8).zip(b.chunks(8)) {
-        for (x, y) in ca.iter().zip(cb) {
-            acc += (x - y) * (x - y);
-        }
-        if acc >= bound {
-            return None;
-        }
-    }
-    Some(acc)
-}
+/// Rows below which a wide space is scanned without trying a
+/// [`PcaIndex`] (a scan of that many rows takes well under a millisecond).
+pub const PCA_MIN_ROWS: usize = 20_000;
 
 /// Exact kNN by scanning every row: the reference the indexes are tested
 /// against.
@@ -162,13 +94,33 @@ pub fn scan_flat(
 impl SpaceIndex {
     /// Builds the index over `flat` (rows of `dim` values one after
     /// another), with a kd-tree when `dim ≤ KD_MAX_DIM`.
+    /// Wider spaces of at least [`PCA_MIN_ROWS`] rows get a [`PcaIndex`]
+    /// when their codes allow one.
     pub fn build(dim: usize, flat: Vec<f32>) -> SpaceIndex {
         let kd = if (1..=KD_MAX_DIM).contains(&dim) && !flat.is_empty() {
-            build_kd(dim, &flat)
+            build_kd_tree(dim, &flat)
         } else {
             None
         };
-        SpaceIndex { dim, flat, kd }
+        let rows = flat.len().checked_div(dim).unwrap_or(0);
+        let pca = if kd.is_none() && rows >= PCA_MIN_ROWS {
+            PcaIndex::build(dim, &flat)
+        } else {
+            None
+        };
+        SpaceIndex { dim, flat, kd, pca }
+    }
+
+    /// [`SpaceIndex::build`] with a [`PcaIndex`] tried at any size (tests
+    /// and benchmarks compare it with the scan on small galleries).
+    pub fn build_with_pca(dim: usize, flat: Vec<f32>) -> SpaceIndex {
+        let pca = PcaIndex::build(dim, &flat);
+        SpaceIndex {
+            dim,
+            flat,
+            kd: None,
+            pca,
+        }
     }
 
     /// An index that always scans (no kd-tree).
@@ -177,6 +129,7 @@ impl SpaceIndex {
             dim,
             flat,
             kd: None,
+            pca: None,
         }
     }
 
@@ -195,45 +148,28 @@ impl SpaceIndex {
         self.kd.is_some()
     }
 
+    /// Whether a kd-tree of principal components backs it, and the share
+    /// of the variance outside them.
+    pub fn pca_residual_share(&self) -> Option<f64> {
+        self.pca.as_ref().map(PcaIndex::residual_share)
+    }
+
     /// The `k` nearest rows to `q`, nearest first.
     pub fn nearest(&self, q: &[f32], k: usize) -> Vec<Hit> {
         let Some(kk) = NonZeroUsize::new(k.min(self.len())) else {
             return Vec::new();
         };
         debug_assert_eq!(q.len(), self.dim);
+        if let Some(pca) = &self.pca {
+            return pca.nearest(&self.flat, q, kk.get());
+        }
         match &self.kd {
             Some(kd) => {
-                let mut hits = query_kd(kd, q, kk);
+                let mut hits = query_kd_tree(kd, q, kk.get());
                 hits.sort();
                 hits
             }
             None => scan_flat(&self.flat, self.dim, q, kk.get(), |_| true),
-        }
-    }
-}
-
-#[cfg(test)]
-mod tests {
-    use super::*;
-    use rand::{Rng, SeedableRng};
-
-    /// The early-abandoned distance is the plain one bit for bit, or `None`
-    /// exactly when the plain one reaches the bound.
-    #[test]
-    fn bounded_distance_is_the_plain_one_or_at_least_the_bound() {
-        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(5);
-        for dim in [1usize, 5, 8, 9, 21, 64] {
-            for _ in 0..200 {
-                let a: Vec<f32> = (0..dim).map(|_| rng.random_range(-2.0..2.0)).collect();
-                let b: Vec<f32> = (0..dim).map(|_| rng.random_range(-2.0..2.0)).collect();
-                let d = dist_sq(&a, &b);
-                let bound = rng.random_range(0.0..2.0 * d.max(1e-3));
-                match dist_sq_within(&a, &b, bound) {
-                    Some(x) => assert!(x.to_bits() == d.to_bits() && d < bound),
-                    None => assert!(d >= bound, "{d} < {bound}"),
-                }
-                assert_eq!(dist_sq_within(&a, &b, f32::INFINITY), Some(d));
-            }
         }
     }
 }

@@ -5,7 +5,10 @@
 //! The store is one versioned, checksummed file written atomically
 //! ([`store`]).
 
+mod hit;
 mod index;
+mod kd;
+mod pca;
 mod segment;
 mod snapshot;
 pub mod store;
@@ -15,7 +18,8 @@ use std::sync::Arc;
 
 use serde::{Deserialize, Serialize};
 
-pub use index::{brute_force, scan_flat, Hit, SpaceIndex, KD_MAX_DIM};
+pub use index::{brute_force, scan_flat, Hit, SpaceIndex, KD_MAX_DIM, PCA_MIN_ROWS};
+pub use pca::{PcaIndex, MAX_RESIDUAL_SHARE};
 use segment::Segment;
 pub use snapshot::Snapshot;
 
