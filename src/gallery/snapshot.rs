@@ -93,7 +93,11 @@ impl Snapshot {
     /// About how many floats a query in `space` reads: the rows it scans
     /// (the delta, plus the segment where it has no kd-tree) times the
     /// width, and for a kd-tree an allowance for its leaves. Callers use it
-    /// to decide where to run the query.
+    /// to decide where to run the query. A wide space served by a
+    /// principal-component kd-tree counts as a full scan: an upper bound
+    /// (it takes 11–44 % of a scan's time on real codes, BENCHMARKS.md), so such a
+    /// query may leave the executor when it did not have to, never the
+    /// other way round.
     pub fn scan_floats(&self, space: Space) -> usize {
         let dim = self.dims.of(space);
         let n = self.base.len();
