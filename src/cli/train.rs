@@ -222,11 +222,10 @@ fn run_live_eval(l: LiveEvalArgs) -> anyhow::Result<()> {
     use scantag::train::live_eval;
     let cfg = scantag::pipeline::PipelineConfig::load(&l.pipeline)
         .with_context(|| format!("reading {}", l.pipeline.display()))?;
-    let (enrolled, _) =
+    let (mut enrolled, _) =
         live_eval::collect(&cfg, &l.enrol, l.model.as_ref()).context("replaying the enrolment")?;
-    let (queries, _) =
+    let (mut queries, _) =
         live_eval::collect(&cfg, &l.query, l.model.as_ref()).context("replaying the queries")?;
-    let (mut enrolled, mut queries) = (enrolled, queries);
     if l.true_spectrum > 0 {
         let model = scantag::body::BodyModel::load(&l.body_model)
             .with_context(|| format!("loading {}", l.body_model.display()))?;

@@ -146,10 +146,10 @@ impl PcaIndex {
         // Kept only if it prunes on its own rows: probes at rows spread
         // over the gallery, each moved halfway towards the next probe's row
         // (a new code between known ones), k = 5.
-        let rows: Vec<&[f32]> = flat.chunks_exact(dim).collect();
+        let row = |i: usize| &flat[i * dim..(i + 1) * dim];
         let mut examined = 0usize;
         for p in 0..PROBES {
-            let (a, b) = (rows[p * n / PROBES], rows[((p + 1) % PROBES) * n / PROBES]);
+            let (a, b) = (row(p * n / PROBES), row(((p + 1) % PROBES) * n / PROBES));
             let q: Vec<f32> = a.iter().zip(b).map(|(x, y)| 0.75 * x + 0.25 * y).collect();
             examined += index.search(flat, &q, 5).1;
         }
