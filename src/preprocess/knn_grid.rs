@@ -149,9 +149,12 @@ impl Grid {
 /// appended unsorted and cut back to the best `k` by selection after each
 /// ring (cheaper than keeping a sorted list through ~100 offers). Kept as
 /// the bit patterns of the non-negative f64s, which order like the values
-/// and compare faster.
+/// and compare faster. `buf` only grows: its first `len` entries are the
+/// candidates, the rest scratch that `offer_all` writes without clearing
+/// (a `resize` per offer was a memset of every block, 6 % of a frame).
 struct Best {
-    d2: Vec<u64>,
+    buf: Vec<u64>,
+    len: usize,
     k: usize,
     /// A bound on the squared k-th distance: the k-th best after the last
     /// `settle`, or before that the bound the search started with.
@@ -160,55 +163,78 @@ struct Best {
 }
 
 impl Best {
+    fn new(k: usize) -> Best {
+        Best {
+            buf: vec![0; 4 * k],
+            len: 0,
+            k,
+            worst: f64::INFINITY,
+        }
+    }
+
     /// Starts a query whose k-th distance is known to be at most `bound`.
     fn start(&mut self, bound: f64) {
-        self.d2.clear();
+        self.len = 0;
         self.worst = bound * bound;
+    }
+
+    fn candidates(&self) -> &[u64] {
+        &self.buf[..self.len]
     }
 
     fn offer_all(&mut self, q: &[f64; 3], points: &[[f64; 3]]) {
         // Branch-free: every candidate is written, the length only moves
         // past those inside the bound (a filter that rejects about half
         // would otherwise mispredict half the time).
-        let mut len = self.d2.len();
-        self.d2.resize(len + points.len(), 0);
+        let mut len = self.len;
+        if self.buf.len() < len + points.len() {
+            self.buf.resize(len + points.len(), 0);
+        }
+        let (buf, worst) = (&mut self.buf[..len + points.len()], self.worst);
         for p in points {
             let (dx, dy, dz) = (q[0] - p[0], q[1] - p[1], q[2] - p[2]);
             let d2 = dx * dx + dy * dy + dz * dz;
-            self.d2[len] = d2.to_bits();
-            len += usize::from(d2 < self.worst);
+            buf[len] = d2.to_bits();
+            len += usize::from(d2 < worst);
         }
-        self.d2.truncate(len);
+        self.len = len;
+    }
+
+    /// Replaces the candidates with `d2s` (bit patterns).
+    fn replace(&mut self, d2s: impl Iterator<Item = u64>) {
+        self.buf.truncate(0);
+        self.buf.extend(d2s);
+        self.len = self.buf.len();
     }
 
     /// Keeps the best `k` and updates `worst`.
     fn settle(&mut self) {
-        if self.d2.len() >= self.k {
-            if self.d2.len() > self.k {
-                self.d2.select_nth_unstable(self.k - 1);
-                self.d2.truncate(self.k);
-            }
-            self.worst = self
-                .d2
-                .iter()
-                .copied()
-                .max()
-                .map_or(f64::INFINITY, f64::from_bits);
+        if self.len >= self.k {
+            let k = self.k;
+            let c = &mut self.buf[..self.len];
+            let kth = if c.len() > k {
+                // The k-th lands at k − 1, the rest below it.
+                *c.select_nth_unstable(k - 1).1
+            } else {
+                c.iter().copied().max().unwrap_or(u64::MAX)
+            };
+            self.worst = f64::from_bits(kth);
+            self.len = k;
         }
     }
 
     fn done_within(&self, radius: f64) -> bool {
-        self.d2.len() >= self.k && radius > 0.0 && self.worst <= radius * radius
+        self.len >= self.k && radius > 0.0 && self.worst <= radius * radius
     }
 
     /// Mean of the distances. (Summed in selection order, not ascending as
     /// Open3D's `std::accumulate` over a sorted result: the means differ in
     /// the last bits at most — the tests hold them to 1e-12 of the kd-tree's.)
     fn mean(&self) -> f64 {
-        self.d2
+        self.candidates()
             .iter()
             .fold(0.0f64, |acc, &d| acc + f64::from_bits(d).sqrt())
-            / self.d2.len().max(1) as f64
+            / self.len.max(1) as f64
     }
 }
 
@@ -321,11 +347,7 @@ fn nz(k: usize) -> NonZeroUsize {
 
 /// Means for sorted positions `start..start + out.len()` (whole cells).
 fn scan_cells(grid: &Grid, fallback: &Fallback, k: usize, start: usize, out: &mut [f64]) {
-    let mut best = Best {
-        d2: Vec::with_capacity(4 * k),
-        k,
-        worst: f64::INFINITY,
-    };
+    let mut best = Best::new(k);
     let mut ring1: Vec<std::ops::Range<usize>> = Vec::with_capacity(9);
     // The point before and its k-th distance: the k-th neighbour distance
     // is 1-Lipschitz, so d_k(q) ≤ d_k(prev) + |q − prev| bounds the search
@@ -368,8 +390,7 @@ fn scan_cells(grid: &Grid, fallback: &Fallback, k: usize, start: usize, out: &mu
                             .query(q)
                             .nearest_n::<SquaredEuclidean<f64>>(nz(k))
                             .execute();
-                        best.d2.clear();
-                        best.d2.extend(nn.iter().map(|r| r.distance.to_bits()));
+                        best.replace(nn.iter().map(|r| r.distance.to_bits()));
                         best.settle();
                         break;
                     }
