@@ -52,7 +52,7 @@ fn config(arch: ArchSpec) -> TrainConfig {
 /// A few real optimizer steps so BatchNorm's running statistics and the
 /// T-net outputs are far from their initial values.
 fn trained_ae(arch: &ArchSpec, device: &Device) -> Autoencoder {
-    let mut ae = Autoencoder::new(arch, true, device);
+    let mut ae = Autoencoder::new(arch, true, None, device);
     let mut opt = AdamConfig::new().init();
     for _ in 0..6 {
         let x = Tensor::<3>::random([8, 64, 3], Distribution::Normal(0.3, 0.5), device);
@@ -188,7 +188,7 @@ fn export_refuses_nothing_silently() {
     // A folder whose decoder.onnx is damaged is refused with the file named.
     let arch = tiny();
     let device = Device::flex().autodiff();
-    let ae = Autoencoder::new(&arch, true, &device);
+    let ae = Autoencoder::new(&arch, true, None, &device);
     let vae = Gdvae::new(&arch, &[8], 6, &device);
     let dir = tempfile::tempdir().unwrap();
     scantag::train::export::write_model_folder(

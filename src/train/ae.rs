@@ -16,6 +16,7 @@ use rand_chacha::ChaCha8Rng;
 
 use crate::error::{Error, Result};
 use crate::preprocess::Centering;
+use crate::train::ae_spectrum::{spectral_mse, SpectrumTargets};
 use crate::train::checkpoint::{self, CheckpointState};
 use crate::train::config::TrainConfig;
 use crate::train::dataset::{Dataset, Split};
@@ -60,15 +61,23 @@ pub struct AeSummary {
 }
 
 /// Metric columns of the AE log.
-pub const AE_COLUMNS: [&str; 7] = [
+pub const AE_COLUMNS: [&str; 9] = [
     "loss",
     "chamfer",
     "hausdorff",
+    "spectral",
     "test_chamfer",
     "test_hausdorff",
+    "test_spectral",
     "shapes_per_s",
     "lr",
 ];
+
+/// The AE of `cfg`: with a spectral head when `ae.spectral_weight > 0`.
+pub fn new_ae(cfg: &TrainConfig, device: &Device) -> Autoencoder {
+    let head = (cfg.ae.spectral_weight > 0.0).then_some(cfg.vae.spectrum_len);
+    Autoencoder::new(&cfg.arch, cfg.ae.batch_norm, head, device)
+}
 
 /// Builds a `[B, N, 3]` tensor of augmented inputs.
 pub(crate) fn batch_tensor(
@@ -129,20 +138,22 @@ pub(crate) fn floats<const D: usize>(t: Tensor<D>) -> Result<Vec<f32>> {
         .map_err(|e| Error::invalid("tensor", format!("{e:?}")))
 }
 
-/// Held-out reconstruction terms (means over the test shapes, one pass).
+/// Held-out reconstruction terms and the spectral head's error (NaN
+/// without one): means over the test shapes, one pass.
 pub(crate) fn evaluate(
     model: &Autoencoder,
     test: &[Sample],
     cfg: &TrainConfig,
+    targets: Option<&SpectrumTargets>,
     device: &Device,
-) -> Result<(f64, f64)> {
+) -> Result<(f64, f64, f64)> {
     if test.is_empty() {
-        return Ok((f64::NAN, f64::NAN));
+        return Ok((f64::NAN, f64::NAN, f64::NAN));
     }
     let plain = device.clone().inner();
     let valid = model.valid();
     let mut rng = ChaCha8Rng::seed_from_u64(cfg.seed ^ 0x7e57);
-    let (mut c, mut h) = (0.0, 0.0);
+    let (mut c, mut h, mut sp) = (0.0, 0.0, 0.0);
     for chunk in test.chunks(cfg.ae.batch) {
         let refs: Vec<&Sample> = chunk.iter().collect();
         let (x, target) = batch_with_target(
@@ -155,12 +166,18 @@ pub(crate) fn evaluate(
             &plain,
         )?;
         let (r, code) = valid.encoder.forward(x);
+        if let (Some(head), Some(t)) = (&valid.spectral, targets) {
+            let e = spectral_mse(head.forward(code.clone()), t.batch(&refs, &plain)?);
+            sp += floats(e)?[0] as f64 * chunk.len() as f64;
+        }
         let y = valid.decoder.forward(r, code);
         let (lc, lh) = chamfer_hausdorff(target, y, cfg.ae.alpha_c, cfg.ae.alpha_h);
         c += floats(lc.sum())?[0] as f64;
         h += floats(lh.sum())?[0] as f64;
     }
-    Ok((c / test.len() as f64, h / test.len() as f64))
+    let m = test.len() as f64;
+    let sp = if targets.is_some() { sp / m } else { f64::NAN };
+    Ok((c / m, h / m, sp))
 }
 
 /// Trains the AE; checkpoints and metrics land in `run.out`.
@@ -199,9 +216,14 @@ pub fn train_ae(run: &AeRun) -> Result<AeSummary> {
             ),
         ));
     }
+    let targets = if cfg.ae.spectral_weight > 0.0 {
+        Some(SpectrumTargets::fit(&train, cfg.vae.spectrum_len)?)
+    } else {
+        None
+    };
     let device = Device::flex().autodiff();
     device.seed(cfg.seed);
-    let model = Autoencoder::new(&cfg.arch, cfg.ae.batch_norm, &device);
+    let model = new_ae(cfg, &device);
     let optim = AdamConfig::new().init();
     let st = checkpoint::start(
         &run.out,
@@ -227,7 +249,7 @@ pub fn train_ae(run: &AeRun) -> Result<AeSummary> {
             &format!("ae epoch {}/{}", epoch + 1, cfg.ae.epochs),
             run.progress,
         );
-        let (mut sl, mut sc, mut sh) = (0.0, 0.0, 0.0);
+        let (mut sl, mut sc, mut sh, mut ss) = (0.0, 0.0, 0.0, 0.0);
         let t0 = Instant::now();
         for bi in 0..batches {
             if run.stop.load(Ordering::Relaxed) {
@@ -248,10 +270,21 @@ pub fn train_ae(run: &AeRun) -> Result<AeSummary> {
                 &device,
             )?;
             let (r, code) = model.encoder.forward(x);
+            let spectral = match (&model.spectral, &targets) {
+                (Some(head), Some(t)) => Some(spectral_mse(
+                    head.forward(code.clone()),
+                    t.batch(&refs, &device)?,
+                )),
+                _ => None,
+            };
             let y = model.decoder.forward(r, code);
             let (lc, lh) = chamfer_hausdorff(target, y, cfg.ae.alpha_c, cfg.ae.alpha_h);
             let (lc, lh) = (lc.mean(), lh.mean());
-            let loss = lc.clone().mul_scalar(cfg.ae.r_c) + lh.clone().mul_scalar(cfg.ae.r_h);
+            let mut loss = lc.clone().mul_scalar(cfg.ae.r_c) + lh.clone().mul_scalar(cfg.ae.r_h);
+            if let Some(e) = spectral {
+                ss += floats(e.clone().detach())?[0] as f64;
+                loss = loss + e.mul_scalar(cfg.ae.spectral_weight);
+            }
             let lv = floats(loss.clone().detach())?[0] as f64;
             if !lv.is_finite() {
                 return Err(Error::invalid(
@@ -286,11 +319,22 @@ pub fn train_ae(run: &AeRun) -> Result<AeSummary> {
             break;
         }
         let nb = batches.max(1) as f64;
-        let (tc, th) = evaluate(&model, &test, cfg, &device)?;
+        let (tc, th, ts) = evaluate(&model, &test, cfg, targets.as_ref(), &device)?;
         let rate = (batches * cfg.ae.batch) as f64 / t0.elapsed().as_secs_f64();
+        let train_spectral = if targets.is_some() { ss / nb } else { f64::NAN };
         log.push(
             epoch + 1,
-            vec![sl / nb, sc / nb, sh / nb, tc, th, rate, cfg.ae.lr],
+            vec![
+                sl / nb,
+                sc / nb,
+                sh / nb,
+                train_spectral,
+                tc,
+                th,
+                ts,
+                rate,
+                cfg.ae.lr,
+            ],
         );
         tracing::info!(
             epoch = epoch + 1,
@@ -298,6 +342,7 @@ pub fn train_ae(run: &AeRun) -> Result<AeSummary> {
             chamfer = sc / nb,
             hausdorff = sh / nb,
             test_chamfer = tc,
+            test_spectral = ts,
             shapes_per_s = rate,
             "ae epoch"
         );
@@ -330,6 +375,5 @@ pub fn train_ae(run: &AeRun) -> Result<AeSummary> {
 /// # Errors
 /// When the folder lacks `ae.weights.bpk` or it does not fit `cfg`.
 pub fn load_ae(dir: &Path, cfg: &TrainConfig, device: &Device) -> Result<Autoencoder> {
-    let model = Autoencoder::new(&cfg.arch, cfg.ae.batch_norm, device);
-    checkpoint::load_weights(dir, "ae", model)
+    checkpoint::load_weights(dir, "ae", new_ae(cfg, device))
 }

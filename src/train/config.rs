@@ -75,6 +75,14 @@ pub struct AeConfig {
     /// Use at most this many training shapes (all when absent).
     #[serde(default)]
     pub max_shapes: Option<usize>,
+    /// Weight of a training-only spectral head on X (#13; 0 = none, the
+    /// paper's unsupervised AE): an MLP `X → [128] → N_λ` predicts the
+    /// body's standardised log spectrum log(λᵢ·A), i < `vae.spectrum_len`,
+    /// and its mean squared error joins the AE loss, so the PointNet must
+    /// put the body's intrinsic shape into X, where the GDVAE's z_I can
+    /// find it. Dropped on export: the runtime graph is unchanged.
+    #[serde(default)]
+    pub spectral_weight: f64,
 }
 
 /// The GDVAE's settings (appendix C.2 and §4.3).

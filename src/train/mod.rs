@@ -10,6 +10,8 @@ pub mod spectrum;
 #[cfg(feature = "train")]
 pub mod ae;
 #[cfg(feature = "train")]
+pub mod ae_spectrum;
+#[cfg(feature = "train")]
 pub mod checkpoint;
 #[cfg(feature = "train")]
 pub mod codes;

@@ -239,14 +239,22 @@ pub struct Autoencoder {
     pub encoder: PointNetEncoder,
     /// `f_D`.
     pub decoder: PointDecoder,
+    /// Training-only head `X → N_λ` (standardised log spectrum; see
+    /// `AeConfig::spectral_weight`); not exported.
+    pub spectral: Option<Mlp>,
 }
 
+/// Hidden width of the AE's spectral head.
+pub const AE_SPECTRAL_HIDDEN: usize = 128;
+
 impl Autoencoder {
-    /// A fresh AE.
-    pub fn new(spec: &ArchSpec, bn: bool, device: &Device) -> Autoencoder {
+    /// A fresh AE; with `spectral = Some(n)` also a spectral head with `n`
+    /// outputs.
+    pub fn new(spec: &ArchSpec, bn: bool, spectral: Option<usize>, device: &Device) -> Autoencoder {
         Autoencoder {
             encoder: PointNetEncoder::new(spec, bn, device),
             decoder: PointDecoder::new(spec, device),
+            spectral: spectral.map(|n| Mlp::new(spec.latent, &[AE_SPECTRAL_HIDDEN], n, device)),
         }
     }
 }
