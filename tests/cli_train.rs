@@ -121,6 +121,11 @@ fn train_resume_export_and_refusals() {
     let rows = log["rows"].as_array().unwrap();
     assert_eq!(rows.len(), 3);
     assert_eq!(rows[2][0], 3, "epochs numbered on after the resume");
+    // No spectral head in this config: its columns hold nothing (null in
+    // the JSON, which the resume above read back).
+    let ae_cols: Vec<String> = serde_json::from_value(log["columns"].clone()).unwrap();
+    let sp = ae_cols.iter().position(|c| c == "test_spectral").unwrap();
+    assert!(rows.iter().all(|r| r[1][sp].is_null()), "{rows:?}");
     assert!(ae.join("metrics.png").exists() && ae.join("metrics.csv").exists());
     let ae2_s = ae_s.clone();
     // The GDVAE on it, exported.
@@ -157,6 +162,56 @@ fn train_resume_export_and_refusals() {
         "epoch {best} of {scores:?} should be exported: {meta}"
     );
     assert!(m.join("vae-best.weights.bpk").exists());
+}
+
+/// `ae.spectral_weight` (#13): the head's error on the standardised log
+/// spectrum is logged for training and held-out shapes and falls as the AE
+/// trains; the GDVAE trains on that AE (same config) and the export is the
+/// plain encoder, its outputs checked by `Encoder::load`.
+#[test]
+fn the_spectral_head_learns_and_stays_out_of_the_export() {
+    let d = tempfile::tempdir().unwrap();
+    let data_s = tiny_bodies(d.path());
+    let cfg = tiny_config(d.path(), 8);
+    let mut table: toml::Table = toml::from_str(&std::fs::read_to_string(&cfg).unwrap()).unwrap();
+    let ae_table = table["ae"].as_table_mut().unwrap();
+    ae_table.insert("spectral_weight".into(), 1.0.into());
+    std::fs::write(&cfg, toml::to_string(&table).unwrap()).unwrap();
+    let ae = d.path().join("ae");
+    let ae_s = ae.to_string_lossy().into_owned();
+    let o = run(&[
+        "train", "ae", "--config", &cfg, "--data", &data_s, "--out", &ae_s,
+    ]);
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let log: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(ae.join("metrics.json")).unwrap()).unwrap();
+    let cols: Vec<String> = serde_json::from_value(log["columns"].clone()).unwrap();
+    let col = |name: &str| -> Vec<f64> {
+        let i = cols.iter().position(|c| c == name).unwrap();
+        log["rows"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .map(|r| r[1][i].as_f64().unwrap())
+            .collect()
+    };
+    let (train, held_out) = (col("spectral"), col("test_spectral"));
+    assert_eq!(train.len(), 8);
+    assert!(
+        held_out.iter().all(|x| x.is_finite() && *x > 0.0),
+        "{held_out:?}"
+    );
+    // Standardised targets: an untrained head scores about 1.
+    assert!(train[0] > 0.3 && train[0] < 3.0, "{train:?}");
+    assert!(train[7] < train[0], "the head did not learn: {train:?}");
+    let m = d.path().join("model");
+    let m_s = m.to_string_lossy().into_owned();
+    let o = run(&[
+        "train", "vae", "--config", &cfg, "--data", &data_s, "--ae", &ae_s, "--out", &m_s,
+    ]);
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let enc = scantag::model::Encoder::load(&m).unwrap();
+    assert_eq!(enc.card.arch.latent, 16);
 }
 
 #[test]

@@ -14,8 +14,22 @@ use crate::error::{Error, Result};
 pub struct MetricsLog {
     /// Column names (after `epoch`).
     pub columns: Vec<String>,
-    /// Rows: epoch (1-based) and one value per column.
+    /// Rows: epoch (1-based) and one value per column. A value that is
+    /// not a number (a column with nothing to measure in this run) is
+    /// written as JSON `null` and read back as NaN, so such a log resumes.
+    #[serde(deserialize_with = "rows_with_nulls")]
     pub rows: Vec<(usize, Vec<f64>)>,
+}
+
+fn rows_with_nulls<'de, D>(d: D) -> std::result::Result<Vec<(usize, Vec<f64>)>, D::Error>
+where
+    D: serde::Deserializer<'de>,
+{
+    let rows: Vec<(usize, Vec<Option<f64>>)> = Deserialize::deserialize(d)?;
+    Ok(rows
+        .into_iter()
+        .map(|(e, v)| (e, v.into_iter().map(|x| x.unwrap_or(f64::NAN)).collect()))
+        .collect())
 }
 
 impl MetricsLog {
