@@ -26,7 +26,12 @@ fn bench(c: &mut Criterion) {
     let (b, n) = (cfg.ae.batch, cfg.ae.input_points);
     let device = Device::flex().autodiff();
     device.seed(1);
-    let mut model = Some(Autoencoder::new(&cfg.arch, cfg.ae.batch_norm, None, &device));
+    let mut model = Some(Autoencoder::new(
+        &cfg.arch,
+        cfg.ae.batch_norm,
+        None,
+        &device,
+    ));
     let mut optim = AdamConfig::new().init();
     let x = Tensor::<3>::random([b, n, 3], Distribution::Uniform(-0.5, 0.5), &device);
     let mut g = c.benchmark_group("train_ae_step");
