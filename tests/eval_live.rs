@@ -190,6 +190,40 @@ fn the_shipped_model_on_held_out_people_booth_and_single_sensor() {
     assert!(et > 0.0 && et < 1.2, "{et}");
 }
 
+/// `models/small-views-spectral` (#13: views, a spectral head on the AE;
+/// seed 0 of three, committed because it was the first, not the best): its
+/// booth identity by z_I and by X beat the shipped model's on the same
+/// recordings (measured 0.45 and 0.57 against 0.32 and 0.15; mean over
+/// three seeds 0.48 and 0.51, README "On what the sensor sees").
+#[test]
+fn the_spectral_head_model_names_people_better_than_the_shipped_one() {
+    let top1 = |model: Option<&str>, s: &str| {
+        let extra: Vec<&str> = model.map(|m| vec!["--model", m]).unwrap_or_default();
+        let o = eval_live_with(
+            "pipelines/booth-3-sensors.toml",
+            &set("enrol"),
+            &set("query"),
+            &extra,
+        );
+        assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+        let r: serde_json::Value = serde_json::from_slice(&o.stdout).unwrap();
+        let sp = r["spaces"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .find(|x| x["space"] == s)
+            .cloned();
+        sp.unwrap()["identity_top1"].as_f64().unwrap()
+    };
+    let (zi, x) = (
+        top1(Some("models/small-views-spectral"), "z_i"),
+        top1(Some("models/small-views-spectral"), "x"),
+    );
+    let (zi0, x0) = (top1(None, "z_i"), top1(None, "x"));
+    assert!(zi >= 0.40 && zi > zi0, "z_I {zi} vs shipped {zi0}");
+    assert!(x >= 0.45 && x > x0, "X {x} vs shipped {x0}");
+}
+
 #[test]
 fn a_recording_per_pipeline_source_or_a_clear_error() {
     let out = eval_live(
