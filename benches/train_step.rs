@@ -53,8 +53,8 @@ fn bench(c: &mut Criterion) {
     g.bench_function(format!("chamfer_hausdorff_b{b}_n{n}_out{out}"), |bench| {
         bench.iter(|| {
             let y = y0.clone().require_grad();
-            let (lc, lh) = chamfer_hausdorff(x.clone(), y.clone(), 0.75, 0.5);
-            let loss = lc.mean().mul_scalar(20.0) + lh.mean().mul_scalar(0.1);
+            let (lc, lh) = chamfer_hausdorff(x.clone(), y.clone(), cfg.ae.alpha_c, cfg.ae.alpha_h);
+            let loss = lc.mean().mul_scalar(cfg.ae.r_c) + lh.mean().mul_scalar(cfg.ae.r_h);
             let grads = loss.backward();
             y.grad(&grads).map(|t| t.into_data())
         })

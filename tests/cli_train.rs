@@ -84,6 +84,38 @@ fn epochs_done(dir: &Path, level: &str) -> u64 {
     s["epochs_done"].as_u64().unwrap()
 }
 
+/// The values of `column` in `dir/metrics.json`, one per logged epoch
+/// (JSON `null` where the run had nothing to measure).
+fn log_column(dir: &Path, column: &str) -> Vec<serde_json::Value> {
+    let log: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(dir.join("metrics.json")).unwrap()).unwrap();
+    let cols: Vec<String> = serde_json::from_value(log["columns"].clone()).unwrap();
+    let i = cols.iter().position(|c| c == column).unwrap();
+    log["rows"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|r| r[1][i].clone())
+        .collect()
+}
+
+/// `train vae` on the AE in `ae` into `dir/model`; the exported encoder.
+fn train_vae_and_load(
+    dir: &Path,
+    cfg: &str,
+    data: &str,
+    ae: &str,
+) -> (std::path::PathBuf, scantag::model::Encoder) {
+    let m = dir.join("model");
+    let m_s = m.to_string_lossy().into_owned();
+    let o = run(&[
+        "train", "vae", "--config", cfg, "--data", data, "--ae", ae, "--out", &m_s,
+    ]);
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let enc = scantag::model::Encoder::load(&m).unwrap();
+    (m, enc)
+}
+
 #[test]
 fn train_resume_export_and_refusals() {
     let d = tempfile::tempdir().unwrap();
@@ -123,19 +155,11 @@ fn train_resume_export_and_refusals() {
     assert_eq!(rows[2][0], 3, "epochs numbered on after the resume");
     // No spectral head in this config: its columns hold nothing (null in
     // the JSON, which the resume above read back).
-    let ae_cols: Vec<String> = serde_json::from_value(log["columns"].clone()).unwrap();
-    let sp = ae_cols.iter().position(|c| c == "test_spectral").unwrap();
-    assert!(rows.iter().all(|r| r[1][sp].is_null()), "{rows:?}");
+    let spectral = log_column(&ae, "test_spectral");
+    assert!(spectral.iter().all(|v| v.is_null()), "{spectral:?}");
     assert!(ae.join("metrics.png").exists() && ae.join("metrics.csv").exists());
-    let ae2_s = ae_s.clone();
     // The GDVAE on it, exported.
-    let m = d.path().join("model");
-    let m_s = m.to_string_lossy().into_owned();
-    let o = run(&[
-        "train", "vae", "--config", &cfg, "--data", &data_s, "--ae", &ae2_s, "--out", &m_s,
-    ]);
-    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
-    let enc = scantag::model::Encoder::load(&m).unwrap();
+    let (m, enc) = train_vae_and_load(d.path(), &cfg, &data_s, &ae_s);
     assert!(enc.card.trained);
     scantag::model::Decoder::load(&m).unwrap();
     // Both VAE epochs are logged.
@@ -183,16 +207,10 @@ fn the_spectral_head_learns_and_stays_out_of_the_export() {
         "train", "ae", "--config", &cfg, "--data", &data_s, "--out", &ae_s,
     ]);
     assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
-    let log: serde_json::Value =
-        serde_json::from_str(&std::fs::read_to_string(ae.join("metrics.json")).unwrap()).unwrap();
-    let cols: Vec<String> = serde_json::from_value(log["columns"].clone()).unwrap();
     let col = |name: &str| -> Vec<f64> {
-        let i = cols.iter().position(|c| c == name).unwrap();
-        log["rows"]
-            .as_array()
-            .unwrap()
+        log_column(&ae, name)
             .iter()
-            .map(|r| r[1][i].as_f64().unwrap())
+            .map(|v| v.as_f64().unwrap())
             .collect()
     };
     let (train, held_out) = (col("spectral"), col("test_spectral"));
@@ -204,13 +222,7 @@ fn the_spectral_head_learns_and_stays_out_of_the_export() {
     // Standardised targets: an untrained head scores about 1.
     assert!(train[0] > 0.3 && train[0] < 3.0, "{train:?}");
     assert!(train[7] < train[0], "the head did not learn: {train:?}");
-    let m = d.path().join("model");
-    let m_s = m.to_string_lossy().into_owned();
-    let o = run(&[
-        "train", "vae", "--config", &cfg, "--data", &data_s, "--ae", &ae_s, "--out", &m_s,
-    ]);
-    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
-    let enc = scantag::model::Encoder::load(&m).unwrap();
+    let (_, enc) = train_vae_and_load(d.path(), &cfg, &data_s, &ae_s);
     assert_eq!(enc.card.arch.latent, 16);
 }
 

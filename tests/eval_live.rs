@@ -197,7 +197,8 @@ fn the_shipped_model_on_held_out_people_booth_and_single_sensor() {
 /// three seeds 0.48 and 0.51, README "On what the sensor sees").
 #[test]
 fn the_spectral_head_model_names_people_better_than_the_shipped_one() {
-    let top1 = |model: Option<&str>, s: &str| {
+    // Booth identity top-1 by (z_I, X), one replay per model.
+    let top1 = |model: Option<&str>| {
         let extra: Vec<&str> = model.map(|m| vec!["--model", m]).unwrap_or_default();
         let o = eval_live_with(
             "pipelines/booth-3-sensors.toml",
@@ -207,19 +208,18 @@ fn the_spectral_head_model_names_people_better_than_the_shipped_one() {
         );
         assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
         let r: serde_json::Value = serde_json::from_slice(&o.stdout).unwrap();
-        let sp = r["spaces"]
-            .as_array()
-            .unwrap()
-            .iter()
-            .find(|x| x["space"] == s)
-            .cloned();
-        sp.unwrap()["identity_top1"].as_f64().unwrap()
+        let of = |s: &str| {
+            let sp = r["spaces"]
+                .as_array()
+                .unwrap()
+                .iter()
+                .find(|x| x["space"] == s);
+            sp.unwrap()["identity_top1"].as_f64().unwrap()
+        };
+        (of("z_i"), of("x"))
     };
-    let (zi, x) = (
-        top1(Some("models/small-views-spectral"), "z_i"),
-        top1(Some("models/small-views-spectral"), "x"),
-    );
-    let (zi0, x0) = (top1(None, "z_i"), top1(None, "x"));
+    let (zi, x) = top1(Some("models/small-views-spectral"));
+    let (zi0, x0) = top1(None);
     assert!(zi >= 0.40 && zi > zi0, "z_I {zi} vs shipped {zi0}");
     assert!(x >= 0.45 && x > x0, "X {x} vs shipped {x0}");
 }

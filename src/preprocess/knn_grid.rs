@@ -151,7 +151,7 @@ impl Grid {
 /// the bit patterns of the non-negative f64s, which order like the values
 /// and compare faster. `buf` only grows: its first `len` entries are the
 /// candidates, the rest scratch that `offer_all` writes without clearing
-/// (a `resize` per offer was a memset of every block, 6 % of a frame).
+/// (a `resize` per offer zero-filled every block first).
 struct Best {
     buf: Vec<u64>,
     len: usize,
@@ -187,9 +187,7 @@ impl Best {
         // past those inside the bound (a filter that rejects about half
         // would otherwise mispredict half the time).
         let mut len = self.len;
-        if self.buf.len() < len + points.len() {
-            self.buf.resize(len + points.len(), 0);
-        }
+        self.grow_to(len + points.len());
         let (buf, worst) = (&mut self.buf[..len + points.len()], self.worst);
         for p in points {
             let (dx, dy, dz) = (q[0] - p[0], q[1] - p[1], q[2] - p[2]);
@@ -200,11 +198,20 @@ impl Best {
         self.len = len;
     }
 
+    /// Makes `buf` at least `n` long (it never shrinks).
+    fn grow_to(&mut self, n: usize) {
+        if self.buf.len() < n {
+            self.buf.resize(n, 0);
+        }
+    }
+
     /// Replaces the candidates with `d2s` (bit patterns).
-    fn replace(&mut self, d2s: impl Iterator<Item = u64>) {
-        self.buf.truncate(0);
-        self.buf.extend(d2s);
-        self.len = self.buf.len();
+    fn replace(&mut self, d2s: impl ExactSizeIterator<Item = u64>) {
+        self.grow_to(d2s.len());
+        self.len = d2s.len();
+        for (slot, d) in self.buf.iter_mut().zip(d2s) {
+            *slot = d;
+        }
     }
 
     /// Keeps the best `k` and updates `worst`.

@@ -80,22 +80,12 @@ impl SpectrumTargets {
         Ok(SpectrumTargets { mean, std })
     }
 
-    /// Eigenvalues per target.
-    pub fn len(&self) -> usize {
-        self.mean.len()
-    }
-
-    /// Whether there are none (never, once fitted).
-    pub fn is_empty(&self) -> bool {
-        self.mean.is_empty()
-    }
-
     /// Standardised targets `[B, N_λ]` of `batch`.
     ///
     /// # Errors
     /// As [`SpectrumTargets::fit`].
     pub fn batch(&self, batch: &[&Sample], device: &Device) -> Result<Tensor<2>> {
-        let n = self.len();
+        let n = self.mean.len();
         let mut v = Vec::with_capacity(batch.len() * n);
         for s in batch {
             let l = log_spectrum(s, n)?;
