@@ -155,7 +155,7 @@ fn train_resume_export_and_refusals() {
     assert_eq!(rows[2][0], 3, "epochs numbered on after the resume");
     // No spectral head in this config: its columns hold nothing (null in
     // the JSON, which the resume above read back).
-    let spectral = log_column(&ae, "test_spectral");
+    let spectral = log_column(&ae, "val_spectral");
     assert!(spectral.iter().all(|v| v.is_null()), "{spectral:?}");
     assert!(ae.join("metrics.png").exists() && ae.join("metrics.csv").exists());
     // The GDVAE on it, exported.
@@ -213,7 +213,7 @@ fn the_spectral_head_learns_and_stays_out_of_the_export() {
             .map(|v| v.as_f64().unwrap())
             .collect()
     };
-    let (train, held_out) = (col("spectral"), col("test_spectral"));
+    let (train, held_out) = (col("spectral"), col("val_spectral"));
     assert_eq!(train.len(), 8);
     assert!(
         held_out.iter().all(|x| x.is_finite() && *x > 0.0),

@@ -119,13 +119,13 @@ pub fn run_train(a: TrainArgs) -> anyhow::Result<()> {
             };
             let s = scantag::train::ae::train_ae(&run)?;
             eprintln!(
-                "ae: {} epochs{} on {} shapes, {:.1} shapes/s, loss {:.5}, held-out chamfer {:.5}; checkpoint in {}",
+                "ae: {} epochs{} on {} shapes, {:.1} shapes/s, loss {:.5}, validation chamfer {:.5}; checkpoint in {}",
                 s.epochs_done,
                 if s.stopped { " (stopped)" } else { "" },
                 s.shapes,
                 s.shapes_per_s,
                 s.train_loss,
-                s.test_chamfer,
+                s.val_chamfer,
                 a.common.out.display()
             );
             println!("{}", serde_json::to_string(&s)?);

@@ -22,7 +22,9 @@ use crate::train::config::TrainConfig;
 use crate::train::dataset::{Dataset, Split};
 use crate::train::losses::chamfer_hausdorff;
 use crate::train::nets::Autoencoder;
-use crate::train::samples::{augmented_input, augmented_pair, flatten, load_samples, Sample};
+use crate::train::samples::{
+    augmented_input, augmented_pair, flatten, load_samples, Sample, TrainingSplit,
+};
 
 /// Options of one `scantag train ae` run.
 #[derive(Debug, Clone)]
@@ -56,8 +58,9 @@ pub struct AeSummary {
     pub shapes_per_s: f64,
     /// Last epoch's training loss.
     pub train_loss: f64,
-    /// Last epoch's held-out Chamfer term.
-    pub test_chamfer: f64,
+    /// Last epoch's Chamfer term on the held-out validation shapes (NaN
+    /// without `vae.validation_shapes`).
+    pub val_chamfer: f64,
 }
 
 /// Metric columns of the AE log.
@@ -66,9 +69,9 @@ pub const AE_COLUMNS: [&str; 9] = [
     "chamfer",
     "hausdorff",
     "spectral",
-    "test_chamfer",
-    "test_hausdorff",
-    "test_spectral",
+    "val_chamfer",
+    "val_hausdorff",
+    "val_spectral",
     "shapes_per_s",
     "lr",
 ];
@@ -139,7 +142,8 @@ pub(crate) fn floats<const D: usize>(t: Tensor<D>) -> Result<Vec<f32>> {
 }
 
 /// Held-out reconstruction terms and the spectral head's error (NaN
-/// without one): means over the test shapes, one pass.
+/// without one): means over the held-out shapes, one pass (all NaN when
+/// there are none).
 pub(crate) fn evaluate(
     model: &Autoencoder,
     test: &[Sample],
@@ -190,19 +194,24 @@ pub fn train_ae(run: &AeRun) -> Result<AeSummary> {
     let data = Dataset::open(&run.data)?;
     tracing::info!(dataset = %run.data.display(), shapes = data.shapes.len(), "loading training shapes");
     let views = cfg.views.as_ref().map(|v| (v, cfg.seed));
+    let split = TrainingSplit::of_dataset(&data, cfg.ae.max_shapes, cfg.vae.validation_shapes)?;
     let train = load_samples(
         &data,
         Split::Train,
         cfg.ae.surface_points,
-        cfg.ae.max_shapes,
+        0,
+        Some(split.train),
         views,
         run.progress,
     )?;
-    let test = load_samples(
+    // Held out of the training split (the GDVAE's validation bodies too),
+    // never the test split: these figures may select settings.
+    let val = load_samples(
         &data,
-        Split::Test,
+        Split::Train,
         cfg.ae.surface_points,
-        Some(cfg.ae.batch * 4),
+        split.train,
+        Some(split.validation),
         views,
         false,
     )?;
@@ -319,7 +328,7 @@ pub fn train_ae(run: &AeRun) -> Result<AeSummary> {
             break;
         }
         let nb = batches.max(1) as f64;
-        let (tc, th, ts) = evaluate(&model, &test, cfg, targets.as_ref(), &device)?;
+        let (tc, th, ts) = evaluate(&model, &val, cfg, targets.as_ref(), &device)?;
         let rate = (batches * cfg.ae.batch) as f64 / t0.elapsed().as_secs_f64();
         let train_spectral = if targets.is_some() { ss / nb } else { f64::NAN };
         log.push(
@@ -341,8 +350,8 @@ pub fn train_ae(run: &AeRun) -> Result<AeSummary> {
             loss = sl / nb,
             chamfer = sc / nb,
             hausdorff = sh / nb,
-            test_chamfer = tc,
-            test_spectral = ts,
+            val_chamfer = tc,
+            val_spectral = ts,
             shapes_per_s = rate,
             "ae epoch"
         );
@@ -366,7 +375,7 @@ pub fn train_ae(run: &AeRun) -> Result<AeSummary> {
         shapes: train.len(),
         shapes_per_s: shapes_run as f64 / t_run.elapsed().as_secs_f64().max(1e-9),
         train_loss: log.last("loss").unwrap_or(f64::NAN),
-        test_chamfer: log.last("test_chamfer").unwrap_or(f64::NAN),
+        val_chamfer: log.last("val_chamfer").unwrap_or(f64::NAN),
     })
 }
 

@@ -305,6 +305,7 @@ pub fn retrieval(
         data,
         Split::Test,
         8000.min(data.manifest.params.surface_points),
+        0,
         Some(n),
         None,
         progress,
@@ -455,8 +456,8 @@ pub fn classify(
     progress: bool,
 ) -> Result<ClassifyTable> {
     let n_t = data.manifest.params.surface_points;
-    let train = load_samples(data, Split::Train, n_t, Some(n_train), None, progress)?;
-    let test = load_samples(data, Split::Test, n_t, Some(n_test), None, progress)?;
+    let train = load_samples(data, Split::Train, n_t, 0, Some(n_train), None, progress)?;
+    let test = load_samples(data, Split::Test, n_t, 0, Some(n_test), None, progress)?;
     let label = |s: &Sample| {
         s.record
             .digit

@@ -28,8 +28,56 @@ pub struct Sample {
     pub views: Vec<Vec<[f32; 3]>>,
 }
 
+/// Which shapes of a dataset's training split each level uses: the first
+/// `train` are trained on (both levels), the next `validation` are held
+/// out for per-epoch validation (the AE's held-out Chamfer and spectral
+/// error, the GDVAE's held-out `l_v`), and neither level trains on them.
+/// The test split is left to `scantag eval`.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct TrainingSplit {
+    /// Shapes trained on: `ae.max_shapes`, capped so the validation fits.
+    pub train: usize,
+    /// Shapes after them held out: `vae.validation_shapes`.
+    pub validation: usize,
+}
+
+impl TrainingSplit {
+    /// Divides a training split of `available` shapes.
+    ///
+    /// # Errors
+    /// When holding out `validation` shapes leaves none to train on.
+    pub fn of(available: usize, max_shapes: Option<usize>, validation: usize) -> Result<Self> {
+        let room = available.saturating_sub(validation);
+        if room == 0 {
+            return Err(crate::Error::invalid(
+                "vae.validation_shapes",
+                format!(
+                    "{validation} held out of {available} training shapes leaves none to train on"
+                ),
+            ));
+        }
+        Ok(TrainingSplit {
+            train: max_shapes.unwrap_or(usize::MAX).min(room),
+            validation,
+        })
+    }
+
+    /// Of `data`'s training split.
+    ///
+    /// # Errors
+    /// As [`TrainingSplit::of`].
+    pub fn of_dataset(
+        data: &Dataset,
+        max_shapes: Option<usize>,
+        validation: usize,
+    ) -> Result<Self> {
+        Self::of(data.split(Split::Train).count(), max_shapes, validation)
+    }
+}
+
 /// Loads `split` of a dataset with `n_t` surface points per shape, at most
-/// `limit` shapes (in dataset order), on all cores, showing progress.
+/// `limit` shapes after the first `skip` (in dataset order), on all cores,
+/// showing progress.
 /// With `views = Some((cfg, seed))` each shape also gets `cfg.per_body`
 /// virtual scans of the same regenerated mesh (see [`crate::train::views`]),
 /// deterministic from `seed` and the shape id; a shape no view sees keeps
@@ -42,6 +90,7 @@ pub fn load_samples(
     data: &Dataset,
     split: Split,
     n_t: usize,
+    skip: usize,
     limit: Option<usize>,
     views: Option<(&ViewsConfig, u64)>,
     progress: bool,
@@ -49,6 +98,7 @@ pub fn load_samples(
     let source = ShapeSource::open(&data.manifest, None)?;
     let records: Vec<&ShapeRecord> = data
         .split(split)
+        .skip(skip)
         .take(limit.unwrap_or(usize::MAX))
         .collect();
     let bar = crate::train::progress::bar(records.len() as u64, "sampling shapes", progress);
@@ -229,6 +279,20 @@ mod tests {
     /// With views, the input comes from a view (here a segment on the x
     /// axis: every input point has y = z = 0 after centring) and a
     /// completion target from the whole body (the box: most points off it).
+    #[test]
+    fn the_validation_shapes_follow_the_training_shapes_and_never_overlap() {
+        let s = TrainingSplit::of(9000, Some(4000), 500).unwrap();
+        assert_eq!((s.train, s.validation), (4000, 500));
+        // No cap: everything but the held-out tail is trained on.
+        let s = TrainingSplit::of(9000, None, 500).unwrap();
+        assert_eq!((s.train, s.validation), (8500, 500));
+        // A cap beyond the data shrinks so the validation still fits.
+        let s = TrainingSplit::of(4200, Some(4000), 500).unwrap();
+        assert_eq!((s.train, s.validation), (3700, 500));
+        assert!(TrainingSplit::of(500, Some(4000), 500).is_err());
+        assert_eq!(TrainingSplit::of(10, None, 0).unwrap().train, 10);
+    }
+
     #[test]
     fn views_feed_the_input_and_the_body_the_target() {
         let mut s = sample();

@@ -98,7 +98,15 @@ pub fn transfer_eval(
     progress: bool,
 ) -> Result<TransferTable> {
     let points = 8000.min(data.manifest.params.surface_points);
-    let samples = load_samples(data, Split::Test, points, Some(2 * pairs), None, progress)?;
+    let samples = load_samples(
+        data,
+        Split::Test,
+        points,
+        0,
+        Some(2 * pairs),
+        None,
+        progress,
+    )?;
     if pairs == 0 || samples.len() < 2 * pairs {
         return Err(Error::invalid(
             "data",

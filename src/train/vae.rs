@@ -27,7 +27,7 @@ use crate::train::losses::{
     vae_reconstruction,
 };
 use crate::train::nets::Gdvae;
-use crate::train::samples::load_samples;
+use crate::train::samples::{load_samples, TrainingSplit};
 use crate::train::validation::{Validation, VALIDATION_COLUMNS};
 
 /// Options of one `scantag train vae` run.
@@ -176,26 +176,20 @@ pub fn train_vae(run: &VaeRun) -> Result<VaeSummary> {
     device.seed(cfg.seed);
     let ae = load_ae(&run.ae, cfg, &device)?;
     let data = Dataset::open(&run.data)?;
-    let n_val = cfg.vae.validation_shapes;
+    let split = TrainingSplit::of_dataset(&data, cfg.ae.max_shapes, cfg.vae.validation_shapes)?;
+    let n_val = split.validation;
     let mut train = load_samples(
         &data,
         Split::Train,
         cfg.ae.surface_points,
-        cfg.ae.max_shapes.map(|m| m + n_val),
+        0,
+        Some(split.train + n_val),
         cfg.views.as_ref().map(|v| (v, cfg.seed)),
         run.progress,
     )?;
-    if n_val > 0 && train.len() <= n_val {
-        return Err(Error::invalid(
-            "vae.validation_shapes",
-            format!(
-                "{n_val} held out of {} training shapes leaves none to train on",
-                train.len()
-            ),
-        ));
-    }
-    // The validation shapes come after the AE's `max_shapes`: neither level trains on them.
-    let val = train.split_off(train.len() - n_val);
+    // The validation shapes come after the AE's training shapes: neither
+    // level trains on them.
+    let val = train.split_off(split.train.min(train.len()));
     let val_truth = if val.is_empty() || val.iter().any(|s| s.record.phenotype.is_none()) {
         None
     } else {
