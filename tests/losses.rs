@@ -289,7 +289,7 @@ fn jacobian_penalty_matches_analytic_jacobians() {
     let x = rand_vec(&mut rng, b * d, 1.0);
     let at = t2(&a, d, d);
     let f = |v: Tensor<2>| v.matmul(at.clone()).sin();
-    let (pen, means) = jacobian_penalty(f, t2(&x, b, d), &groups, 1e-2);
+    let (pen, means) = jacobian_penalty(f, t2(&x, b, d), &groups, 1e-2, None);
     let mut want = [0.0; 4];
     for n in 0..b {
         let pre: Vec<f64> = (0..d)
@@ -313,6 +313,47 @@ fn jacobian_penalty_matches_analytic_jacobians() {
         2e-3,
         "max off-diagonal block",
     );
+}
+
+/// The Hutchinson estimate (#12 item 9) against the exact block norms: with
+/// one row repeated B times, the batch mean averages B independent probes,
+/// so it must sit within a few standard errors of the exact value; and a
+/// single row's estimate must actually vary (the probes are random).
+#[test]
+fn probed_jacobian_norms_are_unbiased_estimates_of_the_exact_ones() {
+    let mut rng = ChaCha8Rng::seed_from_u64(6);
+    let (groups, d) = ([3usize, 4], 7usize);
+    let a = rand_vec(&mut rng, d * d, 1.0);
+    let x0 = rand_vec(&mut rng, d, 1.0);
+    let at = t2(&a, d, d);
+    let f = |v: Tensor<2>| v.matmul(at.clone()).sin();
+    let exact: Vec<f64> = jacobian_block_norms(f, t2(&x0, 1, d), &groups, 1e-2)
+        .into_iter()
+        .map(|t| vals(t)[0])
+        .collect();
+    dev().seed(11);
+    let b = 4000;
+    let x: Vec<f64> = (0..b).flat_map(|_| x0.iter().copied()).collect();
+    let est = jacobian_block_norms_probed(f, t2(&x, b, d), &groups, 1e-2, 1);
+    for (k, t) in est.into_iter().enumerate() {
+        let v = vals(t);
+        let mean = v.iter().sum::<f64>() / b as f64;
+        let sd = (v.iter().map(|e| (e - mean).powi(2)).sum::<f64>() / (b - 1) as f64).sqrt();
+        let sem = sd / (b as f64).sqrt();
+        assert!(sd > 1e-3 * exact[k], "block {k}: the probes did not vary");
+        assert!(
+            (mean - exact[k]).abs() < 4.0 * sem + 1e-3 * exact[k],
+            "block {k}: estimate {mean} ± {sem} against exact {}",
+            exact[k]
+        );
+    }
+    // The penalty takes the same path with `probes`.
+    let (pen, means) = jacobian_penalty(f, t2(&x, b, d), &groups, 1e-2, Some(2));
+    let m: Vec<f64> = means.into_iter().map(|t| vals(t)[0]).collect();
+    close(vals(pen)[0], m[1].max(m[2]), 1e-6, "max off-diagonal block");
+    for k in 0..4 {
+        close(m[k], exact[k], 0.1, &format!("probed block {k}"));
+    }
 }
 
 #[test]

@@ -133,6 +133,12 @@ pub struct VaeConfig {
     /// Central finite-difference step of the Jacobian penalty.
     #[serde(default = "fd_step")]
     pub jacobian_step: f64,
+    /// Estimate the Jacobian penalty's block norms from this many random
+    /// ±1 directions per block (Hutchinson; #12 item 9) instead of one
+    /// finite difference per code dimension: `2·2·k·B` extra decoder rows
+    /// per step instead of `2·(|z_E|+|z_I|)·B`. Absent: exact.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub jacobian_probes: Option<usize>,
     /// Bodies of the training split held out from GDVAE training (taken
     /// after the AE's `max_shapes`, so neither level sees them) for
     /// per-epoch validation retrieval; 0 = none.
@@ -218,6 +224,9 @@ impl TrainConfig {
         pos("vae.batch", self.vae.batch)?;
         pos("vae.spectrum_len", self.vae.spectrum_len)?;
         pos("vae.augment_copies", self.vae.augment_copies)?;
+        if let Some(k) = self.vae.jacobian_probes {
+            pos("vae.jacobian_probes", k)?;
+        }
         if self.ae.target_points > self.ae.surface_points {
             return Err(Error::invalid(
                 "ae.target_points",

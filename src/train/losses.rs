@@ -272,16 +272,89 @@ pub fn jacobian_block_norms(
     norms
 }
 
+/// Hutchinson estimates of the same block norms as
+/// [`jacobian_block_norms`] from `probes` random directions per input
+/// block: for `v` with independent ±1 entries on block `g̃` (zero
+/// elsewhere), `E‖∂f_g/∂x_g̃ · v‖² = ‖∂f_g/∂x_g̃‖²_F`, and `J·v` is one
+/// central difference along `v`. One batched call of `f` on
+/// `2·G·probes·B` rows instead of `2·D·B` (#12 item 9): each row's
+/// estimate is unbiased but noisy; the batch mean the penalty uses
+/// averages `B·probes` of them. The directions come from the device's
+/// seeded generator.
+pub fn jacobian_block_norms_probed(
+    f: impl Fn(Tensor<2>) -> Tensor<2>,
+    at: Tensor<2>,
+    groups: &[usize],
+    step: f64,
+    probes: usize,
+) -> Vec<Tensor<1>> {
+    let [b, d] = at.dims();
+    let device = at.device();
+    let (g, k) = (groups.len(), probes.max(1));
+    // Probe p of input block h is direction h·k + p: ±step on h's dims.
+    let mut mask = vec![0f32; g * k * d];
+    let mut start = 0;
+    for (h, &w) in groups.iter().enumerate() {
+        for p in 0..k {
+            let row = (h * k + p) * d;
+            mask[row + start..row + start + w].fill(step as f32);
+        }
+        start += w;
+    }
+    let mask = Tensor::<1>::from_floats(mask.as_slice(), &device).reshape([g * k, 1, d]);
+    let signs = Tensor::<3>::random(
+        [g * k, b, d],
+        burn::tensor::Distribution::Bernoulli(0.5),
+        &device,
+    )
+    .mul_scalar(2.0)
+    .sub_scalar(1.0);
+    let dirs = signs * mask;
+    let base = at.reshape([1, b, d]);
+    let rows =
+        Tensor::cat(vec![base.clone() + dirs.clone(), base - dirs], 0).reshape([2 * g * k * b, d]);
+    let out = f(rows);
+    let dout = out.dims()[1];
+    let out = out.reshape([2, g * k, b, dout]);
+    let plus = out.clone().narrow(0, 0, 1).reshape([g * k, b, dout]);
+    let minus = out.narrow(0, 1, 1).reshape([g * k, b, dout]);
+    // jv[h·k + p, n, i] = (J v)_i at row n for probe p of block h.
+    let jv = (plus - minus).div_scalar(2.0 * step);
+    let sq = jv.clone() * jv;
+    let mut norms = Vec::new();
+    let mut gs = 0;
+    for &gw in groups {
+        for h in 0..g {
+            let block = sq
+                .clone()
+                .narrow(0, h * k, k)
+                .narrow(2, gs, gw)
+                .sum_dim(2)
+                .mean_dim(0)
+                .reshape([b]);
+            norms.push(block);
+        }
+        gs += gw;
+    }
+    norms
+}
+
 /// `L_J = max_{g≠g̃} mean_batch ‖∂μ̂_g / ∂μ_g̃‖²_F` over the given groups,
-/// with the per-pair batch means (for logging) in `g * G + g̃` order.
+/// with the per-pair batch means (for logging) in `g * G + g̃` order; the
+/// block norms exact ([`jacobian_block_norms`]) or, with `probes`, the
+/// Hutchinson estimate ([`jacobian_block_norms_probed`]).
 pub fn jacobian_penalty(
     f: impl Fn(Tensor<2>) -> Tensor<2>,
     at: Tensor<2>,
     groups: &[usize],
     step: f64,
+    probes: Option<usize>,
 ) -> (Tensor<1>, Vec<Tensor<1>>) {
     let g = groups.len();
-    let norms = jacobian_block_norms(f, at, groups, step);
+    let norms = match probes {
+        Some(k) => jacobian_block_norms_probed(f, at, groups, step, k),
+        None => jacobian_block_norms(f, at, groups, step),
+    };
     let means: Vec<Tensor<1>> = norms.into_iter().map(|t| t.mean()).collect();
     let off: Vec<Tensor<1>> = (0..g * g)
         .filter(|k| k / g != k % g)

@@ -130,7 +130,8 @@ fn objective(
     let cov = covariance_penalty(mu.clone(), &groups);
     let mu_x = post.mu_x.clone();
     let f = |m: Tensor<2>| vae.encoder.shape_mu(vae.shape_decoder.forward(m));
-    let (jac, blocks) = jacobian_penalty(f, mu_x, &[a.z_e, a.z_i], v.jacobian_step);
+    let (jac, blocks) =
+        jacobian_penalty(f, mu_x, &[a.z_e, a.z_i], v.jacobian_step, v.jacobian_probes);
     let spec = spectral_loss(
         lambda,
         vae.spectrum.forward(z_i).mul_scalar(v.spectrum_scale),
