@@ -1,7 +1,10 @@
 #!/usr/bin/env bash
 # Regenerates the shipped recordings with firmware-sim (deterministic: fixed
 # seeds, device clock). Run from the repository root:  bash recordings/make.sh
-# (`bash recordings/make.sh ten` makes only the ten-people eval set.)
+# (`bash recordings/make.sh ten` makes only the ten-people eval set;
+# `bash recordings/make.sh val DIR` makes a validation set of ten other
+# people into DIR, not shipped: what settings are chosen on, so that
+# ten-* is only ever reported.)
 set -euo pipefail
 cargo build -q --release -p firmware-sim -p scantag
 sim=target/release/firmware-sim
@@ -15,16 +18,18 @@ record() { # name frames [--extrinsic E] sim-args...
   local pid=$!
   for _ in $(seq 50); do grep -q '^PORT ' "$log" && break; sleep 0.1; done
   local port; port=$(sed -n 's/^PORT //p' "$log")
-  "$scantag" record --source "serial://$port?id=${id:-front}" "${ext[@]}" --out "recordings/$name.mcap" --frames "$frames" >/dev/null
+  "$scantag" record --source "serial://$port?id=${id:-front}" "${ext[@]}" --out "$dir/$name.mcap" --frames "$frames" >/dev/null
   kill "$pid" 2>/dev/null || true; wait "$pid" 2>/dev/null || true; rm -f "$log"
-  echo "recordings/$name.mcap: $(stat -c %s "recordings/$name.mcap") bytes"
+  echo "$dir/$name.mcap: $(stat -c %s "$dir/$name.mcap") bytes"
 }
 # World ← sensor of a sensor at firmware-sim's default eye (0, −2.6, 0.1)
 # looking at the origin: the booth's front sensor. The single-sensor
 # recordings declare it, and replay applies it (pipelines/replay.toml repeats
 # no matrix).
 front=$(grep -A2 'id=front"' pipelines/booth-3-sensors.toml | sed -n 's/^extrinsic = \[\(.*\)\]/\1/p' | tr -d ' ')
-if [ "${1:-all}" != ten ]; then
+dir=recordings
+if [ "${1:-all}" = val ]; then dir=${2:?usage: make.sh val DIR}; mkdir -p "$dir"; fi
+if [ "${1:-all}" = all ]; then
 # Three simulated people (60 frames each, 3 poses of 20 frames), 320×240 @ 30 fps.
 record front-3people 180 --extrinsic "$front" --seed 7 --people 3 --hold 20
 # One person at 640×400, 40 frames, for the larger-frame path.
@@ -44,15 +49,21 @@ fi
 # time). Enrolment: three poses each (pose seed 1002), 2 frames per pose;
 # queries: three other poses (pose seed 1003). The front sensor alone is the
 # single-sensor case (pipelines/replay.toml).
-booth() { # set pose-seed
-  local set=$1 pose_seed=$2 i=0
+booth() { # set pose-seed [people-seed]
+  local set=$1 pose_seed=$2 people_seed=${3:-1001} i=0
   for eye in "0,-2.6,0.1" "2.2,1.4,0.3" "-2.2,1.4,-0.2"; do
     local sensor; sensor=$(echo front back-left back-right | cut -d' ' -f$((i + 1)))
     local e; e=$(grep -A2 "id=$sensor\"" pipelines/booth-3-sensors.toml | sed -n 's/^extrinsic = \[\(.*\)\]/\1/p' | tr -d ' ')
-    id=$sensor record "ten-$set-$sensor" 60 --extrinsic "$e" --sync --seed 1001 --pose-seed "$pose_seed" \
+    id=$sensor record "ten-$set-$sensor" 60 --extrinsic "$e" --sync --seed "$people_seed" --pose-seed "$pose_seed" \
       --people 10 --hold 2 --eye "$eye"
     i=$((i + 1))
   done
 }
+if [ "${1:-all}" = val ]; then
+  # Validation: ten other people (seed 2001), same layout and counts.
+  booth enrol 2002 2001
+  booth query 2003 2001
+  exit 0
+fi
 booth enrol 1002
 booth query 1003
