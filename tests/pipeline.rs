@@ -67,6 +67,8 @@ fn bad_pipeline_files_name_the_line() {
             "line 6",
         ),
         (format!("{base}[pipeline]\nqueue = 0\n"), "line 6"),
+        ("[[source]]\nurl = \"x.mcap\"\n[model]\npath = \"m\"\nsubsets = 0\n".to_string(), "line 5"),
+        ("[[source]]\nurl = \"x.mcap\"\n[model]\npath = \"m\"\nsubsets = 65\n".to_string(), "1..=64"),
         (format!("{base}[gallery]\npath = \"g\"\nk = 0\n"), "line 7"),
         (
             format!("{base}[gallery]\npath = \"g\"\nurl = \"http://127.0.0.1:1\"\n"),

@@ -217,6 +217,55 @@ fn encode_stage_gives_the_encoders_codes_in_order() {
     assert!(out.iter().all(|e| e.header.timing.encode_ms > 0.0));
 }
 
+/// `[model] subsets = K`: the preprocess stage draws K random subsets of
+/// the cleaned cloud (the first as with one subset), and the encode stage
+/// gives the average of their codes — checked against encoding each subset
+/// alone and averaging by hand.
+#[test]
+fn several_subsets_are_encoded_and_averaged() {
+    let enc = Encoder::load(Path::new(MODEL)).unwrap();
+    let k = 4;
+    let stage =
+        PreprocessStage::new(Steps::default(), &enc.card, ResampleSeed::Sequence).with_subsets(k);
+    let one = prepared(&enc, 1);
+    let (out, _) = drive(
+        stage,
+        captures(vec![blob(600, [0.0, 0.0, 0.0])]),
+        Mode::Replay,
+        4,
+        false,
+    );
+    let p = &out[0].payload;
+    assert_eq!(p.points, one[0].payload.points, "subset 0 is the usual one");
+    assert_eq!(p.similarity, one[0].payload.similarity);
+    assert_eq!(p.more_points.len(), k - 1);
+    for m in &p.more_points {
+        assert_eq!(m.len(), enc.card.input_points);
+        assert_ne!(m, &p.points, "each subset is drawn afresh");
+    }
+    let singles: Vec<Codes> = std::iter::once(&p.points)
+        .chain(&p.more_points)
+        .map(|c| enc.encode(c).unwrap())
+        .collect();
+    let (coded, _) = drive(
+        EncodeStage::new(enc.clone(), Duration::ZERO),
+        out,
+        Mode::Replay,
+        4,
+        false,
+    );
+    let got = &coded[0].payload.codes;
+    for (i, g) in got.z_i.iter().enumerate() {
+        let want = singles.iter().map(|c| c.z_i[i]).sum::<f32>() / k as f32;
+        assert!((g - want).abs() < 1e-4, "z_I[{i}]: {g} vs {want}");
+    }
+    for (i, g) in got.x.iter().enumerate() {
+        let want = singles.iter().map(|c| c.x[i]).sum::<f32>() / k as f32;
+        assert!((g - want).abs() < 1e-4, "X[{i}]: {g} vs {want}");
+    }
+    assert_ne!(got.z_i, singles[0].z_i);
+}
+
 fn encoded(n: usize) -> (Vec<Envelope<Encoded>>, Encoder) {
     let enc = Encoder::load(Path::new(MODEL)).unwrap();
     let stage = EncodeStage::new(enc.clone(), Duration::ZERO);

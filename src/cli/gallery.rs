@@ -308,7 +308,7 @@ fn add_from_recording(
     use scantag::pipeline::prepare::{PreprocessStage, ResampleSeed};
     use scantag::pipeline::{Envelope, Stage};
     let replay: Box<dyn Source> = Box::new(ReplaySource::open(&a.from, false)?);
-    let (mut src, geometry) = match &a.pipeline {
+    let (mut src, geometry, subsets) = match &a.pipeline {
         Some(p) => {
             let cfg = scantag::pipeline::PipelineConfig::load(p)
                 .with_context(|| format!("reading {}", p.display()))?;
@@ -316,11 +316,15 @@ fn add_from_recording(
             (
                 scantag::pipeline::in_world_frame(replay, file),
                 cfg.preprocess_steps(),
+                cfg.encoder_subsets,
             )
         }
-        None => (replay, Default::default()),
+        None => (replay, Default::default(), 1),
     };
-    let mut pre = PreprocessStage::new(geometry, &enc.card, ResampleSeed::Fixed(0));
+    // The pipeline's own `[model] subsets`: enrolled codes are made as the
+    // tags that query them.
+    let mut pre =
+        PreprocessStage::new(geometry, &enc.card, ResampleSeed::Fixed(0)).with_subsets(subsets);
     let mut encode = EncodeStage::new(enc.clone(), std::time::Duration::ZERO);
     while let Some(f) = src.next_frame()? {
         if g.len() >= limit {

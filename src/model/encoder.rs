@@ -39,6 +39,62 @@ impl Codes {
     pub fn z(&self) -> Vec<f32> {
         [self.z_r.as_slice(), &self.z_e, &self.z_i].concat()
     }
+
+    /// The codes of several encodings of one frame (different random
+    /// subsets of its points) combined into one: X and the posterior means
+    /// averaged, each variance the mean of the variances, the rotation the
+    /// normalised sum of the quaternions sign-aligned to the first (q and
+    /// −q are one rotation). `None` for no codes; one code comes back
+    /// unchanged.
+    pub fn mean(codes: &[Codes]) -> Option<Codes> {
+        let first = codes.first()?;
+        if codes.len() == 1 {
+            return Some(first.clone());
+        }
+        let n = codes.len() as f32;
+        let avg = |get: fn(&Codes) -> &Vec<f32>| -> Vec<f32> {
+            let mut out = vec![0f32; get(first).len()];
+            for c in codes {
+                for (o, v) in out.iter_mut().zip(get(c)) {
+                    *o += v / n;
+                }
+            }
+            out
+        };
+        let avg_logvar = |get: fn(&Codes) -> &Vec<f32>| -> Vec<f32> {
+            let mut out = vec![0f32; get(first).len()];
+            for c in codes {
+                for (o, v) in out.iter_mut().zip(get(c)) {
+                    *o += v.exp() / n;
+                }
+            }
+            out.iter().map(|v| v.max(f32::MIN_POSITIVE).ln()).collect()
+        };
+        let mut r = [0f32; 4];
+        for c in codes {
+            let dot: f32 = c.r.iter().zip(&first.r).map(|(a, b)| a * b).sum();
+            let sign = if dot < 0.0 { -1.0 } else { 1.0 };
+            for (o, v) in r.iter_mut().zip(&c.r) {
+                *o += sign * v;
+            }
+        }
+        let norm = r.iter().map(|v| v * v).sum::<f32>().sqrt();
+        let r = if norm > 1e-12 {
+            r.map(|v| v / norm)
+        } else {
+            first.r
+        };
+        Some(Codes {
+            r,
+            x: avg(|c| &c.x),
+            z_r: avg(|c| &c.z_r),
+            z_e: avg(|c| &c.z_e),
+            z_i: avg(|c| &c.z_i),
+            logvar_r: avg_logvar(|c| &c.logvar_r),
+            logvar_e: avg_logvar(|c| &c.logvar_e),
+            logvar_i: avg_logvar(|c| &c.logvar_i),
+        })
+    }
 }
 
 /// A loaded encoder.
@@ -295,4 +351,48 @@ pub fn write_folder(
     let json =
         serde_json::to_vec_pretty(card).map_err(|e| Error::invalid("model.json", e.to_string()))?;
     crate::cloud::write_atomically(&dir.join("model.json"), |w| w.write_all(&json))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::Codes;
+
+    fn code(r: [f32; 4], v: f32, logvar: f32) -> Codes {
+        Codes {
+            r,
+            x: vec![v, 2.0 * v],
+            z_r: vec![v],
+            z_e: vec![v, -v],
+            z_i: vec![3.0 * v],
+            logvar_r: vec![logvar],
+            logvar_e: vec![logvar, logvar],
+            logvar_i: vec![logvar],
+        }
+    }
+
+    #[test]
+    fn mean_of_codes_averages_means_and_variances_and_aligns_quaternions() {
+        assert!(Codes::mean(&[]).is_none());
+        let a = code([1.0, 0.0, 0.0, 0.0], 1.0, 0.0);
+        assert_eq!(Codes::mean(std::slice::from_ref(&a)), Some(a.clone()));
+        // −q is the rotation q: the average must not cancel to nothing.
+        let h = std::f32::consts::FRAC_1_SQRT_2;
+        let b = code([-h, -h, 0.0, 0.0], 3.0, 2f32.ln());
+        let m = Codes::mean(&[a, b]).unwrap();
+        assert_eq!(m.x, vec![2.0, 4.0]);
+        assert_eq!(m.z_e, vec![2.0, -2.0]);
+        assert_eq!(m.z_i, vec![6.0]);
+        // Variances 1 and 2 average to 1.5.
+        assert!((m.logvar_i[0] - 1.5f32.ln()).abs() < 1e-6);
+        // q₁ = 1, q₂ = −(cos 45°, sin 45°, 0, 0) aligned to +: the mean
+        // rotation is the half-way one, 22.5° about x.
+        let want = [22.5f32.to_radians().cos(), 22.5f32.to_radians().sin()];
+        assert!(
+            (m.r[0] - want[0]).abs() < 1e-5 && (m.r[1] - want[1]).abs() < 1e-5,
+            "{:?}",
+            m.r
+        );
+        let norm: f32 = m.r.iter().map(|v| v * v).sum();
+        assert!((norm - 1.0).abs() < 1e-5);
+    }
 }

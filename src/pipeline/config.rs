@@ -172,6 +172,9 @@ pub struct PipelineConfig {
     pub model: PathBuf,
     /// Encoder delay (tests, benchmarks).
     pub encoder_delay_ms: u64,
+    /// Random subsets of every frame encoded, their codes averaged
+    /// (`[model] subsets`, 1–64; default 1).
+    pub encoder_subsets: usize,
     /// Gallery lookups.
     pub gallery: Option<GalleryConfig>,
     /// Sinks (default: JSON lines on stdout).

@@ -86,6 +86,10 @@ impl PipelineConfig {
     }
 }
 
+/// Most random subsets a frame may be encoded from (`[model] subsets`):
+/// each is one more cloud through the encoder.
+const MAX_SUBSETS: usize = 64;
+
 fn parse(path: &Path, text: &str, base: &Path) -> Result<PipelineConfig> {
     let here = Here { path, text };
     let raw: RawFile = toml::from_str(text).map_err(|e| {
@@ -134,6 +138,19 @@ fn parse(path: &Path, text: &str, base: &Path) -> Result<PipelineConfig> {
         None => (40_000_000, !all_recordings),
     };
     let (voxel, outliers, crop) = preprocess(&here, raw.preprocess)?;
+    let encoder_subsets = match &raw.model.subsets {
+        None => 1,
+        Some(k) if (1..=MAX_SUBSETS).contains(k.get_ref()) => *k.get_ref(),
+        Some(k) => {
+            return Err(here.at(
+                k.span(),
+                format!(
+                    "model.subsets must be in 1..={MAX_SUBSETS}, got {}",
+                    k.get_ref()
+                ),
+            ))
+        }
+    };
     let gallery = raw.gallery.map(|g| gallery(&here, g, base)).transpose()?;
     let sinks = if raw.sink.is_empty() {
         vec![SinkConfig::Jsonl {
@@ -164,6 +181,7 @@ fn parse(path: &Path, text: &str, base: &Path) -> Result<PipelineConfig> {
         crop,
         model: resolve(base, &raw.model.path),
         encoder_delay_ms: raw.model.delay_ms,
+        encoder_subsets,
         gallery,
         sinks,
     })

@@ -101,6 +101,9 @@ pub(super) struct RawModel {
     /// Test and benchmark knob: sleep this long per frame in the encoder.
     #[serde(default)]
     pub(super) delay_ms: u64,
+    /// Random subsets of each frame encoded and averaged (default 1).
+    #[serde(default)]
+    pub(super) subsets: Option<Spanned<usize>>,
 }
 
 #[derive(Debug, Deserialize)]

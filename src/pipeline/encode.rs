@@ -5,7 +5,7 @@ use std::time::Duration;
 use super::envelope::{Encoded, Header, Prepared};
 use super::stage::Stage;
 use super::stats::StageId;
-use crate::model::Encoder;
+use crate::model::{Codes, Encoder};
 use crate::Result;
 
 /// Runs the encoder on the prepared points.
@@ -31,7 +31,15 @@ impl Stage for EncodeStage {
         if !self.delay.is_zero() {
             std::thread::sleep(self.delay);
         }
-        let codes = self.encoder.encode(&p.points)?;
+        let codes = if p.more_points.is_empty() {
+            self.encoder.encode(&p.points)?
+        } else {
+            let mut inputs: Vec<&[[f32; 3]]> = vec![&p.points];
+            inputs.extend(p.more_points.iter().map(Vec::as_slice));
+            let all = self.encoder.encode_batch(&inputs)?;
+            Codes::mean(&all)
+                .ok_or_else(|| crate::Error::invalid("encode", "the encoder returned no codes"))?
+        };
         Ok(Some(Encoded {
             capture: p.capture,
             similarity: p.similarity,

@@ -86,7 +86,11 @@ pub struct Prepared {
     pub capture: Capture,
     /// The model's input: resampled and normalised.
     pub points: Vec<[f32; 3]>,
-    /// World → model frame, as normalisation applied it.
+    /// Further inputs from other random subsets of the same cloud, each
+    /// normalised on its own (`[model] subsets` − 1 of them; usually none):
+    /// the encoder averages their codes with `points`'.
+    pub more_points: Vec<Vec<[f32; 3]>>,
+    /// World → model frame, as normalisation applied it (to `points`).
     pub similarity: Similarity,
 }
 

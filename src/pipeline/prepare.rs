@@ -27,6 +27,13 @@ pub struct PreprocessStage {
     geometry: Steps,
     card: ModelCard,
     seed: ResampleSeed,
+    subsets: usize,
+}
+
+/// The seed of random subset `j` of a frame whose first subset has `seed`
+/// (subset 0 keeps the seed itself, so one subset resamples as before).
+fn subset_seed(seed: u64, j: usize) -> u64 {
+    seed.wrapping_add((j as u64).wrapping_mul(0x9E37_79B9_7F4A_7C15))
 }
 
 impl PreprocessStage {
@@ -37,7 +44,15 @@ impl PreprocessStage {
             geometry,
             card: card.clone(),
             seed,
+            subsets: 1,
         }
+    }
+
+    /// Draws `subsets` (at least 1) random subsets of every frame for the
+    /// encoder to average (`[model] subsets`).
+    pub fn with_subsets(mut self, subsets: usize) -> PreprocessStage {
+        self.subsets = subsets.max(1);
+        self
     }
 }
 
@@ -63,10 +78,17 @@ impl Stage for PreprocessStage {
                 "the model's steps did not normalise the cloud",
             )
         })?;
+        let more_points = (1..self.subsets)
+            .map(|j| {
+                let steps = Encoder::input_steps(&self.card, subset_seed(seed, j));
+                steps.run(&cloud).map(|(c, _)| c.points)
+            })
+            .collect::<Result<Vec<_>>>()?;
         capture.frame.cloud = cloud;
         Ok(Some(Prepared {
             capture,
             points: input.points,
+            more_points,
             similarity,
         }))
     }

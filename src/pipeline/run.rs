@@ -128,7 +128,8 @@ pub fn run_with_sinks(
         cfg.preprocess_steps(),
         &encoder.card,
         ResampleSeed::Sequence,
-    );
+    )
+    .with_subsets(cfg.encoder_subsets);
     let enc = EncodeStage::new(encoder, Duration::from_millis(cfg.encoder_delay_ms));
     let ret = RetrieveStage::new(retriever, spaces, k, c.clone());
     let links = (
