@@ -8,6 +8,9 @@
 //! PyTorch; read shapes/s as 32 / time. Threads: burn's `flex` backend uses
 //! rayon's global pool (`RAYON_NUM_THREADS`, default all cores).
 //!
+//! A second group times the GDVAE's Jacobian penalty, exact against its
+//! Hutchinson estimate (`bench_jacobian`).
+//!
 //!   cargo bench --bench train_step -- --measurement-time 10
 
 #![allow(clippy::unwrap_used, clippy::expect_used)] // bench code
@@ -18,8 +21,8 @@ use burn::optim::{AdamConfig, GradientsParams};
 use burn::tensor::{Device, Distribution, Tensor};
 use criterion::{criterion_group, criterion_main, Criterion, Throughput};
 use scantag::train::config::TrainConfig;
-use scantag::train::losses::chamfer_hausdorff;
-use scantag::train::nets::Autoencoder;
+use scantag::train::losses::{chamfer_hausdorff, jacobian_penalty};
+use scantag::train::nets::{Autoencoder, Gdvae};
 
 fn bench(c: &mut Criterion) {
     let cfg = TrainConfig::load(Path::new("configs/small-metric.toml")).expect("config");
@@ -62,5 +65,41 @@ fn bench(c: &mut Criterion) {
     g.finish();
 }
 
-criterion_group!(benches, bench);
+/// The GDVAE's Jacobian penalty alone (forward + backward through the
+/// shape decoder and encoder, B = `vae.batch`), exact (one central
+/// difference per z_E and z_I dimension) against the Hutchinson estimate
+/// with one probe per block (`vae.jacobian_probes = 1`, #12 item 9).
+fn bench_jacobian(c: &mut Criterion) {
+    let cfg = TrainConfig::load(Path::new("configs/small-metric.toml")).expect("config");
+    let device = Device::flex().autodiff();
+    device.seed(2);
+    let vae = Gdvae::new(
+        &cfg.arch,
+        &cfg.vae.spectral_widths,
+        cfg.vae.spectrum_len,
+        &device,
+    );
+    let (b, groups) = (cfg.vae.batch, [cfg.arch.z_e, cfg.arch.z_i]);
+    let mu = Tensor::<2>::random(
+        [b, groups[0] + groups[1]],
+        Distribution::Normal(0.0, 1.0),
+        &device,
+    );
+    let mut g = c.benchmark_group("vae_jacobian_penalty");
+    g.sample_size(20);
+    g.throughput(Throughput::Elements(b as u64));
+    for (name, probes) in [("exact", None), ("probes1", Some(1))] {
+        g.bench_function(format!("b{b}_{name}"), |bench| {
+            bench.iter(|| {
+                let f = |m: Tensor<2>| vae.encoder.shape_mu(vae.shape_decoder.forward(m));
+                let (pen, _) =
+                    jacobian_penalty(f, mu.clone(), &groups, cfg.vae.jacobian_step, probes);
+                GradientsParams::from_grads(pen.backward(), &vae)
+            })
+        });
+    }
+    g.finish();
+}
+
+criterion_group!(benches, bench, bench_jacobian);
 criterion_main!(benches);
