@@ -1,5 +1,5 @@
 //! The GDVAE's training inputs: the frozen AE's codes of (augmented)
-//! shapes with their area-scaled spectra as targets, and minibatches of
+//! shapes with their spectra (area-scaled or metric, `vae.spectrum_units`) as targets, and minibatches of
 //! them as tensors. Shared by the training loop (`vae`) and the held-out
 //! validation (`validation`), which therefore do not import each other.
 
@@ -10,7 +10,8 @@ use rand_chacha::ChaCha8Rng;
 
 use crate::error::{Error, Result};
 use crate::train::ae::{batch_tensor, floats};
-use crate::train::config::TrainConfig;
+use crate::train::config::{SpectrumUnits, TrainConfig};
+use crate::train::dataset::ShapeRecord;
 use crate::train::nets::Autoencoder;
 use crate::train::samples::Sample;
 
@@ -28,7 +29,7 @@ pub struct CodeSet {
 }
 
 /// Encodes `samples` `copies` times each with the AE (augmented), keeping
-/// the first `n_lambda` area-scaled eigenvalues as targets.
+/// the first `n_lambda` eigenvalues (`vae.spectrum_units`) as targets.
 ///
 /// # Errors
 /// When a shape has fewer eigenvalues than asked, or cannot be normalised.
@@ -61,26 +62,38 @@ pub fn encode_codes(
             set.r.extend(floats(r)?);
             set.x.extend(floats(code)?);
             for s in chunk {
-                if s.record.spectrum.len() < n_l {
-                    return Err(Error::invalid(
-                        "vae.spectrum_len",
-                        format!(
-                            "shape {} has {} eigenvalues, the config asks for {n_l}",
-                            s.record.id,
-                            s.record.spectrum.len()
-                        ),
-                    ));
-                }
-                set.spectrum.extend(
-                    s.record.spectrum[..n_l]
-                        .iter()
-                        .map(|l| (l * s.record.area) as f32),
-                );
+                set.spectrum
+                    .extend(spectrum_target(&s.record, n_l, cfg.vae.spectrum_units)?);
             }
             set.len += chunk.len();
         }
     }
     Ok(set)
+}
+
+/// The first `n_l` eigenvalues of a shape as z_I's target, in `units`.
+///
+/// # Errors
+/// When the record holds fewer than `n_l` eigenvalues.
+pub fn spectrum_target(record: &ShapeRecord, n_l: usize, units: SpectrumUnits) -> Result<Vec<f32>> {
+    if record.spectrum.len() < n_l {
+        return Err(Error::invalid(
+            "vae.spectrum_len",
+            format!(
+                "shape {} has {} eigenvalues, the config asks for {n_l}",
+                record.id,
+                record.spectrum.len()
+            ),
+        ));
+    }
+    let per_unit = match units {
+        SpectrumUnits::Area => record.area,
+        SpectrumUnits::Metric => 1.0,
+    };
+    Ok(record.spectrum[..n_l]
+        .iter()
+        .map(|l| (l * per_unit) as f32)
+        .collect())
 }
 
 fn rows(idx: &[usize], width: usize, data: &[f32], device: &Device) -> Tensor<2> {
@@ -97,4 +110,25 @@ pub(crate) fn batch(set: &CodeSet, idx: &[usize], cfg: &TrainConfig, d: &Device)
         rows(idx, cfg.arch.latent, &set.x, d),
         rows(idx, cfg.vae.spectrum_len, &set.spectrum, d),
     ]
+}
+
+#[cfg(test)]
+#[allow(clippy::unwrap_used)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn spectrum_targets_scale_by_area_or_stay_metric() {
+        let record: ShapeRecord = serde_json::from_value(serde_json::json!({
+            "id": 7, "split": "train", "label": "body", "sample_seed": 0,
+            "vertices": 0, "area": 2.0, "spectrum": [0.5, 1.5, 4.0]
+        }))
+        .unwrap();
+        let area = spectrum_target(&record, 2, SpectrumUnits::Area).unwrap();
+        assert_eq!(area, vec![1.0, 3.0]);
+        let metric = spectrum_target(&record, 3, SpectrumUnits::Metric).unwrap();
+        assert_eq!(metric, vec![0.5, 1.5, 4.0]);
+        let e = spectrum_target(&record, 4, SpectrumUnits::Area).unwrap_err();
+        assert!(e.to_string().contains("shape 7 has 3"), "{e}");
+    }
 }

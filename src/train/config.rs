@@ -130,6 +130,12 @@ pub struct VaeConfig {
     /// initialised MLP's outputs start; the loss itself is unchanged.
     #[serde(default = "one")]
     pub spectrum_scale: f64,
+    /// Which eigenvalues z_I predicts: `area` (λᵢ·A, scale-free, the
+    /// paper's choice for meshes of arbitrary scale; the default) or
+    /// `metric` (λᵢ in m⁻² as the mesh has them: with metric clouds the
+    /// body's size is intrinsic too, and λ·A throws it away; #13).
+    #[serde(default, skip_serializing_if = "SpectrumUnits::is_area")]
+    pub spectrum_units: SpectrumUnits,
     /// Central finite-difference step of the Jacobian penalty.
     #[serde(default = "fd_step")]
     pub jacobian_step: f64,
@@ -147,6 +153,25 @@ pub struct VaeConfig {
     /// Which epoch's weights are exported.
     #[serde(default)]
     pub select: EpochSelect,
+}
+
+/// The units of the spectrum z_I predicts (`vae.spectrum_units`).
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum SpectrumUnits {
+    /// λᵢ·A: invariant to the shape's scale.
+    #[default]
+    Area,
+    /// λᵢ as measured, m⁻² for metric bodies: carries the size.
+    Metric,
+}
+
+impl SpectrumUnits {
+    /// Whether this is the default (not serialised, so configs and
+    /// checkpoints made before the key stay the same).
+    pub fn is_area(&self) -> bool {
+        *self == SpectrumUnits::Area
+    }
 }
 
 /// Which epoch of a GDVAE run the model folder gets.
