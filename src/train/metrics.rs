@@ -43,8 +43,16 @@ impl MetricsLog {
 
     /// Reads `metrics.json` from `dir`, keeping rows up to `epochs`.
     ///
+    /// A log written by another version of the run (columns added, renamed
+    /// or dropped since, e.g. the AE's `test_*` held-out columns, now
+    /// `val_*` on training-split bodies) is carried over by column name: a
+    /// column the log lacks reads NaN in its earlier rows. When the log
+    /// holds columns this run no longer writes, the file is first copied
+    /// whole to `metrics.before-resume.json`, so nothing it recorded is
+    /// lost when the resumed run rewrites it.
+    ///
     /// # Errors
-    /// When the file is unreadable or its columns differ from `columns`.
+    /// When the file is unreadable, or the copy cannot be written.
     pub fn load(dir: &Path, columns: &[&str], epochs: usize) -> Result<MetricsLog> {
         let path = dir.join("metrics.json");
         let text = std::fs::read_to_string(&path).map_err(|e| Error::io(&path, e))?;
@@ -52,14 +60,47 @@ impl MetricsLog {
             Error::parse(&path, crate::error::Location::Line(e.line()), e.to_string())
         })?;
         if log.columns != columns {
-            return Err(Error::parse(
-                &path,
-                crate::error::Location::Header,
-                "metric columns differ from this training run's",
-            ));
+            let dropped: Vec<&String> = log
+                .columns
+                .iter()
+                .filter(|c| !columns.contains(&c.as_str()))
+                .collect();
+            if !dropped.is_empty() {
+                let keep = dir.join("metrics.before-resume.json");
+                write_atomically(&keep, |w| w.write_all(text.as_bytes()))?;
+                tracing::warn!(
+                    ?dropped,
+                    kept = %keep.display(),
+                    "the metrics log has columns this run no longer writes"
+                );
+            }
+            log = log.by_name(columns);
         }
         log.rows.retain(|(e, _)| *e <= epochs);
         Ok(log)
+    }
+
+    /// The same rows under `columns`, matched by name (NaN where this log
+    /// has no such column).
+    fn by_name(&self, columns: &[&str]) -> MetricsLog {
+        let at: Vec<Option<usize>> = columns
+            .iter()
+            .map(|c| self.columns.iter().position(|o| o == c))
+            .collect();
+        MetricsLog {
+            columns: columns.iter().map(|s| s.to_string()).collect(),
+            rows: self
+                .rows
+                .iter()
+                .map(|(e, v)| {
+                    let row = at
+                        .iter()
+                        .map(|i| i.and_then(|i| v.get(i).copied()).unwrap_or(f64::NAN))
+                        .collect();
+                    (*e, row)
+                })
+                .collect(),
+        }
     }
 
     /// Appends a row.
@@ -110,5 +151,36 @@ impl MetricsLog {
             })
             .collect();
         crate::train::plot::panels(&series).write_png(&dir.join("metrics.png"))
+    }
+}
+
+#[cfg(test)]
+#[allow(clippy::unwrap_used)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_log_of_an_earlier_version_resumes_by_column_name_and_is_kept() {
+        let d = tempfile::tempdir().unwrap();
+        let mut old = MetricsLog::new(&["loss", "test_chamfer"]);
+        old.push(1, vec![2.0, 0.5]);
+        old.push(2, vec![1.0, 0.25]);
+        old.push(3, vec![0.5, 0.2]);
+        old.write(d.path()).unwrap();
+        let original = std::fs::read_to_string(d.path().join("metrics.json")).unwrap();
+        let log = MetricsLog::load(d.path(), &["loss", "val_chamfer"], 2).unwrap();
+        assert_eq!(log.columns, vec!["loss", "val_chamfer"]);
+        assert_eq!(log.rows.len(), 2);
+        assert_eq!(log.rows[1].1[0], 1.0);
+        assert!(log.rows[1].1[1].is_nan());
+        // The dropped column's values survive in the copy.
+        let kept = std::fs::read_to_string(d.path().join("metrics.before-resume.json")).unwrap();
+        assert_eq!(kept, original);
+        // The same columns: read as written, no copy needed.
+        let d2 = tempfile::tempdir().unwrap();
+        old.write(d2.path()).unwrap();
+        let same = MetricsLog::load(d2.path(), &["loss", "test_chamfer"], 3).unwrap();
+        assert_eq!(same, old);
+        assert!(!d2.path().join("metrics.before-resume.json").exists());
     }
 }
