@@ -195,6 +195,10 @@ pub struct LiveEvalArgs {
     /// Model folder (default: the pipeline's).
     #[arg(long)]
     pub model: Option<PathBuf>,
+    /// Random subsets encoded and averaged per frame (default: the
+    /// pipeline's `[model] subsets`, else 1), for enrolment and queries.
+    #[arg(long, value_parser = clap::value_parser!(u16).range(1..=64))]
+    pub subsets: Option<u16>,
     /// Enrolment recordings, one per pipeline source, comma-separated, in
     /// the pipeline's source order.
     #[arg(long, value_delimiter = ',', required = true)]
@@ -220,8 +224,11 @@ pub struct LiveEvalArgs {
 
 fn run_live_eval(l: LiveEvalArgs) -> anyhow::Result<()> {
     use scantag::train::live_eval;
-    let cfg = scantag::pipeline::PipelineConfig::load(&l.pipeline)
+    let mut cfg = scantag::pipeline::PipelineConfig::load(&l.pipeline)
         .with_context(|| format!("reading {}", l.pipeline.display()))?;
+    if let Some(k) = l.subsets {
+        cfg.encoder_subsets = usize::from(k);
+    }
     let (mut enrolled, _) =
         live_eval::collect(&cfg, &l.enrol, l.model.as_ref()).context("replaying the enrolment")?;
     let (mut queries, _) =
