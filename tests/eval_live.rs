@@ -224,6 +224,61 @@ fn the_spectral_head_model_names_people_better_than_the_shipped_one() {
     assert!(x >= 0.45 && x > x0, "X {x} vs shipped {x0}");
 }
 
+/// Identity top-1 by (z_I, X) of `model` (None: the pipeline's) with
+/// `subsets` averaged per frame, through `pipeline` on `sensors` of the
+/// ten-people set.
+fn identity(pipeline: &str, sensors: usize, model: Option<&str>, subsets: &str) -> (f64, f64) {
+    let mut extra = vec!["--subsets", subsets];
+    if let Some(m) = model {
+        extra.extend(["--model", m]);
+    }
+    let o = eval_live_with(
+        pipeline,
+        &set("enrol")[..sensors],
+        &set("query")[..sensors],
+        &extra,
+    );
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let r: serde_json::Value = serde_json::from_slice(&o.stdout).unwrap();
+    let of = |s: &str| {
+        let sp = r["spaces"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .find(|x| x["space"] == s);
+        sp.unwrap()["identity_top1"].as_f64().unwrap()
+    };
+    (of("z_i"), of("x"))
+}
+
+/// `models/small-views-metric` (#13: the spectral-head AE trained 40
+/// epochs, z_I tied to the metric spectrum) with 8 averaged subsets per
+/// frame (`--subsets 8`, `[model] subsets`) names more of the ten people
+/// than the shipped model does as shipped, on the booth and with one
+/// sensor (measured 0.62 and 0.52 against 0.32 and 0.17; README "Averaged
+/// subsets, a longer AE, metric spectra"), and the averaging itself is
+/// what lifts X on the booth (0.70 against 0.53 with one subset).
+#[test]
+fn averaged_subsets_and_the_metric_model_name_more_people() {
+    let booth = "pipelines/booth-3-sensors.toml";
+    let one = "pipelines/replay.toml";
+    let model = Some("models/small-views-metric");
+    let (zi, x) = identity(booth, 3, model, "8");
+    let (zi_shipped, _) = identity(booth, 3, None, "1");
+    assert!(
+        zi >= 0.50 && zi > zi_shipped,
+        "booth z_I {zi} vs shipped {zi_shipped}"
+    );
+    let (_, x1) = identity(booth, 3, model, "1");
+    assert!(x > x1, "booth X {x} with 8 subsets vs {x1} with one");
+    let (zi_one, _) = identity(one, 1, model, "8");
+    let (zi_one_shipped, _) = identity(one, 1, None, "1");
+    assert!(
+        zi_one >= 0.40 && zi_one > zi_one_shipped,
+        "one sensor z_I {zi_one} vs shipped {zi_one_shipped}"
+    );
+}
+
 #[test]
 fn a_recording_per_pipeline_source_or_a_clear_error() {
     let out = eval_live(
