@@ -197,27 +197,9 @@ fn the_shipped_model_on_held_out_people_booth_and_single_sensor() {
 /// three seeds 0.48 and 0.51, README "On what the sensor sees").
 #[test]
 fn the_spectral_head_model_names_people_better_than_the_shipped_one() {
-    // Booth identity top-1 by (z_I, X), one replay per model.
-    let top1 = |model: Option<&str>| {
-        let extra: Vec<&str> = model.map(|m| vec!["--model", m]).unwrap_or_default();
-        let o = eval_live_with(
-            "pipelines/booth-3-sensors.toml",
-            &set("enrol"),
-            &set("query"),
-            &extra,
-        );
-        assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
-        let r: serde_json::Value = serde_json::from_slice(&o.stdout).unwrap();
-        let of = |s: &str| {
-            let sp = r["spaces"]
-                .as_array()
-                .unwrap()
-                .iter()
-                .find(|x| x["space"] == s);
-            sp.unwrap()["identity_top1"].as_f64().unwrap()
-        };
-        (of("z_i"), of("x"))
-    };
+    // Booth identity top-1 by (z_I, X), one replay per model (the booth
+    // file names no subsets: one per frame).
+    let top1 = |model| identity("pipelines/booth-3-sensors.toml", 3, model, "1");
     let (zi, x) = top1(Some("models/small-views-spectral"));
     let (zi0, x0) = top1(None);
     assert!(zi >= 0.40 && zi > zi0, "z_I {zi} vs shipped {zi0}");

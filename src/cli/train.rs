@@ -197,7 +197,7 @@ pub struct LiveEvalArgs {
     pub model: Option<PathBuf>,
     /// Random subsets encoded and averaged per frame (default: the
     /// pipeline's `[model] subsets`, else 1), for enrolment and queries.
-    #[arg(long, value_parser = clap::value_parser!(u16).range(1..=64))]
+    #[arg(long, value_parser = clap::value_parser!(u16).range(1..=scantag::pipeline::config::MAX_SUBSETS as i64))]
     pub subsets: Option<u16>,
     /// Enrolment recordings, one per pipeline source, comma-separated, in
     /// the pipeline's source order.

@@ -181,6 +181,10 @@ pub struct PipelineConfig {
     pub sinks: Vec<SinkConfig>,
 }
 
+/// Most random subsets a frame may be encoded from (`[model] subsets`,
+/// `eval live --subsets`): each is one more cloud through the encoder.
+pub const MAX_SUBSETS: usize = 64;
+
 impl PipelineConfig {
     /// The `[preprocess]` steps as the pipeline runs them.
     pub fn preprocess_steps(&self) -> crate::preprocess::Steps {

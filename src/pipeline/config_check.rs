@@ -86,10 +86,6 @@ impl PipelineConfig {
     }
 }
 
-/// Most random subsets a frame may be encoded from (`[model] subsets`):
-/// each is one more cloud through the encoder.
-const MAX_SUBSETS: usize = 64;
-
 fn parse(path: &Path, text: &str, base: &Path) -> Result<PipelineConfig> {
     let here = Here { path, text };
     let raw: RawFile = toml::from_str(text).map_err(|e| {
@@ -140,12 +136,13 @@ fn parse(path: &Path, text: &str, base: &Path) -> Result<PipelineConfig> {
     let (voxel, outliers, crop) = preprocess(&here, raw.preprocess)?;
     let encoder_subsets = match &raw.model.subsets {
         None => 1,
-        Some(k) if (1..=MAX_SUBSETS).contains(k.get_ref()) => *k.get_ref(),
+        Some(k) if (1..=super::config::MAX_SUBSETS).contains(k.get_ref()) => *k.get_ref(),
         Some(k) => {
             return Err(here.at(
                 k.span(),
                 format!(
-                    "model.subsets must be in 1..={MAX_SUBSETS}, got {}",
+                    "model.subsets must be in 1..={}, got {}",
+                    super::config::MAX_SUBSETS,
                     k.get_ref()
                 ),
             ))

@@ -20,17 +20,7 @@ pub struct SpectrumTargets {
 
 fn log_spectrum(s: &Sample, n: usize) -> Result<Vec<f64>> {
     let r = &s.record;
-    if r.spectrum.len() < n {
-        return Err(Error::invalid(
-            "vae.spectrum_len",
-            format!(
-                "shape {} has {} eigenvalues, the AE's spectral head asks for {n}",
-                r.id,
-                r.spectrum.len()
-            ),
-        ));
-    }
-    r.spectrum[..n]
+    r.first_eigenvalues(n)?
         .iter()
         .map(|&l| {
             let v = l * r.area;

@@ -8,7 +8,7 @@ use burn::tensor::{Device, Tensor, TensorData};
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 
-use crate::error::{Error, Result};
+use crate::error::Result;
 use crate::train::ae::{batch_tensor, floats};
 use crate::train::config::{SpectrumUnits, TrainConfig};
 use crate::train::dataset::ShapeRecord;
@@ -76,21 +76,12 @@ pub fn encode_codes(
 /// # Errors
 /// When the record holds fewer than `n_l` eigenvalues.
 pub fn spectrum_target(record: &ShapeRecord, n_l: usize, units: SpectrumUnits) -> Result<Vec<f32>> {
-    if record.spectrum.len() < n_l {
-        return Err(Error::invalid(
-            "vae.spectrum_len",
-            format!(
-                "shape {} has {} eigenvalues, the config asks for {n_l}",
-                record.id,
-                record.spectrum.len()
-            ),
-        ));
-    }
     let per_unit = match units {
         SpectrumUnits::Area => record.area,
         SpectrumUnits::Metric => 1.0,
     };
-    Ok(record.spectrum[..n_l]
+    Ok(record
+        .first_eigenvalues(n_l)?
         .iter()
         .map(|l| (l * per_unit) as f32)
         .collect())

@@ -150,6 +150,26 @@ pub struct ShapeRecord {
     pub spectrum: Vec<f64>,
 }
 
+impl ShapeRecord {
+    /// The first `n` Laplace–Beltrami eigenvalues (raw, as computed on the
+    /// mesh), for a spectral target asked for by `vae.spectrum_len`.
+    ///
+    /// # Errors
+    /// When the record holds fewer than `n`.
+    pub fn first_eigenvalues(&self, n: usize) -> crate::Result<&[f64]> {
+        self.spectrum.get(..n).ok_or_else(|| {
+            crate::Error::invalid(
+                "vae.spectrum_len",
+                format!(
+                    "shape {} has {} eigenvalues, the config asks for {n}",
+                    self.id,
+                    self.spectrum.len()
+                ),
+            )
+        })
+    }
+}
+
 /// A dataset on disk.
 #[derive(Debug, Clone)]
 pub struct Dataset {
