@@ -410,3 +410,43 @@ fn logsumexp_is_stable() {
     close(v[0], 1000.0 + 2f64.ln(), 1e-6, "large");
     close(v[1], 0.0, 1e-6, "small");
 }
+
+/// `n` sharp posteriors in clusters of `copies` near-identical ones (an AE
+/// code's augmented copies), the cluster centres far apart.
+fn clustered_posteriors(rng: &mut ChaCha8Rng, n: usize, d: usize, copies: usize) -> [Vec<f64>; 2] {
+    let centres = rand_vec(rng, n.div_ceil(copies) * d, 3.0);
+    let mu: Vec<f64> = (0..n * d)
+        .map(|k| centres[(k / d / copies) * d + k % d] + rng.random_range(-0.01..0.01))
+        .collect();
+    [mu, vec![-6.0; n * d]]
+}
+
+#[test]
+fn exact_held_out_terms_meet_their_analytic_values() {
+    // #12: the validation columns compute the HFVAE terms with every
+    // held-out code in one batch, where the estimator is exact.
+    use scantag::train::validation::exact_hf_terms;
+    let (n, d, groups) = (400usize, 21usize, [4usize, 12, 5]);
+    // Every posterior the prior: q(z) = p(z), so all four terms are 0.
+    let zeros = vec![0.0; n * d];
+    let h = exact_hf_terms(t2(&zeros, n, d), t2(&zeros, n, d), &groups, 3).unwrap();
+    for (v, name) in h.iter().zip(["TC within", "KL", "I(x; z)", "TC between"]) {
+        close(*v, 0.0, 1e-4, name);
+    }
+    // 100 sharp, separated clusters of four copies: I(x; z) = log(N/4) in
+    // the limit (each code's posterior is shared by exactly its copies),
+    // below log N; the TCs are KLs, ≥ 0; the dimension-wise KL is > 0.
+    let mut rng = ChaCha8Rng::seed_from_u64(1212);
+    let [mu, lv] = clustered_posteriors(&mut rng, n, d, 4);
+    let [intra, kl, mi, tc] = exact_hf_terms(t2(&mu, n, d), t2(&lv, n, d), &groups, 7).unwrap();
+    close(
+        mi,
+        (n as f64 / 4.0).ln(),
+        0.02,
+        "I(x; z) of 100 separated clusters",
+    );
+    assert!(
+        tc >= 0.0 && intra >= 0.0 && kl > 0.0,
+        "TC {tc}, within {intra}, KL {kl}"
+    );
+}

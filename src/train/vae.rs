@@ -259,13 +259,12 @@ pub fn train_vae(run: &VaeRun) -> Result<VaeSummary> {
     // The best validation epoch so far by the selection criterion (its
     // weights are kept as `vae-best`): held-out l_v unless the labelled
     // diagnostic was asked for.
+    let col = |name: &str| columns.iter().position(|c| *c == name);
     let score_col = match cfg.vae.select {
-        EpochSelect::Disentanglement => columns.len() - 2,
-        EpochSelect::ValidationLoss | EpochSelect::Last => columns
-            .iter()
-            .position(|c| *c == "val_l_v")
-            .unwrap_or(columns.len() - 2),
-    };
+        EpochSelect::Disentanglement => col("val_score"),
+        EpochSelect::ValidationLoss | EpochSelect::Last => col("val_l_v"),
+    }
+    .unwrap_or(columns.len() - 2);
     let criterion = |v: &crate::train::validation::ValidationRow| match cfg.vae.select {
         EpochSelect::Disentanglement => v.score(),
         EpochSelect::ValidationLoss | EpochSelect::Last => v.l_v,

@@ -1,23 +1,42 @@
 //! Per-epoch validation of a GDVAE run on bodies held out of the training
-//! split (never the test split): held-out `L_V` and spectral loss, and the
-//! retrieval protocol's E_β / E_θ via z_E and z_I, combined into the
-//! disentanglement score that `select = "disentanglement"` picks epochs by.
+//! split (never the test split): held-out `L_V` and spectral loss, the
+//! HFVAE terms computed exactly on the held-out codes, and the retrieval
+//! protocol's E_β / E_θ via z_E and z_I, combined into the disentanglement
+//! score that `select = "disentanglement"` picks epochs by.
+//!
+//! Why the exact HFVAE terms (#12): the training log's `tc_inter`,
+//! `mutual_info`, … are the stratified *minibatch* estimates the loss
+//! optimises (a batch of 250 standing for all training codes). The log of
+//! an unbiased sum is biased, differently for the joint and for each group,
+//! and the logged TC between groups went negative (−0.28 on
+//! `small-views-metric`) though the true one is a KL. With the whole
+//! held-out set in one batch the estimator is exact (`hfvae_terms` at B =
+//! N), so these columns keep their bounds — TC ≥ 0 and KL ≥ 0 up to one
+//! sample's noise, I(x; z) ≤ log N — and show what the training columns
+//! estimate, on codes the model did not train on.
 
 use burn::module::Module;
-use burn::tensor::Device;
+use burn::tensor::{Device, Tensor};
+use rand::SeedableRng;
+use rand_chacha::ChaCha8Rng;
+use rand_distr::{Distribution, StandardNormal};
 
 use crate::error::Result;
 use crate::train::ae::floats;
 use crate::train::codes::{batch, CodeSet};
 use crate::train::config::TrainConfig;
 use crate::train::eval::RetrievalTruth;
-use crate::train::losses::{spectral_loss, vae_reconstruction};
+use crate::train::losses::{hfvae_terms, spectral_loss, vae_reconstruction};
 use crate::train::nets::Gdvae;
 
 /// Metric columns a validation adds to the VAE log, in [`ValidationRow::values`] order.
-pub const VALIDATION_COLUMNS: [&str; 7] = [
+pub const VALIDATION_COLUMNS: [&str; 11] = [
     "val_l_v",
     "val_spectral",
+    "val_tc_intra",
+    "val_kl_dim",
+    "val_mutual_info",
+    "val_tc_inter",
     "val_eb_ze",
     "val_eb_zi",
     "val_et_ze",
@@ -27,6 +46,10 @@ pub const VALIDATION_COLUMNS: [&str; 7] = [
 
 /// Neighbours per query, as in the paper's protocol.
 const K: usize = 3;
+
+/// Held-out codes the exact HFVAE terms use at most (the first ones): the
+/// estimator holds a `[n, n, D]` table, 84 MB at 1,000 codes of 21 dims.
+pub const EXACT_HF_MAX: usize = 1000;
 
 /// The held-out codes and, for bodies, their ground truth.
 #[derive(Debug, Clone)]
@@ -44,6 +67,11 @@ pub struct ValidationRow {
     pub l_v: f64,
     /// Spectral loss.
     pub spectral: f64,
+    /// HFVAE terms, exact on the held-out codes: Σ_g TC(z_g), Σ KL(q(z_d) ‖
+    /// p(z_d)), I(x; z) (≤ log n), TC(z) between groups.
+    pub hf: [f64; 4],
+    /// Held-out codes the HFVAE terms were computed on (`n` of the bound).
+    pub hf_codes: usize,
     /// Normalised E_β retrieving by z_E.
     pub eb_ze: f64,
     /// … by z_I.
@@ -59,6 +87,8 @@ impl ValidationRow {
     pub const NONE: ValidationRow = ValidationRow {
         l_v: f64::NAN,
         spectral: f64::NAN,
+        hf: [f64::NAN; 4],
+        hf_codes: 0,
         eb_ze: f64::NAN,
         eb_zi: f64::NAN,
         et_ze: f64::NAN,
@@ -72,10 +102,14 @@ impl ValidationRow {
     }
 
     /// The row's values in [`VALIDATION_COLUMNS`] order.
-    pub fn values(&self) -> [f64; 7] {
+    pub fn values(&self) -> [f64; 11] {
         [
             self.l_v,
             self.spectral,
+            self.hf[0],
+            self.hf[1],
+            self.hf[2],
+            self.hf[3],
             self.eb_ze,
             self.eb_zi,
             self.et_ze,
@@ -117,9 +151,18 @@ impl Validation {
             .forward(mu.clone().narrow(1, a.z_r + a.z_e, a.z_i))
             .mul_scalar(cfg.vae.spectrum_scale);
         let spectral = floats(spectral_loss(l, pred).mean())?[0] as f64;
+        let n = set.len.min(EXACT_HF_MAX);
+        let hf = exact_hf_terms(
+            post.mu().narrow(0, 0, n),
+            post.logvar().narrow(0, 0, n),
+            &[a.z_r, a.z_e, a.z_i],
+            cfg.seed,
+        )?;
         let mut row = ValidationRow {
             l_v,
             spectral,
+            hf,
+            hf_codes: n,
             ..ValidationRow::NONE
         };
         if let Some(truth) = &self.truth {
@@ -135,4 +178,35 @@ impl Validation {
         }
         Ok(row)
     }
+}
+
+/// The HFVAE terms of [`hfvae_terms`] with the `n` codes as the whole
+/// dataset (B = N: the exact aggregate posterior), one sample `z = μ + σ ε`
+/// per code. `ε` comes from its own generator seeded by `seed`, not from the
+/// backend's, so validating never moves the training's random stream and
+/// every epoch sees the same noise.
+///
+/// # Errors
+/// When a tensor cannot be read back.
+pub fn exact_hf_terms(
+    mu: Tensor<2>,
+    logvar: Tensor<2>,
+    groups: &[usize],
+    seed: u64,
+) -> Result<[f64; 4]> {
+    let [n, d] = mu.dims();
+    let mut rng = ChaCha8Rng::seed_from_u64(seed ^ 0x4846_5641_4500);
+    let eps: Vec<f32> = (0..n * d)
+        .map(|_| StandardNormal.sample(&mut rng))
+        .collect();
+    let eps = Tensor::<1>::from_floats(eps.as_slice(), &mu.device()).reshape([n, d]);
+    let z = mu.clone() + logvar.clone().mul_scalar(0.5).exp() * eps;
+    let h = hfvae_terms(z, mu, logvar, groups, n);
+    let one = |t: Tensor<1>| -> Result<f64> { Ok(floats(t)?[0] as f64) };
+    Ok([
+        one(h.tc_intra)?,
+        one(h.kl_dim)?,
+        one(h.mutual_info)?,
+        one(h.tc_inter)?,
+    ])
 }
