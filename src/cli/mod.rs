@@ -57,6 +57,7 @@ pub enum Command {
     /// Replay a recording's frames (one JSON line per frame on stdout).
     Replay(recording::ReplayArgs),
     /// Model folders (`model init`: an untrained folder that exercises every path).
+    #[cfg(feature = "onnx")]
     Model(model::ModelArgs),
     /// Print the codes (R, X, z_R, z_E, z_I) of a cloud or mesh after the model's preprocessing.
     Encode(model::EncodeArgs),
@@ -98,6 +99,7 @@ pub fn run(cli: Cli) -> anyhow::Result<()> {
         Command::Record(a) => recording::run_record(a),
         Command::Inspect(a) => recording::run_inspect(a),
         Command::Replay(a) => recording::run_replay(a),
+        #[cfg(feature = "onnx")]
         Command::Model(a) => model::run_model(a),
         Command::Encode(a) => model::run_encode(a),
         Command::Gallery(a) => gallery::run_gallery(a),

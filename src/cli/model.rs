@@ -1,14 +1,24 @@
-//! `scantag model init` (an untrained model folder) and `scantag encode`.
+//! `scantag model init` (an untrained model folder), `scantag model nnef`
+//! (a folder's graphs in tract's NNEF form, for builds without ONNX) and
+//! `scantag encode`.
 
 use std::path::PathBuf;
 
 use anyhow::Context;
-use clap::{Args, Subcommand};
+use clap::Args;
+#[cfg(feature = "onnx")]
+use clap::Subcommand;
 
 use scantag::cloud;
-use scantag::model::{write_folder, ArchSpec, DecoderWeights, Encoder, EncoderWeights, ModelCard};
+use scantag::model::Encoder;
+#[cfg(feature = "onnx")]
+use scantag::model::{
+    write_folder, ArchSpec, DecoderWeights, EncoderWeights, ModelCard, ModelFormat,
+};
+#[cfg(feature = "onnx")]
 use scantag::preprocess::Centering;
 
+#[cfg(feature = "onnx")]
 /// `scantag model ...`
 #[derive(Debug, Args)]
 pub struct ModelArgs {
@@ -17,14 +27,34 @@ pub struct ModelArgs {
     pub command: ModelCommand,
 }
 
+#[cfg(feature = "onnx")]
 /// Model subcommands.
 #[derive(Debug, Subcommand)]
 pub enum ModelCommand {
     /// Write a model folder with seeded random (untrained) weights of the
     /// `small` architecture: it exercises every path, it means nothing.
     Init(InitArgs),
+    /// Write `encoder.nnef.tar` (and with --decoder `decoder.nnef.tar`)
+    /// beside a folder's ONNX graphs: tract's NNEF form of the same typed
+    /// graph, deterministic bytes. Checks that the NNEF encoder gives the
+    /// ONNX one's codes and prints what was written. Builds without the
+    /// `onnx` feature (boards) read only these.
+    Nnef(NnefArgs),
 }
 
+#[cfg(feature = "onnx")]
+/// `scantag model nnef`.
+#[derive(Debug, Args)]
+pub struct NnefArgs {
+    /// Model folder (holds encoder.onnx, decoder.onnx, model.json).
+    pub dir: PathBuf,
+    /// Also write `decoder.nnef.tar` (pose transfer, interpolation and
+    /// sampling on a board; tagging needs the encoder only).
+    #[arg(long)]
+    pub decoder: bool,
+}
+
+#[cfg(feature = "onnx")]
 /// `scantag model init`.
 #[derive(Debug, Args)]
 pub struct InitArgs {
@@ -39,8 +69,47 @@ pub struct InitArgs {
     pub points: usize,
 }
 
+#[cfg(feature = "onnx")]
 pub fn run_model(a: ModelArgs) -> anyhow::Result<()> {
     match a.command {
+        ModelCommand::Nnef(n) => {
+            let mut out = Vec::new();
+            let stems: &[&str] = if n.decoder {
+                &["encoder", "decoder"]
+            } else {
+                &["encoder"]
+            };
+            for stem in stems {
+                let p = scantag::model::plan::write_nnef(&n.dir, stem)?;
+                out.push(serde_json::json!({
+                    "path": p,
+                    "bytes": std::fs::metadata(&p).map(|m| m.len()).unwrap_or(0),
+                }));
+            }
+            let cloud: Vec<[f32; 3]> = (0..256)
+                .map(|i| {
+                    let t = i as f32 * 0.1;
+                    [t.sin() * 0.3, t.cos() * 0.3, (i as f32 / 256.0) - 0.5]
+                })
+                .collect();
+            let a = Encoder::load_format(&n.dir, ModelFormat::Onnx)?.encode(&cloud)?;
+            let b = Encoder::load_format(&n.dir, ModelFormat::Nnef)?.encode(&cloud)?;
+            let diff =
+                a.x.iter()
+                    .chain(&a.z())
+                    .zip(b.x.iter().chain(&b.z()))
+                    .map(|(p, q)| (p - q).abs())
+                    .fold(0f32, f32::max);
+            anyhow::ensure!(
+                diff <= 1e-5,
+                "the NNEF encoder's codes differ from the ONNX one's by {diff}"
+            );
+            println!(
+                "{}",
+                serde_json::json!({"written": out, "max_code_difference": diff})
+            );
+            Ok(())
+        }
         ModelCommand::Init(i) => {
             let arch = ArchSpec::small();
             let card = ModelCard {

@@ -1,14 +1,16 @@
-//! The decoder at run time: `decoder.onnx` loaded with tract, checked
+//! The decoder at run time: `decoder.onnx` (or its NNEF form,
+//! [`super::plan`]) loaded with tract, checked
 //! against `model.json`, turning codes `(z_R, z_E, z_I)` into points — what
 //! pose transfer, interpolation and sampling run on.
 
 use std::path::{Path, PathBuf};
 use std::sync::Arc;
 
-use tract_onnx::prelude::*;
+use tract_nnef::prelude::*;
 
 use super::decoder_weights::{DecoderOutput, DECODER_INPUTS, DECODER_OUTPUTS};
-use super::encoder::{load_checked, model_err, read_card};
+use super::encoder::read_card;
+use super::plan::{load_plan, model_err, ModelFormat};
 use super::spec::ModelCard;
 use crate::{Error, Result};
 
@@ -23,14 +25,22 @@ pub struct Decoder {
 }
 
 impl Decoder {
-    /// Loads `DIR/decoder.onnx` and checks its inputs and outputs.
+    /// Loads `DIR/decoder.onnx` (or its NNEF form, as
+    /// [`super::Encoder::load`] chooses) and checks its inputs and outputs.
     ///
     /// # Errors
     /// [`Error::Model`] naming the file and the mismatch.
     pub fn load(dir: &Path) -> Result<Decoder> {
+        Decoder::load_format(dir, ModelFormat::Auto)
+    }
+
+    /// [`Decoder::load`] from the graph form `format` names.
+    ///
+    /// # Errors
+    /// As [`Decoder::load`].
+    pub fn load_format(dir: &Path, format: ModelFormat) -> Result<Decoder> {
         let card = read_card(dir)?;
-        let path = dir.join("decoder.onnx");
-        let plan = load_checked(&path, &DECODER_INPUTS, &DECODER_OUTPUTS)?;
+        let (plan, path) = load_plan(dir, "decoder", format, &DECODER_INPUTS, &DECODER_OUTPUTS)?;
         let dec = Decoder {
             plan,
             card,

@@ -4,8 +4,10 @@
 
 use rand::SeedableRng;
 use serde::{Deserialize, Serialize};
+#[cfg(feature = "onnx")]
 use tract_onnx::pb;
 
+#[cfg(feature = "onnx")]
 use super::onnx::{value_info, Dim, GraphBuilder};
 use super::spec::ArchSpec;
 use super::weights::{relu_stack, Linear, Mlp, QUAT_EPS};
@@ -127,6 +129,7 @@ impl DecoderWeights {
     }
 }
 
+#[cfg(feature = "onnx")]
 fn head(g: &mut GraphBuilder, x: &str, h: &Head, output: Option<&str>) -> String {
     let mut cur = x.to_string();
     for l in &h.hidden {
@@ -137,6 +140,7 @@ fn head(g: &mut GraphBuilder, x: &str, h: &Head, output: Option<&str>) -> String
 
 /// The decoder graph: `z_r [B, |z_R|]`, `z_e`, `z_i` → `R_hat [B, 4]`,
 /// `X_hat [B, L]`, `points [B, M, 3]`.
+#[cfg(feature = "onnx")]
 pub fn decoder_model(w: &DecoderWeights, spec: &ArchSpec) -> pb::ModelProto {
     let mut g = GraphBuilder::default();
     let q = head(&mut g, "z_r", &w.rot, None);

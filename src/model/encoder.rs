@@ -1,15 +1,17 @@
-//! The encoder at run time: `encoder.onnx` loaded with tract (symbolic batch
-//! and point counts, one optimised plan shared across threads), checked
-//! against `model.json` before use, turning clouds into [`Codes`].
+//! The encoder at run time: `encoder.onnx` (or its NNEF form,
+//! [`super::plan`]) loaded with tract (symbolic batch and point counts, one
+//! optimised plan shared across threads), checked against `model.json`
+//! before use, turning clouds into [`Codes`].
 
 use std::path::{Path, PathBuf};
 use std::sync::Arc;
 
 use serde::{Deserialize, Serialize};
-use tract_onnx::prelude::*;
+use tract_nnef::prelude::*;
 
+use super::plan::model_err;
+use super::plan::{load_plan, ModelFormat};
 use super::spec::{ModelCard, ENCODER_OUTPUTS};
-use super::weights::EncoderWeights;
 use crate::{Error, Result};
 
 /// The codes of one cloud: the AE's (R, X) and the GDVAE's posterior means
@@ -105,14 +107,9 @@ pub struct Encoder {
     pub card: ModelCard,
     /// The folder.
     pub dir: PathBuf,
-}
-
-/// An [`Error::Model`] naming `path`.
-pub(crate) fn model_err(path: &Path, message: impl Into<String>) -> Error {
-    Error::Model {
-        path: path.to_path_buf(),
-        message: message.into(),
-    }
+    /// The graph file the plan was read from (`encoder.onnx` or
+    /// `encoder.nnef.tar`).
+    pub graph: PathBuf,
 }
 
 /// Reads and validates `model.json`.
@@ -140,72 +137,30 @@ pub fn read_card(dir: &Path) -> Result<ModelCard> {
     Ok(card)
 }
 
-/// Loads an ONNX file with tract, checks its input and output names, and
-/// returns the optimised plan (shared by the encoder and the decoder).
-///
-/// # Errors
-/// [`Error::Model`] naming the file: missing, not ONNX, wrong names, or
-/// not optimisable.
-pub(crate) fn load_checked(
-    path: &Path,
-    inputs: &[&str],
-    outputs: &[&str],
-) -> Result<Arc<TypedRunnableModel>> {
-    if !path.exists() {
-        return Err(model_err(path, "missing"));
-    }
-    let model = tract_onnx::onnx()
-        .model_for_path(path)
-        .map_err(|e| model_err(path, format!("not a loadable ONNX model: {e}")))?;
-    let got_in: Vec<String> = model
-        .input_outlets()
-        .map_err(|e| model_err(path, e.to_string()))?
-        .iter()
-        .map(|o| model.node(o.node).name.clone())
-        .collect();
-    if got_in != inputs {
-        return Err(model_err(
-            path,
-            format!("inputs {got_in:?}, expected {inputs:?}"),
-        ));
-    }
-    let got_out: Vec<String> = model
-        .output_outlets()
-        .map_err(|e| model_err(path, e.to_string()))?
-        .iter()
-        .map(|o| {
-            model
-                .outlet_label(*o)
-                .map(str::to_string)
-                .unwrap_or_else(|| model.node(o.node).name.clone())
-        })
-        .collect();
-    if got_out != outputs {
-        return Err(model_err(
-            path,
-            format!("outputs {got_out:?}, expected {outputs:?}"),
-        ));
-    }
-    model
-        .into_optimized()
-        .and_then(|m| m.into_runnable())
-        .map_err(|e| model_err(path, format!("cannot optimise: {e}")))
-}
-
 impl Encoder {
-    /// Loads `DIR/encoder.onnx` and checks it against `DIR/model.json`:
-    /// input `points [B, N, 3]`, the eight outputs by name, and their widths.
+    /// Loads `DIR/encoder.onnx` (or, where this build reads no ONNX or the
+    /// folder has none, `DIR/encoder.nnef.tar`) and checks it against
+    /// `DIR/model.json`: input `points [B, N, 3]`, the eight outputs by
+    /// name, and their widths.
     ///
     /// # Errors
     /// [`Error::Model`] naming the file and the mismatch.
     pub fn load(dir: &Path) -> Result<Encoder> {
+        Encoder::load_format(dir, ModelFormat::Auto)
+    }
+
+    /// [`Encoder::load`] from the graph form `format` names.
+    ///
+    /// # Errors
+    /// As [`Encoder::load`].
+    pub fn load_format(dir: &Path, format: ModelFormat) -> Result<Encoder> {
         let card = read_card(dir)?;
-        let path = dir.join("encoder.onnx");
-        let plan = load_checked(&path, &["points"], &ENCODER_OUTPUTS)?;
+        let (plan, path) = load_plan(dir, "encoder", format, &["points"], &ENCODER_OUTPUTS)?;
         let enc = Encoder {
             plan,
             card,
             dir: dir.to_path_buf(),
+            graph: path.clone(),
         };
         // Widths are checked on a dry run: symbolic shapes say little.
         let probe = enc.encode(&[[0.1, 0.2, 0.3], [-0.2, 0.0, 0.5], [0.3, -0.4, 0.1]])?;
@@ -331,16 +286,18 @@ impl Encoder {
     }
 }
 
-/// Writes a model folder (encoder.onnx, decoder.onnx, model.json)
-/// atomically, file by file; model.json last, so a folder with a card is
-/// complete.
+/// Writes a model folder (encoder.onnx, decoder.onnx, the encoder's NNEF
+/// form for builds without ONNX, model.json) atomically, file by file; model.json last, so a folder with
+/// a card is complete.
 ///
 /// # Errors
-/// [`Error::Io`] naming the file.
+/// [`Error::Io`] naming the file; [`Error::Model`] if a graph cannot be
+/// written as NNEF.
+#[cfg(feature = "onnx")]
 pub fn write_folder(
     dir: &Path,
     card: &ModelCard,
-    weights: &EncoderWeights,
+    weights: &super::weights::EncoderWeights,
     decoder: &super::decoder_weights::DecoderWeights,
 ) -> Result<()> {
     std::fs::create_dir_all(dir).map_err(|e| Error::io(dir, e))?;
@@ -348,6 +305,7 @@ pub fn write_folder(
     crate::cloud::write_atomically(&dir.join("encoder.onnx"), |w| w.write_all(&bytes))?;
     let bytes = super::onnx::to_bytes(&super::decoder_weights::decoder_model(decoder, &card.arch));
     crate::cloud::write_atomically(&dir.join("decoder.onnx"), |w| w.write_all(&bytes))?;
+    super::plan::write_nnef(dir, "encoder")?;
     let json =
         serde_json::to_vec_pretty(card).map_err(|e| Error::invalid("model.json", e.to_string()))?;
     crate::cloud::write_atomically(&dir.join("model.json"), |w| w.write_all(&json))

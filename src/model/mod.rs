@@ -1,19 +1,26 @@
 //! Models: the architecture ([`spec`]), plain weights with reference forward
 //! passes ([`weights`]: layers and the encoder; [`decoder_weights`]), the
-//! ONNX graphs written from them ([`onnx`]), and the tract runtimes that
-//! load a model folder: [`encoder`] (clouds → codes) and [`decoder`] (codes
-//! → points). This is the only module that imports tract.
+//! ONNX graphs written from them (`onnx`, behind the `onnx` feature), the
+//! loading of a graph in either of its forms, ONNX or NNEF ([`plan`]), and
+//! the tract runtimes that load a model folder: [`encoder`] (clouds →
+//! codes) and [`decoder`] (codes → points). This is the only module that
+//! imports tract.
 
 pub mod decoder;
 pub mod decoder_weights;
 pub mod encoder;
 pub mod latent;
+#[cfg(feature = "onnx")]
 pub mod onnx;
+pub mod plan;
 pub mod spec;
 pub mod weights;
 
 pub use decoder::Decoder;
 pub use decoder_weights::DecoderWeights;
-pub use encoder::{read_card, write_folder, Codes, Encoder};
+#[cfg(feature = "onnx")]
+pub use encoder::write_folder;
+pub use encoder::{read_card, Codes, Encoder};
+pub use plan::ModelFormat;
 pub use spec::{ArchSpec, ModelCard};
 pub use weights::EncoderWeights;
