@@ -17,10 +17,11 @@ const ROOT: &str = env!("CARGO_MANIFEST_DIR");
 const SENSORS: [&str; 3] = ["front", "back-left", "back-right"];
 
 /// The shipped model's booth identity top-1 by z_I on these recordings
-/// must not fall below this (measured 0.32 = 19 of 60, chance 0.10; the
-/// model before it, selected with labels, 0.17). #13's bar is 0.85: raise
-/// this when a model that meets it ships.
-const SHIPPED_BOOTH_TOP1_FLOOR: f64 = 0.25;
+/// (`models/small-views-metric` through `pipelines/booth-3-sensors.toml`,
+/// 8 averaged subsets) must not fall below this: measured 0.78 = 47 of 60
+/// (chance 0.10; the whole-body model shipped before it, 0.32). #13's bar
+/// is 0.90: raise this when a model that meets it ships.
+const SHIPPED_BOOTH_TOP1_FLOOR: f64 = 0.70;
 
 fn set(name: &str) -> Vec<PathBuf> {
     SENSORS
@@ -87,8 +88,12 @@ fn the_true_spectrum_is_the_ceiling_of_a_spectral_code() {
     for space in ["x", "z_e", "z_i"] {
         assert!(readout[space].as_f64().is_some(), "{readout}");
     }
-    let ze = readout["z_e"].as_f64().unwrap();
-    assert!(ze > 0.8, "the pose code reads out the spectrum at {ze}");
+    // The shape code reads the spectrum out better than the pose code does.
+    let (ze, zi) = (
+        readout["z_e"].as_f64().unwrap(),
+        readout["z_i"].as_f64().unwrap(),
+    );
+    assert!(zi < ze, "spectrum read out of z_I at {zi}, of z_E at {ze}");
     // Without the flag there is no such space.
     let plain = eval_live(
         "pipelines/replay.toml",
@@ -166,7 +171,7 @@ fn the_shipped_model_on_held_out_people_booth_and_single_sensor() {
     );
     assert!(zi["identity_top3"].as_f64().unwrap() >= top1);
     // The one-number baseline is scored too, and the booth's z_I beats it
-    // (measured 0.32 vs 0.22).
+    // (measured 0.78 vs 0.22).
     let height = space(&r, "height")["identity_top1"].as_f64().unwrap();
     assert!(top1 > height, "z_I {top1} vs height alone {height}");
     // The same evaluation twice: identical (lossless, deterministic replay).
@@ -192,18 +197,18 @@ fn the_shipped_model_on_held_out_people_booth_and_single_sensor() {
 
 /// `models/small-views-spectral` (#13: views, a spectral head on the AE;
 /// seed 0 of three, committed because it was the first, not the best): its
-/// booth identity by z_I and by X beat the shipped model's on the same
+/// booth identity by z_I and by X beat the whole-body model's
+/// (`models/small-bodies`, the default before session 14) on the same
 /// recordings (measured 0.45 and 0.57 against 0.32 and 0.15; mean over
 /// three seeds 0.48 and 0.51, README "On what the sensor sees").
 #[test]
-fn the_spectral_head_model_names_people_better_than_the_shipped_one() {
-    // Booth identity top-1 by (z_I, X), one replay per model (the booth
-    // file names no subsets: one per frame).
-    let top1 = |model| identity("pipelines/booth-3-sensors.toml", 3, model, "1");
-    let (zi, x) = top1(Some("models/small-views-spectral"));
-    let (zi0, x0) = top1(None);
-    assert!(zi >= 0.40 && zi > zi0, "z_I {zi} vs shipped {zi0}");
-    assert!(x >= 0.45 && x > x0, "X {x} vs shipped {x0}");
+fn the_spectral_head_model_names_people_better_than_the_whole_body_one() {
+    // Booth identity top-1 by (z_I, X), one subset per frame.
+    let top1 = |model| identity("pipelines/booth-3-sensors.toml", 3, Some(model), "1");
+    let (zi, x) = top1("models/small-views-spectral");
+    let (zi0, x0) = top1("models/small-bodies");
+    assert!(zi >= 0.40 && zi > zi0, "z_I {zi} vs whole-body {zi0}");
+    assert!(x >= 0.45 && x > x0, "X {x} vs whole-body {x0}");
 }
 
 /// Identity top-1 by (z_I, X) of `model` (None: the pipeline's) with
@@ -233,31 +238,31 @@ fn identity(pipeline: &str, sensors: usize, model: Option<&str>, subsets: &str) 
     (of("z_i"), of("x"))
 }
 
-/// `models/small-views-metric` (#13: the spectral-head AE trained 40
-/// epochs, z_I tied to the metric spectrum) with 8 averaged subsets per
-/// frame (`--subsets 8`, `[model] subsets`) names more of the ten people
-/// than the shipped model does as shipped, on the booth and with one
-/// sensor (measured 0.62 and 0.52 against 0.32 and 0.17; README "Averaged
-/// subsets, a longer AE, metric spectra"), and the averaging itself is
-/// what lifts X on the booth (0.70 against 0.53 with one subset).
+/// The shipped `models/small-views-metric` (#13: the spectral-head AE
+/// trained 40 epochs, z_I tied to the metric spectrum, the GDVAE 40 epochs)
+/// with the pipelines' 8 averaged subsets per frame names more of the ten
+/// people than the whole-body model shipped before it, on the booth and
+/// with one sensor (measured 0.78 and 0.65 against 0.32 and 0.17; README
+/// "Forty GDVAE epochs"), and the averaging itself is what lifts X on the
+/// booth (0.70 against 0.53 with one subset).
 #[test]
 fn averaged_subsets_and_the_metric_model_name_more_people() {
     let booth = "pipelines/booth-3-sensors.toml";
     let one = "pipelines/replay.toml";
-    let model = Some("models/small-views-metric");
-    let (zi, x) = identity(booth, 3, model, "8");
-    let (zi_shipped, _) = identity(booth, 3, None, "1");
+    let before = Some("models/small-bodies");
+    let (zi, x) = identity(booth, 3, None, "8");
+    let (zi_before, _) = identity(booth, 3, before, "1");
     assert!(
-        zi >= 0.50 && zi > zi_shipped,
-        "booth z_I {zi} vs shipped {zi_shipped}"
+        zi >= SHIPPED_BOOTH_TOP1_FLOOR && zi > zi_before,
+        "booth z_I {zi} vs whole-body {zi_before}"
     );
-    let (_, x1) = identity(booth, 3, model, "1");
+    let (_, x1) = identity(booth, 3, None, "1");
     assert!(x > x1, "booth X {x} with 8 subsets vs {x1} with one");
-    let (zi_one, _) = identity(one, 1, model, "8");
-    let (zi_one_shipped, _) = identity(one, 1, None, "1");
+    let (zi_one, _) = identity(one, 1, None, "8");
+    let (zi_one_before, _) = identity(one, 1, before, "1");
     assert!(
-        zi_one >= 0.40 && zi_one > zi_one_shipped,
-        "one sensor z_I {zi_one} vs shipped {zi_one_shipped}"
+        zi_one >= 0.55 && zi_one > zi_one_before,
+        "one sensor z_I {zi_one} vs whole-body {zi_one_before}"
     );
 }
 

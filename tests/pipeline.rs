@@ -160,7 +160,7 @@ fn replay_config(out: &Path) -> PipelineConfig {
     // Paths in the file are relative to the repository root.
     cfg.sources[0].spec =
         SourceSpec::recording(Path::new(ROOT).join("recordings/front-3people.mcap"));
-    cfg.model = Path::new(ROOT).join("models/small-bodies");
+    cfg.model = Path::new(ROOT).join(&cfg.model);
     if let Some(g) = cfg.gallery.as_mut() {
         g.source = GallerySource::File(Path::new(ROOT).join("recordings/3people-enrolled.gallery"));
     }
@@ -176,11 +176,13 @@ fn run_to_end(cfg: &PipelineConfig) -> scantag::pipeline::RunSummary {
     run(cfg, Arc::new(AtomicBool::new(false)), None).unwrap()
 }
 
-/// The tags `pipelines/replay.toml` gave when the pipeline became typed
-/// stages (#15): the same bytes as the build before that redesign, once the
-/// new `similarity` and `members` fields are taken out (checked then with
-/// both release builds). Rewrite with `SCANTAG_BLESS=1 cargo test --test
-/// pipeline replay_tags_match` after a change that is meant to move them.
+/// The tags `pipelines/replay.toml` gives: recorded when the pipeline became
+/// typed stages (#15; the same bytes as the build before that redesign,
+/// once the new `similarity` and `members` fields are taken out), and
+/// rewritten in session 14 when the file's model became
+/// `models/small-views-metric` with 8 averaged subsets (#13). Rewrite with
+/// `SCANTAG_BLESS=1 cargo test --test pipeline replay_tags_match` after a
+/// change that is meant to move them.
 const GOLDEN_TAGS: &str = "tests/data/replay-tags.jsonl";
 
 /// Codes may differ in their last bits on another CPU (tract picks its
