@@ -2,8 +2,12 @@
 # The pipeline on one core (issue #16 item 5, BENCHMARKS.md "Pipeline on one
 # core"): `recordings/front-640x400.mcap` (40 frames, 640×400, one person)
 # replayed through the shipped chain — its recorded extrinsic, crop, 1 cm
-# voxels, outliers (k 20, 2σ), the model's resampling to N and encoding with
-# models/small-bodies, shape + pose lookups in the shipped gallery, JSON
+# voxels, outliers (k 20, 2σ), the model's resampling to N and encoding
+# with the shipped model (the `small` architecture, as models/small-bodies
+# was until session 14) on ONE subset per frame — the file's `subsets = 8`
+# is set to 1 here, so the figures stay comparable with the earlier rows and
+# measure what a sensor costs, not the averaging (8 subsets: BENCHMARKS
+# "The cost of averaged subsets") —, shape + pose lookups in the shipped gallery, JSON
 # lines to a file — with every thread of the process pinned to one core
 # (`taskset -c CORE`). Lossless replay mode, unpaced: frames/s is what one
 # core sustains. Each run's summary gives each stage's thread CPU per frame
@@ -26,8 +30,10 @@ else
 fi
 work=$(mktemp -d); trap 'rm -rf "$work"' EXIT
 sed -e 's#^url = "recordings/front-3people.mcap"#url = "recordings/front-640x400.mcap"#' \
-    -e "s#^path = \"-\"#path = \"$work/tags.jsonl\"#" pipelines/replay.toml > "$work/p.toml"
+    -e "s#^path = \"-\"#path = \"$work/tags.jsonl\"#" \
+    -e 's#^subsets = [0-9]*#subsets = 1#' pipelines/replay.toml > "$work/p.toml"
 grep -q front-640x400 "$work/p.toml"
+grep -q '^subsets = 1' "$work/p.toml"
 for i in $(seq "$runs"); do
   rm -f "$work/tags.jsonl"
   taskset -c "$core" "$bin" run "$work/p.toml" 2>&1 >/dev/null | sed -n 's/^summary: //p' > "$work/s$i.json"
