@@ -6,6 +6,7 @@
 //! conversion writes (no drift after a model changes), and a folder without
 //! the asked-for form is a clear error naming the file.
 
+#![cfg(feature = "onnx")]
 #![allow(clippy::unwrap_used, clippy::expect_used)] // test code: a panic is the failure report
 
 use std::path::{Path, PathBuf};

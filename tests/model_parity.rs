@@ -4,6 +4,7 @@
 //! inputs of several N; batching equals one-by-one; wrong model folders are
 //! refused with a message naming the file and the mismatch.
 
+#![cfg(feature = "onnx")]
 #![allow(clippy::unwrap_used, clippy::expect_used)] // test code: a panic is the failure report
 
 use rand::{Rng, SeedableRng};
