@@ -142,8 +142,12 @@ fn mismatched_or_broken_model_folders_are_refused() {
         .expect("damage refused")
         .to_string();
     assert!(e.contains("encoder.onnx"), "{e}");
-    // Missing files and a malformed card.
+    // Missing files and a malformed card. Without encoder.onnx the NNEF
+    // form that write_folder also wrote is read; without either, an error.
     std::fs::remove_file(d.path().join("encoder.onnx")).unwrap();
+    let from_nnef = Encoder::load(d.path()).unwrap();
+    assert!(from_nnef.graph.ends_with("encoder.nnef.tar"));
+    std::fs::remove_file(d.path().join("encoder.nnef.tar")).unwrap();
     assert!(Encoder::load(d.path())
         .err()
         .unwrap()
