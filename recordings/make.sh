@@ -38,7 +38,7 @@ record front-640x400 40 --extrinsic "$front" --seed 8 --people 1 --hold 20 --wid
 # seed 70), 5 frames per pose; and the gallery pipelines/replay.toml queries,
 # encoded through that pipeline's own preprocessing.
 record enrol-3people 45 --extrinsic "$front" --seed 7 --pose-seed 70 --people 3 --hold 5
-"$scantag" gallery build --model models/small-views-metric --from recordings/enrol-3people.mcap \
+"$scantag" gallery build --model models/small-views-zeta --from recordings/enrol-3people.mcap \
   --pipeline pipelines/replay.toml --out recordings/3people-enrolled.gallery
 echo "recordings/3people-enrolled.gallery: $(stat -c %s recordings/3people-enrolled.gallery) bytes"
 fi
