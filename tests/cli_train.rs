@@ -186,6 +186,27 @@ fn train_resume_export_and_refusals() {
         "epoch {best} of {scores:?} should be exported: {meta}"
     );
     assert!(m.join("vae-best.weights.bpk").exists());
+    // The exact held-out HFVAE terms (#12) keep their bounds every epoch:
+    // I(x; z) ≤ log N of the 10 validation codes, the TCs and the
+    // dimension-wise KL ≥ 0 up to one sample's noise.
+    let col = |c: &str| -> Vec<f64> {
+        log_column(&m, c)
+            .iter()
+            .map(|v| v.as_f64().unwrap())
+            .collect()
+    };
+    let log_n = 10f64.ln();
+    for mi in col("val_mutual_info") {
+        assert!(
+            (0.0..=log_n + 1e-4).contains(&mi),
+            "I(x; z) {mi} vs log N {log_n}"
+        );
+    }
+    for name in ["val_tc_inter", "val_tc_intra", "val_kl_dim"] {
+        for v in col(name) {
+            assert!(v > -0.1, "{name} {v}");
+        }
+    }
 }
 
 /// `ae.spectral_weight` (#13): the head's error on the standardised log
