@@ -178,6 +178,7 @@ impl Encoder {
                 ));
             }
         }
+        tracing::debug!(graph = %enc.graph.display(), "encoder loaded");
         Ok(enc)
     }
 
