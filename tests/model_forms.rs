@@ -92,10 +92,13 @@ fn a_missing_form_is_a_clear_error() {
     for f in ["encoder.onnx", "model.json"] {
         std::fs::copy(src.join(f), tmp.path().join(f)).unwrap();
     }
-    let err = Encoder::load_format(tmp.path(), ModelFormat::Nnef)
-        .err()
-        .unwrap()
-        .to_string();
+    let nnef_err = || {
+        Encoder::load_format(tmp.path(), ModelFormat::Nnef)
+            .err()
+            .unwrap()
+            .to_string()
+    };
+    let err = nnef_err();
     assert!(
         err.contains("encoder.nnef.tar") && err.contains("missing"),
         "{err}"
@@ -105,10 +108,7 @@ fn a_missing_form_is_a_clear_error() {
     assert!(enc.graph.ends_with("encoder.onnx"));
     // A file that is not NNEF says so.
     std::fs::write(tmp.path().join("encoder.nnef.tar"), b"not a tar").unwrap();
-    let err = Encoder::load_format(tmp.path(), ModelFormat::Nnef)
-        .err()
-        .unwrap()
-        .to_string();
+    let err = nnef_err();
     assert!(
         err.contains("encoder.nnef.tar") && err.contains("NNEF"),
         "{err}"
