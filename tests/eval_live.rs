@@ -18,11 +18,13 @@ const SENSORS: [&str; 3] = ["front", "back-left", "back-right"];
 
 /// The shipped model's booth identity top-1 by z_I on these recordings
 /// (`models/small-views-zeta` through `pipelines/booth-3-sensors.toml`,
-/// 8 averaged subsets) must not fall below this: measured 0.77 = 46 of 60
-/// (chance 0.10; the whole-body model shipped before it, 0.32; seeds 1 and
-/// 2 of the same config 0.92 and 0.90). #13's bar is 0.90: raise this when
-/// a model that meets it ships.
-const SHIPPED_BOOTH_TOP1_FLOOR: f64 = 0.70;
+/// 8 averaged subsets) must not fall below #13's 0.85: measured 0.92 = 55
+/// of 60 (chance 0.10; the whole-body model shipped before it, 0.32). The
+/// shipped run is seed 1 of three, picked by `scantag train pick` on its
+/// held-out objective (no labels); seeds 0 and 2 measure 0.77 and 0.90.
+const SHIPPED_BOOTH_TOP1_FLOOR: f64 = 0.85;
+/// The same with one sensor (`pipelines/replay.toml`): measured 0.80.
+const SHIPPED_ONE_SENSOR_TOP1_FLOOR: f64 = 0.75;
 
 fn set(name: &str) -> Vec<PathBuf> {
     SENSORS
@@ -172,7 +174,7 @@ fn the_shipped_model_on_held_out_people_booth_and_single_sensor() {
     );
     assert!(zi["identity_top3"].as_f64().unwrap() >= top1);
     // The one-number baseline is scored too, and the booth's z_I beats it
-    // (measured 0.77 vs 0.22).
+    // (measured 0.92 vs 0.22).
     let height = space(&r, "height")["identity_top1"].as_f64().unwrap();
     assert!(top1 > height, "z_I {top1} vs height alone {height}");
     // The same evaluation twice: identical (lossless, deterministic replay).
@@ -243,9 +245,9 @@ fn identity(pipeline: &str, sensors: usize, model: Option<&str>, subsets: &str) 
 /// spectral-head AE trained 40 epochs, z_I tied to the metric spectrum
 /// with ζ = 5000, the GDVAE 40 epochs) with the pipelines' 8 averaged
 /// subsets per frame names more of the ten people than the whole-body
-/// model shipped before it, on the booth and with one sensor (measured 0.77
-/// and 0.68 against 0.32 and 0.17; README "Ten times the spectral weight"),
-/// and the averaging itself is what lifts X on the booth (0.70 against
+/// model shipped before it, on the booth and with one sensor (measured 0.92
+/// and 0.80 against 0.32 and 0.17; README "Ten times the spectral weight"),
+/// and the averaging itself is what lifts X on the booth (0.65 against
 /// 0.53 with one subset).
 #[test]
 fn averaged_subsets_and_the_metric_model_name_more_people() {
@@ -263,7 +265,7 @@ fn averaged_subsets_and_the_metric_model_name_more_people() {
     let (zi_one, _) = identity(one, 1, None, "8");
     let (zi_one_before, _) = identity(one, 1, before, "1");
     assert!(
-        zi_one >= 0.55 && zi_one > zi_one_before,
+        zi_one >= SHIPPED_ONE_SENSOR_TOP1_FLOOR && zi_one > zi_one_before,
         "one sensor z_I {zi_one} vs whole-body {zi_one_before}"
     );
 }

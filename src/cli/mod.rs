@@ -74,7 +74,7 @@ pub enum Command {
     Interpolate(latent::InterpolateArgs),
     /// Sample codes keeping some groups of a cloud, the rest from the prior (PLY each).
     Sample(latent::SampleArgs),
-    /// Train the AE or the GDVAE (feature `train`).
+    /// Train the AE or the GDVAE, or pick one of several runs (feature `train`).
     #[cfg(feature = "train")]
     Train(train::TrainArgs),
     /// Evaluate a model folder: retrieval (bodies) or classification (digits).

@@ -24,6 +24,19 @@ pub enum TrainLevel {
     Ae(AeArgs),
     /// Level two: the GDVAE on a trained AE's latent space; writes the model folder.
     Vae(VaeArgs),
+    /// Rank GDVAE runs of one config (different seeds) by their held-out
+    /// objective, without labels: L_V + Σ β·HFVAE terms + ζ·L_λ on the
+    /// validation codes at each run's exported epoch. Prints one JSON
+    /// object: the runs lowest first and the `picked` folder.
+    Pick(PickArgs),
+}
+
+/// `scantag train pick`.
+#[derive(Debug, Args)]
+pub struct PickArgs {
+    /// Run folders (`train vae --out`) or model folders, two or more.
+    #[arg(required = true, num_args = 1..)]
+    pub runs: Vec<PathBuf>,
 }
 
 /// Flags shared by both levels.
@@ -106,6 +119,25 @@ fn stop_flag() -> Arc<AtomicBool> {
 
 pub fn run_train(a: TrainArgs) -> anyhow::Result<()> {
     match a.level {
+        TrainLevel::Pick(p) => {
+            let ranked = scantag::train::pick::rank_runs(&p.runs)?;
+            for c in &ranked {
+                eprintln!(
+                    "{:>12.3}  seed {:>3}  epoch {:>3}  l_v {:.4}  spectral {:.4}  {}",
+                    c.objective,
+                    c.seed,
+                    c.epoch,
+                    c.terms.l_v,
+                    c.terms.spectral,
+                    c.dir.display()
+                );
+            }
+            println!(
+                "{}",
+                serde_json::json!({"picked": ranked[0].dir, "runs": ranked})
+            );
+            Ok(())
+        }
         TrainLevel::Ae(a) => {
             let (config, config_text) = load_config(&a.common, |c| &mut c.ae.epochs)?;
             let run = scantag::train::ae::AeRun {

@@ -32,6 +32,8 @@ pub mod metrics;
 #[cfg(feature = "train")]
 pub mod nets;
 #[cfg(feature = "train")]
+pub mod pick;
+#[cfg(feature = "train")]
 pub mod plot;
 #[cfg(feature = "train")]
 pub mod progress;
