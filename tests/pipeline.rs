@@ -51,6 +51,28 @@ fn a_paced_recording_is_still_a_recording_resolved_against_the_file() {
 }
 
 #[test]
+fn a_nats_sink_takes_its_defaults_and_its_overflow_from_the_mode() {
+    let text = |mode: &str| {
+        format!(
+            "[pipeline]\nmode = \"{mode}\"\n[[source]]\nurl = \"x.mcap\"\n[model]\npath = \"m\"\n\
+             [[sink]]\nkind = \"nats\"\nurl = \"nats://a:4222, nats://b:4222\"\n"
+        )
+    };
+    for (mode, drop_oldest) in [("live", true), ("replay", false)] {
+        let cfg = PipelineConfig::parse(Path::new("p.toml"), &text(mode), Path::new("/")).unwrap();
+        let scantag::pipeline::SinkConfig::Nats(n) = &cfg.sinks[0] else {
+            panic!("{:?}", cfg.sinks)
+        };
+        assert_eq!(n.drop_oldest, drop_oldest, "{mode}");
+        assert_eq!(
+            (n.stream.as_str(), n.subject.as_str(), n.site.as_str()),
+            ("SCANTAG_TAGS", "scantag.tags.{site}.{sensor}", "default")
+        );
+        assert_eq!((n.buffer, n.replicas), (1024, 1));
+    }
+}
+
+#[test]
 fn bad_pipeline_files_name_the_line() {
     let p = Path::new("bad.toml");
     let base = "[[source]]\nurl = \"x.mcap\"\n[model]\npath = \"m\"\n";
@@ -78,6 +100,26 @@ fn bad_pipeline_files_name_the_line() {
         (
             format!("{base}[[sink]]\nkind = \"daemon\"\nurl = \"localhost\"\n"),
             "http://",
+        ),
+        (
+            format!("{base}[[sink]]\nkind = \"nats\"\nurl = \"localhost:4222\"\n"),
+            "nats://HOST:PORT",
+        ),
+        (
+            format!("{base}[[sink]]\nkind = \"nats\"\nurl = \"nats://h:1\"\nsite = \"a.b\"\n"),
+            "subject token",
+        ),
+        (
+            format!("{base}[[sink]]\nkind = \"nats\"\nurl = \"nats://h:1\"\nbuffer = 0\n"),
+            "buffer must be in",
+        ),
+        (
+            format!("{base}[[sink]]\nkind = \"nats\"\nurl = \"nats://h:1\"\nsubject = \"a.>\"\n"),
+            "subject `a.>`",
+        ),
+        (
+            format!("{base}[[sink]]\nkind = \"nats\"\nurl = \"nats://h:1\"\nbufer = 9\n"),
+            "bufer",
         ),
         ("[model]\npath = \"m\"\n".to_string(), "source"),
         (format!("{base}[fusion]\ntime_base = \"gps\"\n"), "line 6"),

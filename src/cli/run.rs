@@ -57,7 +57,7 @@ pub fn run_pipeline(a: RunArgs) -> anyhow::Result<()> {
     let src = &summary.source;
     eprintln!(
         "{} frames in, {} tags in {:.1} s ({:.1} fps); latency p50 {:.1} ms p99 {:.1} ms; stages p50/p99: {}; \
-         source: {} bad frames, {} missing, {} reconnects, {} stalls, {} restarts{}{}",
+         source: {} bad frames, {} missing, {} reconnects, {} stalls, {} restarts; sinks: {} dropped{}{}",
         summary.frames_in,
         summary.tags,
         summary.seconds,
@@ -70,6 +70,7 @@ pub fn run_pipeline(a: RunArgs) -> anyhow::Result<()> {
         src.reconnects,
         src.stalls,
         summary.source_restarts,
+        summary.sink_dropped,
         summary.source_error.as_deref().map(|e| format!("; source error: {e}")).unwrap_or_default(),
         summary.sink_error.as_deref().map(|e| format!("; sink error: {e}")).unwrap_or_default(),
     );

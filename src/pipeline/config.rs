@@ -96,6 +96,78 @@ pub enum SinkConfig {
         #[serde(default = "default_http_timeout")]
         timeout_ms: u64,
     },
+    /// A NATS JetStream stream (#17, `docs/fleet.md`): every tag published
+    /// to `subject`, kept until the server acknowledged it.
+    Nats(NatsSinkConfig),
+}
+
+/// `[[sink]] kind = "nats"`.
+#[derive(Debug, Clone, PartialEq, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct NatsSinkConfig {
+    /// Server(s): `nats://HOST:PORT`, several comma-separated for a cluster.
+    pub url: String,
+    /// The JetStream stream; created (file storage) when absent, with
+    /// `subject`'s placeholders as wildcards for its subjects.
+    #[serde(default = "default_nats_stream")]
+    pub stream: String,
+    /// Subject of each tag: `{site}` and `{sensor}` are filled in (a
+    /// sensor id's characters that NATS subjects forbid become `_`).
+    #[serde(default = "default_nats_subject")]
+    pub subject: String,
+    /// This booth's site name (a subject token).
+    #[serde(default = "default_nats_site")]
+    pub site: String,
+    /// Tags held while the server is unreachable or slow (1–1,000,000).
+    /// Full: live pipelines drop the oldest (counted), replays wait.
+    #[serde(default = "default_nats_buffer")]
+    pub buffer: usize,
+    /// How long one publish waits for the server's acknowledgement, ms.
+    #[serde(default = "default_nats_ack_timeout")]
+    pub ack_timeout_ms: u64,
+    /// Replay only: how long a write waits for room in a full buffer
+    /// before it fails (the pipeline's failure policy then applies), ms.
+    #[serde(default = "default_nats_block_timeout")]
+    pub block_timeout_ms: u64,
+    /// At the end of a run, how long the buffer may take to drain, ms.
+    #[serde(default = "default_nats_flush_timeout")]
+    pub flush_timeout_ms: u64,
+    /// Replicas of a stream this sink creates (1 on a single server; 3 on
+    /// a three-node cluster).
+    #[serde(default = "default_nats_replicas")]
+    pub replicas: usize,
+    /// Drop the oldest tag when the buffer is full (live pipelines) rather
+    /// than wait (replays): set from the pipeline's mode, not the file.
+    #[serde(skip)]
+    pub drop_oldest: bool,
+}
+
+/// Most tags a `nats` sink may buffer.
+pub const MAX_NATS_BUFFER: usize = 1_000_000;
+
+fn default_nats_stream() -> String {
+    "SCANTAG_TAGS".into()
+}
+fn default_nats_subject() -> String {
+    "scantag.tags.{site}.{sensor}".into()
+}
+fn default_nats_site() -> String {
+    "default".into()
+}
+fn default_nats_buffer() -> usize {
+    1024
+}
+fn default_nats_ack_timeout() -> u64 {
+    2000
+}
+fn default_nats_block_timeout() -> u64 {
+    30_000
+}
+fn default_nats_flush_timeout() -> u64 {
+    5000
+}
+fn default_nats_replicas() -> usize {
+    1
 }
 
 fn default_http_timeout() -> u64 {

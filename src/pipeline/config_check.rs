@@ -160,12 +160,23 @@ fn parse(path: &Path, text: &str, base: &Path) -> Result<PipelineConfig> {
             .map(|s| sink(&here, s, base))
             .collect::<Result<Vec<_>>>()?
     };
+    let mode = p.mode.unwrap_or(if all_recordings {
+        Mode::Replay
+    } else {
+        Mode::Live
+    });
+    let sinks = sinks
+        .into_iter()
+        .map(|s| match s {
+            SinkConfig::Nats(mut n) => {
+                n.drop_oldest = mode == Mode::Live;
+                SinkConfig::Nats(n)
+            }
+            other => other,
+        })
+        .collect();
     Ok(PipelineConfig {
-        mode: p.mode.unwrap_or(if all_recordings {
-            Mode::Replay
-        } else {
-            Mode::Live
-        }),
+        mode,
         queue: *p.queue.get_ref(),
         max_frames: p.max_frames,
         on_failure,
@@ -305,5 +316,65 @@ fn sink(here: &Here<'_>, s: SinkConfig, base: &Path) -> Result<SinkConfig> {
             token_env,
             timeout_ms,
         },
+        SinkConfig::Nats(n) => {
+            SinkConfig::Nats(check_nats(n).map_err(|m| here.bad(format!("[[sink]] nats: {m}")))?)
+        }
     })
+}
+
+/// A NATS subject token: not empty, none of `. * >` or white space.
+fn subject_token_ok(t: &str) -> bool {
+    !t.is_empty() && !t.contains(|c: char| c == '.' || c == '*' || c == '>' || c.is_whitespace())
+}
+
+fn check_nats(
+    n: super::config::NatsSinkConfig,
+) -> std::result::Result<super::config::NatsSinkConfig, String> {
+    for u in n.url.split(',') {
+        let rest = u
+            .trim()
+            .strip_prefix("nats://")
+            .ok_or_else(|| format!("`{u}`: expected nats://HOST:PORT"))?;
+        if rest.is_empty() || rest.contains(char::is_whitespace) {
+            return Err(format!("`{u}`: expected nats://HOST:PORT"));
+        }
+    }
+    if !n
+        .stream
+        .chars()
+        .all(|c| c.is_ascii_alphanumeric() || c == '_' || c == '-')
+        || n.stream.is_empty()
+    {
+        return Err(format!(
+            "stream `{}`: letters, digits, `_` and `-` only",
+            n.stream
+        ));
+    }
+    let filled = n
+        .subject
+        .replace("{site}", "site")
+        .replace("{sensor}", "sensor");
+    if !filled.split('.').all(subject_token_ok) || filled.contains('{') {
+        return Err(format!(
+            "subject `{}`: dot-separated tokens without `* >` or spaces; placeholders {{site}} and {{sensor}}",
+            n.subject
+        ));
+    }
+    if !subject_token_ok(&n.site) {
+        return Err(format!(
+            "site `{}` must be one subject token (no `. * >` or spaces)",
+            n.site
+        ));
+    }
+    if !(1..=super::config::MAX_NATS_BUFFER).contains(&n.buffer) {
+        return Err(format!(
+            "buffer must be in 1..={}, got {}",
+            super::config::MAX_NATS_BUFFER,
+            n.buffer
+        ));
+    }
+    if n.ack_timeout_ms == 0 || n.replicas == 0 || n.replicas > 5 {
+        return Err("ack_timeout_ms must be > 0 and replicas in 1..=5".into());
+    }
+    Ok(n)
 }

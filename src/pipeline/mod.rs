@@ -18,8 +18,8 @@
 //! retrieve   ─ retrieve.rs: top-k per space (gallery file, or a daemon via
 //!     │        daemon_client.rs), the Tag (tag.rs)
 //!     ▼ Envelope<Tagged>
-//! sinks      ─ sink_stage.rs: every sink (sinks.rs: jsonl, mcap, daemon),
-//!              each recovering as it declares
+//! sinks      ─ sink_stage.rs: every sink (sinks.rs: jsonl, mcap, daemon;
+//!              nats_sink.rs: NATS JetStream), each recovering as it declares
 //! ```
 //!
 //! `stage.rs` owns what every stage shares: the queue policy (`hand_on`:
@@ -34,6 +34,8 @@ mod config_file;
 pub mod daemon_client;
 pub mod encode;
 pub mod envelope;
+#[cfg(feature = "nats")]
+pub mod nats_sink;
 pub mod prepare;
 pub mod retrieve;
 mod run;

@@ -102,6 +102,9 @@ impl SinkStage {
             return;
         }
         if let Some(old) = slot.sink.take() {
+            self.counters
+                .sink_dropped
+                .fetch_add(old.dropped(), Ordering::Relaxed);
             let _ = old.finish();
         }
         // A caller's sink has no configuration to reopen from: it gives up.
@@ -159,8 +162,12 @@ impl Stage for SinkStage {
 
     fn stop(&mut self) {
         for slot in std::mem::take(&mut self.slots) {
-            if let Some(s) = slot.sink {
-                if let Err(e) = s.finish() {
+            if let Some(mut s) = slot.sink {
+                let flushed = s.flush();
+                self.counters
+                    .sink_dropped
+                    .fetch_add(s.dropped(), Ordering::Relaxed);
+                if let Err(e) = flushed.and_then(|()| s.finish()) {
                     self.give_up(format!("flushing a sink: {e}"));
                 }
             }

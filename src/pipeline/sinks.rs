@@ -1,6 +1,7 @@
 //! Where tags go: JSON lines (a file or stdout), MCAP (the frames with their
 //! tags on `/tags`, so a tagged recording opens in Foxglove), or a
-//! `scantag serve` daemon (each tag becomes a gallery entry). Every sink is
+//! `scantag serve` daemon (each tag becomes a gallery entry), or a NATS
+//! JetStream stream (`nats_sink.rs`, feature `nats`). Every sink is
 //! opened from its `[[sink]]` section and says how it recovers from a failed
 //! write ([`Recovery`]): files are reopened without losing what they already
 //! hold (`on_failure = "restart"`), a daemon's client is kept.
@@ -46,6 +47,20 @@ pub trait Sink: Send {
     /// How this sink recovers from a failed write.
     fn recovery(&self) -> Recovery {
         Recovery::Reopen
+    }
+    /// Tags this sink took and then had to drop (a full buffer), so far.
+    fn dropped(&self) -> u64 {
+        0
+    }
+    /// Waits until what the sink buffered is delivered (bounded by the
+    /// sink's own timeout); called before [`Sink::finish`] at the end of
+    /// a run.
+    ///
+    /// # Errors
+    /// When something could not be delivered in time (it is then counted
+    /// in [`Sink::dropped`]).
+    fn flush(&mut self) -> Result<()> {
+        Ok(())
     }
     /// Flushes and closes.
     ///
@@ -93,6 +108,15 @@ pub fn open_sink(cfg: &SinkConfig, attempt: u32) -> Result<Box<dyn Sink>> {
             Box::new(DaemonSink {
                 client: DaemonClient::new(url, *timeout_ms, token),
             })
+        }
+        #[cfg(feature = "nats")]
+        SinkConfig::Nats(n) => Box::new(super::nats_sink::NatsSink::open(n)?),
+        #[cfg(not(feature = "nats"))]
+        SinkConfig::Nats(_) => {
+            return Err(Error::invalid(
+                "sink",
+                "kind = \"nats\" needs a build with the `nats` feature",
+            ))
         }
     })
 }

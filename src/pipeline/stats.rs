@@ -118,6 +118,9 @@ pub struct Counters {
     pub sink_restarts: AtomicU64,
     /// Tags a daemon sink already had (replays pushed twice).
     pub sink_duplicates: AtomicU64,
+    /// Tags a buffering sink dropped (a `nats` sink's full buffer in a live
+    /// pipeline, or what it could not deliver by the end of the run).
+    pub sink_dropped: AtomicU64,
     /// Gallery lookups that failed (the tag went out without that space).
     pub lookup_failures: AtomicU64,
 }
@@ -209,6 +212,8 @@ pub struct RunSummary {
     pub sink_restarts: u64,
     /// Tags a daemon sink already had.
     pub sink_duplicates: u64,
+    /// Tags a buffering sink dropped (counted, never silent).
+    pub sink_dropped: u64,
     /// Gallery lookups that failed (tags without that space's matches).
     pub lookup_failures: u64,
     /// Why the source ended, if it failed.
@@ -277,6 +282,7 @@ impl RunSummary {
             source_restarts: c.source_restarts.load(Ordering::Relaxed),
             sink_restarts: c.sink_restarts.load(Ordering::Relaxed),
             sink_duplicates: c.sink_duplicates.load(Ordering::Relaxed),
+            sink_dropped: c.sink_dropped.load(Ordering::Relaxed),
             lookup_failures: c.lookup_failures.load(Ordering::Relaxed),
             source_error: None,
             sink_error: None,

@@ -15,10 +15,10 @@ use super::{SensorMeta, FLUSH_EVERY};
 use crate::sensor::SensorFrame;
 use crate::{Error, Result};
 
-/// JSON schema of the ground-truth channel.
-const TRUTH_SCHEMA: &[u8] = br#"{"title":"scantag.GroundTruth","type":"object","description":"What a simulator rendered for this frame: label, phenotype, pose, camera"}"#;
-/// JSON schema of the tag channel.
-pub(crate) const TAG_SCHEMA: &[u8] = br#"{"title":"scantag.Tag","type":"object","description":"A scantag tag: codes and gallery matches of one frame"}"#;
+/// JSON schema of the ground-truth channel: the published one.
+const TRUTH_SCHEMA: &[u8] = include_bytes!("../../docs/ground-truth.schema.json");
+/// JSON schema of the tag channel: the published one (#17).
+pub(crate) const TAG_SCHEMA: &[u8] = include_bytes!("../../docs/tag.schema.json");
 
 #[derive(Default)]
 struct Channels {

@@ -161,9 +161,10 @@ fn run_config(dir: &Path) -> Result<TrainConfig> {
 /// Ranks the runs by their held-out objective, lowest first.
 ///
 /// # Errors
-/// A folder that cannot be read (see [`read_candidate`]); fewer than one
-/// folder; runs with different objective weights, validation set sizes or
-/// ablations ([`Error::InvalidParameter`]: their `J` are not comparable).
+/// A folder that cannot be read (no `model.json` with every held-out
+/// term, or no readable config); no folder at all; runs with different
+/// objective weights, validation set sizes or ablations
+/// ([`Error::InvalidParameter`]: their `J` are not comparable).
 pub fn rank_runs(dirs: &[PathBuf]) -> Result<Vec<Candidate>> {
     if dirs.is_empty() {
         return Err(Error::invalid("runs", "no run folders given"));

@@ -4,9 +4,12 @@
 every message with the schema stored in the file, and the values agree with
 what scantag's own reader reports (counts, sizes, encodings). Ground-truth
 messages (`/<sensor>/truth`) validate against docs/ground-truth.schema.json
-(jsonschema, #14).
+(jsonschema, #14) and tags (`/tags`) against docs/tag.schema.json (#17).
+With --published-schemas every JSON channel must also carry the published
+schema itself as its MCAP schema (recordings written since session 15; the
+shipped ones predate it and carry a placeholder).
 
-    python3 tests/recording/check_mcap.py recordings/*.mcap
+    python3 tests/recording/check_mcap.py [--bin=B] [--published-schemas] recordings/*.mcap
 """
 import json
 import os
@@ -23,7 +26,11 @@ except ImportError as e:
 
 ROOT = os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 with open(os.path.join(ROOT, "docs", "ground-truth.schema.json")) as f:
-    TRUTH = jsonschema.Draft202012Validator(json.load(f))
+    TRUTH_SCHEMA = json.load(f)
+with open(os.path.join(ROOT, "docs", "tag.schema.json")) as f:
+    TAG_SCHEMA = json.load(f)
+TRUTH = jsonschema.Draft202012Validator(TRUTH_SCHEMA)
+TAG = jsonschema.Draft202012Validator(TAG_SCHEMA)
 
 
 class JsonDecoderFactory:
@@ -36,7 +43,7 @@ class JsonDecoderFactory:
         return None
 
 
-def check(path, scantag):
+def check(path, scantag, published):
     counts = {}
     with open(path, "rb") as f:
         reader = make_reader(f, decoder_factories=[DecoderFactory(), JsonDecoderFactory()])
@@ -56,24 +63,42 @@ def check(path, scantag):
                 assert isinstance(decoded, dict) and decoded.get("seq") == message.sequence, decoded
                 if channel.topic.endswith("/truth"):
                     TRUTH.validate(decoded)
+                    want = TRUTH_SCHEMA
+                elif channel.topic == "/tags":
+                    TAG.validate(decoded)
+                    want = TAG_SCHEMA
+                else:
+                    want = None
+                if published and want is not None:
+                    assert schema.encoding == "jsonschema", (channel.topic, schema.encoding)
+                    assert json.loads(schema.data) == want, f"{channel.topic}: schema {schema.name} is not the published one"
         meta = [m for m in reader.iter_metadata() if m.name == "scantag.sensor"]
         assert meta, "no scantag.sensor metadata"
     ours = json.loads(subprocess.run([scantag, "inspect", path], check=True, capture_output=True, text=True).stdout)
     for ch in ours["channels"]:
         assert counts.get(ch["topic"]) == ch["count"], (ch["topic"], counts.get(ch["topic"]), ch["count"])
     truth = sum(n for t, n in counts.items() if t.endswith("/truth"))
-    print(f"{path}: {sum(counts.values())} messages decoded by the mcap reader ({truth} ground truths valid); counts match scantag inspect: ok")
+    tags = counts.get("/tags", 0)
+    print(f"{path}: {sum(counts.values())} messages decoded by the mcap reader ({truth} ground truths, {tags} tags valid"
+          f"{', published schemas' if published else ''}); counts match scantag inspect: ok")
 
 
 def main():
     args = sys.argv[1:]
     scantag = "target/debug/scantag"
-    if args and args[0].startswith("--bin="):
-        scantag = args.pop(0).split("=", 1)[1]
+    published = False
+    while args and args[0].startswith("--"):
+        a = args.pop(0)
+        if a.startswith("--bin="):
+            scantag = a.split("=", 1)[1]
+        elif a == "--published-schemas":
+            published = True
+        else:
+            sys.exit(f"unknown option {a}")
     failures = 0
     for p in args:
         try:
-            check(p, scantag)
+            check(p, scantag, published)
         except Exception as e:  # noqa: BLE001 - report and count every failure
             failures += 1
             print(f"{p}: FAIL {e!r}")
