@@ -11,9 +11,15 @@ pub struct ServeArgs {
     /// Model folder.
     #[arg(long)]
     pub model: PathBuf,
-    /// Gallery file (created empty when missing; `G.wal` beside it is its write-ahead log).
+    /// Gallery file (created empty when missing; `G.wal` beside it is its
+    /// write-ahead log), or a replicated gallery on NATS JetStream,
+    /// `nats://HOST:PORT[,HOST:PORT…]/NAME` (docs/fleet.md).
     #[arg(long)]
     pub gallery: PathBuf,
+    /// Copies JetStream keeps of a replicated gallery's stream, when this
+    /// daemon creates it (3 on a three-node cluster).
+    #[arg(long, default_value_t = 1)]
+    pub gallery_replicas: usize,
     /// Address to listen on (port 0 picks a free port; printed as `LISTEN addr`).
     #[arg(long, default_value = "127.0.0.1:7878")]
     pub listen: SocketAddr,
@@ -46,6 +52,7 @@ pub fn run_serve(a: ServeArgs) -> anyhow::Result<()> {
     scantag::daemon::serve(&scantag::daemon::ServeConfig {
         model: a.model,
         gallery: a.gallery,
+        gallery_replicas: a.gallery_replicas.clamp(1, 5),
         listen: a.listen,
         token: a.token,
         max_body: a.max_body,

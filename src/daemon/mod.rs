@@ -7,6 +7,8 @@
 pub mod api;
 pub mod http;
 pub mod metrics;
+#[cfg(feature = "nats")]
+pub mod replica;
 pub mod state;
 pub mod wal;
 
@@ -24,8 +26,11 @@ pub use state::State;
 pub struct ServeConfig {
     /// Model folder.
     pub model: PathBuf,
-    /// Gallery file (created empty when missing; its WAL sits beside it).
+    /// Gallery file (created empty when missing; its WAL sits beside it),
+    /// or a replicated gallery `nats://HOST:PORT[,…]/NAME` (feature `nats`).
     pub gallery: PathBuf,
+    /// Copies JetStream keeps of a replicated gallery's stream it creates.
+    pub gallery_replicas: usize,
     /// Listen address (default 127.0.0.1:7878; port 0 picks one).
     pub listen: SocketAddr,
     /// Bearer token for writes (None: writes are open — loopback use).
@@ -45,7 +50,6 @@ pub struct ServeConfig {
 /// or the final save fails.
 pub fn serve(cfg: &ServeConfig) -> Result<()> {
     let encoder = Encoder::load(&cfg.model)?;
-    let state = Arc::new(State::open(encoder, &cfg.gallery, cfg.token.clone())?);
     let mut rt = tokio::runtime::Builder::new_multi_thread();
     if cfg.threads > 0 {
         rt.worker_threads(cfg.threads);
@@ -54,6 +58,7 @@ pub fn serve(cfg: &ServeConfig) -> Result<()> {
         .enable_all()
         .build()
         .map_err(|e| Error::invalid("runtime", e.to_string()))?;
+    let state = Arc::new(open_state(&rt, encoder, cfg)?);
     let app = api::router(state.clone(), cfg.max_body, cfg.limits.request_timeout);
     rt.block_on(async {
         let listener = tokio::net::TcpListener::bind(cfg.listen)
@@ -70,6 +75,33 @@ pub fn serve(cfg: &ServeConfig) -> Result<()> {
     state.persist()?;
     tracing::info!(entries = state.len(), gallery = %cfg.gallery.display(), "saved; bye");
     Ok(())
+}
+
+/// The gallery file's state, or a replicated gallery's (on `rt`).
+fn open_state(rt: &tokio::runtime::Runtime, encoder: Encoder, cfg: &ServeConfig) -> Result<State> {
+    let named = cfg.gallery.to_string_lossy();
+    if named.starts_with("nats://") {
+        #[cfg(feature = "nats")]
+        {
+            let url = replica::GalleryUrl::parse(&named)
+                .unwrap_or_else(|| Err(Error::invalid("gallery", "not a nats:// URL")))?;
+            return rt.block_on(State::open_replicated(
+                encoder,
+                url,
+                cfg.gallery_replicas,
+                cfg.token.clone(),
+            ));
+        }
+        #[cfg(not(feature = "nats"))]
+        {
+            let _ = rt;
+            return Err(Error::invalid(
+                "gallery",
+                format!("{named}: a replicated gallery needs a build with the `nats` feature"),
+            ));
+        }
+    }
+    State::open(encoder, &cfg.gallery, cfg.token.clone())
 }
 
 async fn shutdown_signal() {

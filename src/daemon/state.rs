@@ -1,7 +1,10 @@
 //! The daemon's shared state: the encoder, the gallery's published
 //! [`Snapshot`] (queries load it without waiting for anyone), and the write
 //! path — validate → log to the WAL and fsync → apply → publish — serialised
-//! by one mutex so the log order is the apply order. A write costs O(log n)
+//! by one mutex so the log order is the apply order. With a replicated
+//! gallery (`replica.rs`, feature `nats`) the log is a JetStream stream
+//! instead: a write is published, and applied — here as on every replica —
+//! when the stream delivers it back. A write costs O(log n)
 //! plus the fsync; folding the writes into the indexed segment (a merge)
 //! runs on its own thread, and its result is installed under the writer
 //! lock in O(pending writes).
@@ -38,6 +41,9 @@ pub struct State {
     /// Start time.
     pub started: Instant,
     next_id: AtomicU64,
+    /// The replicated gallery's stream, when the gallery is one.
+    #[cfg(feature = "nats")]
+    log: Option<Arc<super::replica::GalleryLog>>,
 }
 
 /// What the merge thread shares with the handlers.
@@ -47,10 +53,11 @@ struct Core {
     merging: AtomicBool,
 }
 
-/// The write side: the gallery and its log.
+/// The write side: the gallery and its log (none for a replicated
+/// gallery: its stream is the log).
 struct Writer {
     gallery: Gallery,
-    wal: Wal,
+    wal: Option<Wal>,
 }
 
 /// The WAL path of a gallery file.
@@ -182,7 +189,10 @@ impl State {
         let n = g.len() as u64;
         let core = Core {
             published: ArcSwap::from_pointee(g.snapshot()),
-            writer: Mutex::new(Writer { gallery: g, wal: w }),
+            writer: Mutex::new(Writer {
+                gallery: g,
+                wal: Some(w),
+            }),
             merging: AtomicBool::new(false),
         };
         Ok(State {
@@ -193,10 +203,96 @@ impl State {
             metrics: Metrics::default(),
             started: Instant::now(),
             next_id: AtomicU64::new(n),
+            #[cfg(feature = "nats")]
+            log: None,
+        })
+    }
+
+    /// A replicated gallery (`replica.rs`): an empty gallery for the
+    /// model's codes, filled by replaying the stream, then following it.
+    /// Call on the runtime that will serve.
+    ///
+    /// # Errors
+    /// As [`super::replica::GalleryLog::open`].
+    #[cfg(feature = "nats")]
+    pub async fn open_replicated(
+        encoder: Encoder,
+        url: super::replica::GalleryUrl,
+        replicas: usize,
+        token: Option<String>,
+    ) -> Result<State> {
+        let dims = Dims::of_model(&encoder.card.arch);
+        let mut g = Gallery::new(dims);
+        g.build_indexes();
+        g.set_auto_merge(false);
+        let core = Arc::new(Core {
+            published: ArcSwap::from_pointee(g.snapshot()),
+            writer: Mutex::new(Writer {
+                gallery: g,
+                wal: None,
+            }),
+            merging: AtomicBool::new(false),
+        });
+        let c = core.clone();
+        let apply_op = move |op: &Op| -> std::result::Result<(), String> {
+            let mut w = c.lock_writer().map_err(|e| e.to_string())?;
+            let r = match op {
+                Op::Add { entry } => w
+                    .gallery
+                    .check_new(entry)
+                    .and_then(|()| apply(&mut w.gallery, op)),
+                Op::Remove { .. } => apply(&mut w.gallery, op),
+            };
+            if r.is_ok() {
+                c.publish(&w.gallery);
+                c.merge_in_background(&w.gallery);
+            }
+            r.map_err(|e| e.to_string())
+        };
+        let where_ = format!("nats://{}", url.name);
+        let log = super::replica::GalleryLog::open(
+            url,
+            replicas,
+            std::time::Duration::from_secs(30),
+            apply_op,
+        )
+        .await?;
+        let n = core.published.load().len();
+        tracing::info!(
+            entries = n,
+            applied = log.applied(),
+            "replicated gallery ready"
+        );
+        Ok(State {
+            encoder,
+            core,
+            gallery_path: PathBuf::from(where_),
+            token,
+            metrics: Metrics::default(),
+            started: Instant::now(),
+            next_id: AtomicU64::new(rand::random::<u32>() as u64 * 1_000_000),
+            log: Some(Arc::new(log)),
         })
     }
 
     fn write(&self, op: Op) -> Result<()> {
+        #[cfg(feature = "nats")]
+        if let Some(log) = &self.log {
+            // Checked here first so that a request that cannot apply is
+            // refused without a message; the stream's order decides races.
+            {
+                let w = self.lock_writer()?;
+                match &op {
+                    Op::Add { entry } => w.gallery.check_new(entry)?,
+                    Op::Remove { id } => {
+                        if !w.gallery.contains(id) {
+                            return Err(Error::invalid("id", format!("no entry `{id}`")));
+                        }
+                    }
+                }
+            }
+            return log.write(&op);
+        }
         let mut guard = self.lock_writer()?;
         let w = &mut *guard;
         // Validate against the current gallery before logging.
@@ -208,12 +304,16 @@ impl State {
                 }
             }
         }
-        w.wal.append(&op)?;
+        let wal = w
+            .wal
+            .as_mut()
+            .ok_or_else(|| Error::invalid("daemon", "no log to write to"))?;
+        wal.append(&op)?;
         apply(&mut w.gallery, &op)?;
         self.core.publish(&w.gallery);
-        if w.wal.records() >= COMPACT_EVERY.max(w.gallery.len() / 2) {
+        if wal.records() >= COMPACT_EVERY.max(w.gallery.len() / 2) {
             store::save(&w.gallery, &self.gallery_path)?;
-            w.wal.clear()?;
+            wal.clear()?;
         }
         self.core.merge_in_background(&w.gallery);
         Ok(())
@@ -272,9 +372,14 @@ impl State {
     /// # Errors
     /// I/O.
     pub fn persist(&self) -> Result<()> {
-        let mut w = self.lock_writer()?;
+        let mut guard = self.lock_writer()?;
+        let w = &mut *guard;
+        // A replicated gallery's stream is its durable form.
+        let Some(wal) = w.wal.as_mut() else {
+            return Ok(());
+        };
         store::save(&w.gallery, &self.gallery_path)?;
-        w.wal.clear()
+        wal.clear()
     }
 
     /// Entries now.

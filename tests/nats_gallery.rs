@@ -1,0 +1,337 @@
+//! A replicated gallery (#17): `scantag serve --gallery nats://…/NAME`
+//! processes over real HTTP, their log a JetStream stream on real
+//! `nats-server` processes (loopback ports, own store folders). Writes go
+//! through any replica; afterwards every acknowledged write is in every
+//! replica, their answers are identical, and a replica started late catches
+//! up — on one server, and on a three-node cluster with one node killed and
+//! restarted while enrolments go on.
+
+#![cfg(all(feature = "daemon", feature = "nats"))]
+#![allow(clippy::unwrap_used, clippy::expect_used)] // test code: a panic is the failure report
+
+mod common;
+
+use std::io::{BufRead, BufReader};
+use std::net::{TcpListener, TcpStream};
+use std::path::{Path, PathBuf};
+use std::process::{Child, Command, Stdio};
+use std::sync::Mutex;
+use std::time::{Duration, Instant};
+
+use common::daemon::{agent, cloud, get, model, post, Daemon, BIN};
+use serde_json::{json, Value};
+
+static ONE_AT_A_TIME: Mutex<()> = Mutex::new(());
+
+fn free_port() -> u16 {
+    TcpListener::bind("127.0.0.1:0")
+        .unwrap()
+        .local_addr()
+        .unwrap()
+        .port()
+}
+
+/// One `nats-server` node: a config file in `dir`, client port `port`.
+struct Node {
+    child: Option<Child>,
+    conf: PathBuf,
+    port: u16,
+}
+
+impl Node {
+    fn start(conf: &Path, port: u16) -> Node {
+        let child = Command::new("nats-server")
+            .arg("-c")
+            .arg(conf)
+            .stdout(Stdio::null())
+            .stderr(Stdio::null())
+            .spawn()
+            .expect("nats-server (Debian package nats-server; .ci/run installs it)");
+        let t0 = Instant::now();
+        while TcpStream::connect(("127.0.0.1", port)).is_err() {
+            assert!(
+                t0.elapsed() < Duration::from_secs(10),
+                "nats-server on {port}"
+            );
+            std::thread::sleep(Duration::from_millis(50));
+        }
+        Node {
+            child: Some(child),
+            conf: conf.to_path_buf(),
+            port,
+        }
+    }
+
+    fn kill(&mut self) {
+        if let Some(mut c) = self.child.take() {
+            let _ = c.kill();
+            let _ = c.wait();
+        }
+    }
+
+    fn restart(&mut self) {
+        self.kill();
+        *self = Node::start(&self.conf.clone(), self.port);
+    }
+}
+
+impl Drop for Node {
+    fn drop(&mut self) {
+        self.kill();
+    }
+}
+
+/// `n` nodes (1: a lone server; 3: a JetStream cluster) and their URLs.
+fn nodes(dir: &Path, n: usize) -> Vec<Node> {
+    let ports: Vec<(u16, u16)> = (0..n).map(|_| (free_port(), free_port())).collect();
+    (0..n)
+        .map(|i| {
+            let store = dir.join(format!("n{i}"));
+            let mut conf = format!(
+                "server_name: n{i}\nlisten: 127.0.0.1:{}\njetstream {{ store_dir: \"{}\" }}\n",
+                ports[i].0,
+                store.display()
+            );
+            if n > 1 {
+                let routes: Vec<String> = (0..n)
+                    .filter(|j| *j != i)
+                    .map(|j| format!("nats://127.0.0.1:{}", ports[j].1))
+                    .collect();
+                conf.push_str(&format!(
+                    "cluster {{ name: c, listen: 127.0.0.1:{}, routes: [{}] }}\n",
+                    ports[i].1,
+                    routes.join(", ")
+                ));
+            }
+            let p = dir.join(format!("n{i}.conf"));
+            std::fs::write(&p, conf).unwrap();
+            p
+        })
+        .zip(&ports)
+        .collect::<Vec<_>>()
+        .into_iter()
+        .map(|(p, (port, _))| Node::start(&p, *port))
+        .collect()
+}
+
+fn gallery_url(nodes: &[&Node], name: &str) -> String {
+    let hosts: Vec<String> = nodes
+        .iter()
+        .map(|n| format!("127.0.0.1:{}", n.port))
+        .collect();
+    format!("nats://{}/{name}", hosts.join(","))
+}
+
+/// A `scantag serve` on the replicated gallery `url`; its log goes to
+/// `log` and is shown when it does not start.
+fn replica(url: &str, replicas: &str, log: &Path) -> Daemon {
+    let mut child = Command::new(BIN)
+        .args(["serve", "--model"])
+        .arg(model())
+        .args(["--gallery", url, "--gallery-replicas", replicas])
+        .args(["--listen", "127.0.0.1:0", "--threads", "2"])
+        .env_remove("SCANTAG_TOKEN")
+        .stdout(Stdio::piped())
+        .stderr(std::fs::File::create(log).unwrap())
+        .spawn()
+        .unwrap();
+    let mut line = String::new();
+    BufReader::new(child.stdout.take().unwrap())
+        .read_line(&mut line)
+        .unwrap();
+    let Some(addr) = line.trim().strip_prefix("LISTEN ") else {
+        let _ = child.wait();
+        panic!(
+            "replica on {url} did not start:\n{}",
+            std::fs::read_to_string(log).unwrap_or_default()
+        );
+    };
+    Daemon {
+        url: format!("http://{addr}"),
+        child,
+    }
+}
+
+/// Codes for entry `i`: a real encoding with its shape code moved by `i`.
+fn codes(base: &Value, i: usize) -> Value {
+    let mut c = base.clone();
+    let zi = c["z_i"].as_array_mut().unwrap();
+    zi[0] = json!(zi[0].as_f64().unwrap() + 0.01 * i as f64);
+    zi[1] = json!(zi[1].as_f64().unwrap() - 0.003 * (i % 17) as f64);
+    c
+}
+
+fn base_codes(d: &Daemon) -> Value {
+    let (s, q) = post(
+        &agent(),
+        &format!("{}/v1/query", d.url),
+        &json!({"points": cloud(7, 300), "space": "shape", "k": 1}),
+        None,
+    );
+    assert_eq!(s, 200, "{q}");
+    q["codes"].clone()
+}
+
+fn entries(d: &Daemon) -> u64 {
+    let (s, h) = get(&agent(), &format!("{}/v1/health", d.url));
+    assert_eq!(s, 200, "{h}");
+    serde_json::from_str::<Value>(&h).unwrap()["entries"]
+        .as_u64()
+        .unwrap()
+}
+
+/// Waits (bounded) until the replica holds `n` entries.
+fn wait_for(d: &Daemon, n: u64) {
+    let t0 = Instant::now();
+    while entries(d) != n {
+        assert!(
+            t0.elapsed() < Duration::from_secs(20),
+            "{} holds {} entries, want {n}",
+            d.url,
+            entries(d)
+        );
+        std::thread::sleep(Duration::from_millis(50));
+    }
+}
+
+/// Top-5 answers to a few queries in two spaces.
+fn answers(d: &Daemon, base: &Value) -> Vec<Value> {
+    [0usize, 13, 250, 499, 777]
+        .iter()
+        .flat_map(|i| ["shape", "full"].map(|space| (*i, space)))
+        .map(|(i, space)| {
+            let (s, r) = post(
+                &agent(),
+                &format!("{}/v1/query", d.url),
+                &json!({"codes": codes(base, i), "space": space, "k": 5}),
+                None,
+            );
+            assert_eq!(s, 200, "{r}");
+            r["matches"].clone()
+        })
+        .collect()
+}
+
+fn add(d: &Daemon, id: &str, c: &Value) -> (u16, Value) {
+    post(
+        &agent(),
+        &format!("{}/v1/entries", d.url),
+        &json!({"id": id, "label": format!("person-{}", id.len()), "codes": c}),
+        None,
+    )
+}
+
+#[test]
+fn two_replicas_on_one_server_agree_and_a_late_one_catches_up() {
+    let _one = ONE_AT_A_TIME.lock().unwrap_or_else(|e| e.into_inner());
+    let tmp = tempfile::tempdir().unwrap();
+    let ns = nodes(tmp.path(), 1);
+    let url = gallery_url(&[&ns[0]], "site1");
+    let log = |n: &str| tmp.path().join(format!("{n}.log"));
+    let (a, b) = (replica(&url, "1", &log("a")), replica(&url, "1", &log("b")));
+    let base = base_codes(&a);
+    for i in 0..200 {
+        let via = if i % 2 == 0 { &a } else { &b };
+        let (s, v) = add(via, &format!("e{i}"), &codes(&base, i));
+        assert_eq!(s, 201, "entry {i}: {v}");
+    }
+    // A write is applied on the replica that took it before it is
+    // acknowledged; the other follows the stream.
+    wait_for(&a, 200);
+    wait_for(&b, 200);
+    // An id the stream already holds is refused through either replica.
+    let (s, v) = add(&b, "e0", &codes(&base, 0));
+    assert_eq!(s, 409, "{v}");
+    // Removal through one replica reaches the other.
+    let s = agent()
+        .delete(&format!("{}/v1/entries/e1", a.url))
+        .call()
+        .unwrap()
+        .status()
+        .as_u16();
+    assert_eq!(s, 200);
+    wait_for(&b, 199);
+    let (s, _) = get(&agent(), &format!("{}/v1/entries/e1", b.url));
+    assert_eq!(s, 404);
+    assert_eq!(answers(&a, &base), answers(&b, &base));
+    // A third replica started now replays the stream to the same state.
+    let c = replica(&url, "1", &log("c"));
+    assert_eq!(entries(&c), 199);
+    assert_eq!(answers(&c, &base), answers(&a, &base));
+}
+
+#[test]
+fn a_three_node_cluster_keeps_every_acknowledged_enrolment_through_a_node_restart() {
+    let _one = ONE_AT_A_TIME.lock().unwrap_or_else(|e| e.into_inner());
+    let tmp = tempfile::tempdir().unwrap();
+    let mut ns = nodes(tmp.path(), 3);
+    // Replica A knows nodes 0 and 1, replica B nodes 1 and 2: each keeps a
+    // server when node 1 goes.
+    let log = |n: &str| tmp.path().join(format!("{n}.log"));
+    let (a, b) = (
+        replica(&gallery_url(&[&ns[0], &ns[1]], "fleet"), "3", &log("a")),
+        replica(&gallery_url(&[&ns[1], &ns[2]], "fleet"), "3", &log("b")),
+    );
+    let base = base_codes(&a);
+    let acked = Mutex::new(Vec::new());
+    let retried = std::sync::atomic::AtomicUsize::new(0);
+    std::thread::scope(|s| {
+        let writers: Vec<_> = [(&a, 0usize), (&b, 1usize)]
+            .into_iter()
+            .map(|(d, parity)| {
+                let (acked, base, retried) = (&acked, &base, &retried);
+                s.spawn(move || {
+                    for i in (parity..1000).step_by(2) {
+                        let id = format!("e{i}");
+                        // A write that was not acknowledged (node going
+                        // down) is retried: an add with an explicit id is
+                        // safe to repeat (409 = it was stored after all).
+                        for _ in 0..20 {
+                            let (st, _) = add(d, &id, &codes(base, i));
+                            if st == 201 || st == 409 {
+                                acked.lock().unwrap().push(id.clone());
+                                break;
+                            }
+                            retried.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
+                            std::thread::sleep(Duration::from_millis(100));
+                        }
+                    }
+                })
+            })
+            .collect();
+        // Node 1 goes down after 300 enrolments and stays down 2 s.
+        let t0 = Instant::now();
+        while acked.lock().unwrap().len() < 300 && t0.elapsed() < Duration::from_secs(60) {
+            std::thread::sleep(Duration::from_millis(5));
+        }
+        ns[1].kill();
+        let at_kill = acked.lock().unwrap().len();
+        std::thread::sleep(Duration::from_millis(2000));
+        let at_restart = acked.lock().unwrap().len();
+        ns[1].restart();
+        eprintln!("enrolments acknowledged: {at_kill} at the kill, {at_restart} at the restart");
+        assert!(at_kill < 1000, "the node went down mid-load");
+        for w in writers {
+            w.join().unwrap();
+        }
+    });
+    let acked = acked.into_inner().unwrap();
+    // What the outage cost the clients (shown with --nocapture).
+    eprintln!(
+        "writes retried during the node restart: {}",
+        retried.into_inner()
+    );
+    assert_eq!(acked.len(), 1000, "every enrolment acknowledged in the end");
+    wait_for(&a, 1000);
+    wait_for(&b, 1000);
+    for id in acked.iter().step_by(37) {
+        for d in [&a, &b] {
+            let (s, e) = get(&agent(), &format!("{}/v1/entries/{id}", d.url));
+            assert_eq!(s, 200, "{id} on {}: {e}", d.url);
+        }
+    }
+    assert_eq!(answers(&a, &base), answers(&b, &base));
+    let c = replica(&gallery_url(&[&ns[2]], "fleet"), "3", &log("c"));
+    assert_eq!(entries(&c), 1000);
+    assert_eq!(answers(&c, &base), answers(&a, &base));
+}
