@@ -76,6 +76,7 @@ paths:
         "409": {description: an entry with this id exists, content: {application/json: {schema: {$ref: '#/components/schemas/Error'}}}}
         "413": {description: body larger than --max-body, content: {application/json: {schema: {$ref: '#/components/schemas/Error'}}}}
         "422": {description: "invalid codes or points; names, metadata or logvar widths over the limits", content: {application/json: {schema: {$ref: '#/components/schemas/Error'}}}}
+        "503": {description: "replicated gallery (--gallery nats://…): the stream did not acknowledge the write; it may or may not be stored (docs/fleet.md)", content: {application/json: {schema: {$ref: '#/components/schemas/Error'}}}}
   /v1/entries/{id}:
     parameters:
       - {name: id, in: path, required: true, schema: {type: string}}
@@ -91,6 +92,7 @@ paths:
         "200": {description: Removed, content: {application/json: {schema: {type: object, properties: {removed: {type: string}}}}}}
         "401": {description: missing or wrong bearer token, content: {application/json: {schema: {$ref: '#/components/schemas/Error'}}}}
         "404": {description: no such entry, content: {application/json: {schema: {$ref: '#/components/schemas/Error'}}}}
+        "503": {description: "replicated gallery (--gallery nats://…): the stream did not acknowledge the write; it may or may not be stored (docs/fleet.md)", content: {application/json: {schema: {$ref: '#/components/schemas/Error'}}}}
   /v1/health:
     get:
       summary: Liveness and gallery size.

@@ -258,6 +258,81 @@ fn two_replicas_on_one_server_agree_and_a_late_one_catches_up() {
     let c = replica(&url, "1", &log("c"));
     assert_eq!(entries(&c), 199);
     assert_eq!(answers(&c, &base), answers(&a, &base));
+
+    // Queries over NATS (request/reply, queue group): the same answers as
+    // over HTTP, and they keep coming while a replica is killed.
+    let rt = tokio::runtime::Builder::new_current_thread()
+        .enable_all()
+        .build()
+        .unwrap();
+    let server = format!("nats://127.0.0.1:{}", ns[0].port);
+    let (replies, after_kill) = rt.block_on(async {
+        let nc = async_nats::connect(server).await.unwrap();
+        let ask = |i: usize| {
+            let nc = nc.clone();
+            let body = json!({"codes": codes(&base, i), "space": "shape", "k": 5}).to_string();
+            async move {
+                // One retry: a request in flight to a replica that dies
+                // gets no answer, the next goes to one that is up.
+                for _ in 0..2 {
+                    let r = tokio::time::timeout(
+                        Duration::from_secs(2),
+                        nc.request("scantag.query.site1", body.clone().into()),
+                    )
+                    .await;
+                    if let Ok(Ok(m)) = r {
+                        return serde_json::from_slice::<Value>(&m.payload).unwrap();
+                    }
+                }
+                panic!("query {i} not answered")
+            }
+        };
+        let mut replies = Vec::new();
+        let mut a = Some(a);
+        let mut after_kill = std::collections::BTreeSet::new();
+        for i in 0..100 {
+            if i == 30 {
+                drop(a.take()); // kills replica A
+            }
+            let r = ask(i).await;
+            if i >= 30 {
+                after_kill.insert(r["replica"].as_str().unwrap().to_string());
+            }
+            replies.push(r);
+        }
+        (replies, after_kill)
+    });
+    assert_eq!(replies.len(), 100, "every query answered");
+    assert!(
+        !after_kill.is_empty() && after_kill.len() <= 2,
+        "{after_kill:?}"
+    );
+    for (i, r) in replies.iter().enumerate().step_by(9) {
+        let (s, h) = post(
+            &agent(),
+            &format!("{}/v1/query", b.url),
+            &json!({"codes": codes(&base, i), "space": "shape", "k": 5}),
+            None,
+        );
+        assert_eq!(s, 200);
+        // The same matches (distances compared as the f32 they are: HTTP
+        // writes them widened to f64).
+        let norm = |m: &Value| -> Vec<(String, String, f32)> {
+            m.as_array()
+                .unwrap()
+                .iter()
+                .map(|x| {
+                    (
+                        x["id"].as_str().unwrap().to_string(),
+                        x["label"].as_str().unwrap().to_string(),
+                        x["distance"].as_f64().unwrap() as f32,
+                    )
+                })
+                .collect()
+        };
+        assert_eq!(norm(&r["matches"]), norm(&h["matches"]), "query {i}");
+        assert_eq!(r["applied"], 201, "200 adds, one refused add, one removal");
+    }
 }
 
 #[test]

@@ -53,6 +53,11 @@ impl From<crate::Error> for ApiError {
                 tracing::error!(error = %e, "internal error");
                 ApiError::new(StatusCode::INTERNAL_SERVER_ERROR, e.to_string())
             }
+            // A replicated gallery's stream did not take the write.
+            crate::Error::Remote { .. } => {
+                tracing::warn!(error = %e, "write not acknowledged by the gallery stream");
+                ApiError::new(StatusCode::SERVICE_UNAVAILABLE, e.to_string())
+            }
             other => ApiError::invalid(other.to_string()),
         }
     }
@@ -347,7 +352,10 @@ async fn delete_entry(
     tokio::task::spawn_blocking(move || st2.remove(&id2))
         .await
         .map_err(|e| ApiError::new(StatusCode::INTERNAL_SERVER_ERROR, e.to_string()))?
-        .map_err(|e| ApiError::new(StatusCode::NOT_FOUND, e.to_string()))?;
+        .map_err(|e| match e {
+            crate::Error::Remote { .. } => ApiError::from(e),
+            other => ApiError::new(StatusCode::NOT_FOUND, other.to_string()),
+        })?;
     Ok(Json(json!({ "removed": id })))
 }
 

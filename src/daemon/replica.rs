@@ -16,6 +16,10 @@
 //!   is what applying it did (added, or refused: an id that an earlier
 //!   message took). Two replicas adding one id at once: the first in the
 //!   stream wins on every replica, the other write is answered 409.
+//! - **Queries over NATS**: every replica also answers request/reply
+//!   queries on `scantag.query.NAME` in the queue group `scantag-replicas`,
+//!   so a booth asks the fleet and whichever replica is up answers
+//!   ([`QueryRequest`], [`QueryReply`]).
 
 use std::collections::BTreeMap;
 use std::sync::{Arc, Mutex};
@@ -25,6 +29,73 @@ use futures_util::StreamExt;
 
 use super::wal::Op;
 use crate::{Error, Result};
+
+/// The queue group every replica's query subscription joins.
+pub const QUERY_GROUP: &str = "scantag-replicas";
+
+/// A query over NATS: a vector of one space, or full codes.
+#[derive(Debug, Clone, serde::Deserialize, serde::Serialize)]
+#[serde(deny_unknown_fields)]
+pub struct QueryRequest {
+    /// pose | shape | full | ae (default full).
+    #[serde(default)]
+    pub space: Option<String>,
+    /// Neighbours (default 5, at most 1000).
+    #[serde(default)]
+    pub k: Option<usize>,
+    /// A vector in the chosen space…
+    #[serde(default)]
+    pub vector: Option<Vec<f32>>,
+    /// …or full codes (as `scantag encode --json` prints them).
+    #[serde(default)]
+    pub codes: Option<crate::model::Codes>,
+}
+
+/// The answer: matches, or why not.
+#[derive(Debug, Clone, serde::Deserialize, serde::Serialize)]
+pub struct QueryReply {
+    /// Nearest entries, nearest first.
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub matches: Vec<crate::gallery::Match>,
+    /// Which replica answered (random at its start).
+    pub replica: String,
+    /// The stream sequence it had applied.
+    pub applied: u64,
+    /// What was wrong with the request.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub error: Option<String>,
+}
+
+/// How a replica answers a query: space, vector, k → matches.
+pub trait QueryFn:
+    Fn(crate::gallery::Space, &[f32], usize) -> Result<Vec<crate::gallery::Match>> + Send + Sync
+{
+}
+impl<F> QueryFn for F where
+    F: Fn(crate::gallery::Space, &[f32], usize) -> Result<Vec<crate::gallery::Match>> + Send + Sync
+{
+}
+
+/// Answers one request with `query`.
+fn answer(
+    payload: &[u8],
+    query: &dyn QueryFn,
+) -> std::result::Result<Vec<crate::gallery::Match>, String> {
+    let r: QueryRequest =
+        serde_json::from_slice(payload).map_err(|e| format!("bad request: {e}"))?;
+    let space = crate::gallery::Space::parse(r.space.as_deref().unwrap_or("full"))
+        .map_err(|e| e.to_string())?;
+    let k = r.k.unwrap_or(5);
+    if k == 0 || k > 1000 {
+        return Err(format!("k must be in 1..=1000, got {k}"));
+    }
+    let v = match (r.vector, r.codes) {
+        (Some(v), None) => v,
+        (None, Some(c)) => space.vector(&c),
+        _ => return Err("give exactly one of `vector`, `codes`".into()),
+    };
+    query(space, &v, k).map_err(|e| e.to_string())
+}
 
 /// Outcomes kept for writers to collect (older ones are pruned).
 const KEEP_OUTCOMES: usize = 100_000;
@@ -110,6 +181,7 @@ impl GalleryLog {
         replicas: usize,
         timeout: Duration,
         apply: impl Fn(&Op) -> Outcome + Send + Sync + 'static,
+        query: impl QueryFn + 'static,
     ) -> Result<GalleryLog> {
         let nats = |what: &str, e: &dyn std::fmt::Display| {
             Error::invalid("gallery", format!("nats {:?}: {what}: {e}", url.servers))
@@ -204,6 +276,32 @@ impl GalleryLog {
             }
             tracing::error!(gallery = %name, "gallery stream ended: no longer following");
         });
+        let replica_id = format!("{:08x}", rand::random::<u32>());
+        let mut requests = client
+            .queue_subscribe(format!("scantag.query.{}", url.name), QUERY_GROUP.into())
+            .await
+            .map_err(|e| nats("subscribing to queries", &e))?;
+        let (qc, qa, qid) = (client.clone(), applied.clone(), replica_id.clone());
+        tokio::spawn(async move {
+            while let Some(m) = requests.next().await {
+                let Some(reply_to) = m.reply else { continue };
+                let (matches, error) = match answer(&m.payload, &query) {
+                    Ok(v) => (v, None),
+                    Err(e) => (Vec::new(), Some(e)),
+                };
+                let reply = QueryReply {
+                    matches,
+                    replica: qid.clone(),
+                    applied: *qa.borrow(),
+                    error,
+                };
+                let body = serde_json::to_vec(&reply).unwrap_or_default();
+                if let Err(e) = qc.publish(reply_to, body.into()).await {
+                    tracing::warn!(error = %e, "could not send a query reply");
+                }
+            }
+        });
+        tracing::info!(replica = %replica_id, subject = %format!("scantag.query.{}", url.name), "answering NATS queries");
         let log = GalleryLog {
             url,
             js,
@@ -237,9 +335,9 @@ impl GalleryLog {
     ///
     /// # Errors
     /// [`Error::InvalidParameter`] with the reason when the op was refused
-    /// when applied (e.g. an id that exists); an error naming the server
-    /// when it was not acknowledged (the write may or may not be stored:
-    /// retrying it is safe for an add with an explicit id).
+    /// when applied (e.g. an id that exists); [`Error::Remote`] naming the
+    /// servers when it was not acknowledged (the write may or may not be
+    /// stored: retrying it is safe for an add with an explicit id).
     pub fn write(&self, op: &Op) -> Result<()> {
         let payload =
             serde_json::to_vec(op).map_err(|e| Error::invalid("gallery", e.to_string()))?;
@@ -256,20 +354,16 @@ impl GalleryLog {
                 .map(|a| a.sequence)
                 .map_err(|e| e.to_string())
         });
-        let seq = seq.map_err(|e| {
-            Error::invalid(
-                "gallery",
-                format!("nats {:?}: write not acknowledged: {e}", self.url.servers),
-            )
+        let seq = seq.map_err(|e| Error::Remote {
+            url: self.url.servers.join(","),
+            message: format!("gallery write not acknowledged (it may or may not be stored): {e}"),
         })?;
         let mut rx = self.applied.clone();
         self.rt
             .block_on(async { tokio::time::timeout(t, rx.wait_for(|a| *a >= seq)).await })
-            .map_err(|_| {
-                Error::invalid(
-                    "gallery",
-                    format!("write {seq} stored but not applied here within {t:?}"),
-                )
+            .map_err(|_| Error::Remote {
+                url: self.url.servers.join(","),
+                message: format!("gallery write {seq} stored but not applied here within {t:?}"),
             })?
             .map_err(|e| Error::invalid("gallery", e.to_string()))?;
         let outcome = self

@@ -250,11 +250,14 @@ impl State {
             r.map_err(|e| e.to_string())
         };
         let where_ = format!("nats://{}", url.name);
+        let q = core.clone();
+        let query = move |space: Space, v: &[f32], k: usize| q.published.load().query(space, v, k);
         let log = super::replica::GalleryLog::open(
             url,
             replicas,
             std::time::Duration::from_secs(30),
             apply_op,
+            query,
         )
         .await?;
         let n = core.published.load().len();
