@@ -4,7 +4,8 @@
 //! through any replica; afterwards every acknowledged write is in every
 //! replica, their answers are identical, and a replica started late catches
 //! up — on one server, and on a three-node cluster with one node killed and
-//! restarted while enrolments go on.
+//! restarted while enrolments go on; a pipeline whose `[gallery]` is the
+//! fleet tags as it does with the gallery file.
 
 #![cfg(all(feature = "daemon", feature = "nats"))]
 #![allow(clippy::unwrap_used, clippy::expect_used)] // test code: a panic is the failure report
@@ -125,9 +126,14 @@ fn gallery_url(nodes: &[&Node], name: &str) -> String {
 /// A `scantag serve` on the replicated gallery `url`; its log goes to
 /// `log` and is shown when it does not start.
 fn replica(url: &str, replicas: &str, log: &Path) -> Daemon {
+    replica_of(&model(), url, replicas, log)
+}
+
+/// [`replica`] with another model.
+fn replica_of(model: &Path, url: &str, replicas: &str, log: &Path) -> Daemon {
     let mut child = Command::new(BIN)
         .args(["serve", "--model"])
-        .arg(model())
+        .arg(model)
         .args(["--gallery", url, "--gallery-replicas", replicas])
         .args(["--listen", "127.0.0.1:0", "--threads", "2"])
         .env_remove("SCANTAG_TOKEN")
@@ -409,4 +415,100 @@ fn a_three_node_cluster_keeps_every_acknowledged_enrolment_through_a_node_restar
     let c = replica(&gallery_url(&[&ns[2]], "fleet"), "3", &log("c"));
     assert_eq!(entries(&c), 1000);
     assert_eq!(answers(&c, &base), answers(&a, &base));
+}
+
+/// The tags of `pipelines/replay.toml` with its `[gallery]` replaced by
+/// `gallery` (TOML lines), as JSON values.
+fn replay_tags(dir: &Path, name: &str, gallery: &str) -> Vec<Value> {
+    let root = env!("CARGO_MANIFEST_DIR");
+    let crop = "{ min = [-1.0, -1.0, -1.2], max = [1.0, 1.0, 1.2] }";
+    let out = dir.join(format!("{name}.jsonl"));
+    let p = dir.join(format!("{name}.toml"));
+    std::fs::write(
+        &p,
+        format!(
+            "[[source]]\nurl = \"{root}/recordings/front-3people.mcap\"\n\
+             [preprocess]\ncrop = {crop}\nvoxel = 0.01\noutliers = {{ neighbors = 20, std_ratio = 2.0 }}\n\
+             [model]\npath = \"{root}/models/small-views-zeta\"\nsubsets = 8\n\
+             [gallery]\n{gallery}\nspaces = [\"shape\", \"pose\"]\nk = 3\n\
+             [[sink]]\nkind = \"jsonl\"\npath = \"{}\"\nno_timing = true\n",
+            out.display()
+        ),
+    )
+    .unwrap();
+    let o = Command::new(BIN).arg("run").arg(&p).output().unwrap();
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    std::fs::read_to_string(&out)
+        .unwrap()
+        .lines()
+        .map(|l| serde_json::from_str(l).unwrap())
+        .collect()
+}
+
+#[test]
+fn a_pipeline_asks_the_fleet_and_tags_as_with_the_file() {
+    let _one = ONE_AT_A_TIME.lock().unwrap_or_else(|e| e.into_inner());
+    let tmp = tempfile::tempdir().unwrap();
+    let ns = nodes(tmp.path(), 1);
+    let url = gallery_url(&[&ns[0]], "three");
+    let root = Path::new(env!("CARGO_MANIFEST_DIR"));
+    let d = replica_of(
+        &root.join("models/small-views-zeta"),
+        &url,
+        "1",
+        &tmp.path().join("d.log"),
+    );
+    // The shipped gallery's 45 entries, enrolled through the replica.
+    let g =
+        scantag::gallery::store::load(&root.join("recordings/3people-enrolled.gallery")).unwrap();
+    for e in g.entries() {
+        let (s, v) = post(
+            &agent(),
+            &format!("{}/v1/entries", d.url),
+            &json!({"id": e.id, "label": e.label, "codes": e.codes}),
+            None,
+        );
+        assert_eq!(s, 201, "{v}");
+    }
+    let file = replay_tags(
+        tmp.path(),
+        "file",
+        &format!(
+            "path = \"{}\"",
+            root.join("recordings/3people-enrolled.gallery").display()
+        ),
+    );
+    let fleet = replay_tags(
+        tmp.path(),
+        "fleet",
+        &format!("url = \"{url}\"\ntimeout_ms = 5000"),
+    );
+    assert_eq!(fleet.len(), 180);
+    assert_eq!(file.len(), 180);
+    for (a, b) in file.iter().zip(&fleet) {
+        for space in ["shape", "pose"] {
+            let (ma, mb) = (
+                a["matches"][space].as_array().unwrap(),
+                b["matches"][space].as_array().unwrap(),
+            );
+            assert_eq!(ma.len(), 3, "{space} of {}", a["seq"]);
+            for (x, y) in ma.iter().zip(mb) {
+                assert_eq!(
+                    (&x["id"], &x["label"]),
+                    (&y["id"], &y["label"]),
+                    "{space} of {}",
+                    a["seq"]
+                );
+                let (dx, dy) = (
+                    x["distance"].as_f64().unwrap(),
+                    y["distance"].as_f64().unwrap(),
+                );
+                assert!(
+                    (dx - dy).abs() <= 1e-5,
+                    "{space} of {}: {dx} vs {dy}",
+                    a["seq"]
+                );
+            }
+        }
+    }
 }

@@ -106,6 +106,14 @@ fn bad_pipeline_files_name_the_line() {
             "nats://HOST:PORT",
         ),
         (
+            format!("{base}[gallery]\nurl = \"nats://127.0.0.1:4222\"\n"),
+            "line 6",
+        ),
+        (
+            format!("{base}[gallery]\nurl = \"nats://a:1,,b:2/g\"\n"),
+            "/NAME",
+        ),
+        (
             format!("{base}[[sink]]\nkind = \"nats\"\nurl = \"nats://h:1\"\nsite = \"a.b\"\n"),
             "subject token",
         ),

@@ -202,6 +202,16 @@ pub enum GallerySource {
         /// Per-request timeout, ms.
         timeout_ms: u64,
     },
+    /// The replicated gallery `name` on NATS (#17): any replica answers
+    /// (`url = "nats://HOST:PORT[,HOST:PORT…]/NAME"`, docs/fleet.md).
+    Fleet {
+        /// `nats://HOST:PORT` of each server.
+        servers: Vec<String>,
+        /// The gallery's name.
+        name: String,
+        /// Per-query timeout, ms.
+        timeout_ms: u64,
+    },
 }
 
 /// Gallery lookups.

@@ -59,6 +59,27 @@ fn check_url(u: &str) -> std::result::Result<String, String> {
     Ok(u.trim_end_matches('/').to_string())
 }
 
+/// `nats://HOST:PORT[,HOST:PORT…]/NAME` → the servers and the name.
+fn check_fleet_url(u: &str) -> std::result::Result<(Vec<String>, String), String> {
+    let bad = || format!("`{u}`: expected nats://HOST:PORT[,HOST:PORT…]/NAME");
+    let rest = u.strip_prefix("nats://").ok_or_else(bad)?;
+    let (hosts, name) = rest.rsplit_once('/').ok_or_else(bad)?;
+    let named = !name.is_empty()
+        && name
+            .chars()
+            .all(|c| c.is_ascii_alphanumeric() || c == '_' || c == '-');
+    let servers: Vec<String> = hosts
+        .split(',')
+        .map(|h| h.trim())
+        .filter(|h| !h.is_empty() && !h.contains(char::is_whitespace))
+        .map(|h| format!("nats://{h}"))
+        .collect();
+    if !named || servers.is_empty() || servers.len() != hosts.split(',').count() {
+        return Err(bad());
+    }
+    Ok((servers, name.to_string()))
+}
+
 fn resolve(base: &Path, p: &Path) -> PathBuf {
     if p.is_absolute() || p.as_os_str() == "-" {
         p.to_path_buf()
@@ -282,13 +303,21 @@ fn gallery(here: &Here<'_>, g: RawGallery, base: &Path) -> Result<GalleryConfig>
     }
     let source = match (g.path, g.url) {
         (Some(p), None) => GallerySource::File(resolve(base, &p)),
+        (None, Some(u)) if u.get_ref().starts_with("nats://") => {
+            let (servers, name) = check_fleet_url(u.get_ref()).map_err(|m| here.at(u.span(), m))?;
+            GallerySource::Fleet {
+                servers,
+                name,
+                timeout_ms: g.timeout_ms.unwrap_or(2000),
+            }
+        }
         (None, Some(u)) => GallerySource::Daemon {
             url: check_url(u.get_ref()).map_err(|m| here.at(u.span(), m))?,
             timeout_ms: g.timeout_ms.unwrap_or(2000),
         },
         _ => {
             return Err(here
-                .bad("[gallery] needs exactly one of `path` (a file) and `url` (a daemon)".into()))
+                .bad("[gallery] needs exactly one of `path` (a file) and `url` (a daemon, or nats://…/NAME: the fleet)".into()))
         }
     };
     Ok(GalleryConfig {

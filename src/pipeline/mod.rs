@@ -35,10 +35,13 @@ pub mod daemon_client;
 pub mod encode;
 pub mod envelope;
 #[cfg(feature = "nats")]
+pub mod fleet_client;
+#[cfg(feature = "nats")]
 pub mod nats_sink;
 pub mod prepare;
 pub mod retrieve;
 mod run;
+pub mod sink;
 pub mod sink_stage;
 pub mod sinks;
 mod source_actor;

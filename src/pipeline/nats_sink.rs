@@ -24,7 +24,7 @@ use std::time::{Duration, Instant};
 
 use super::config::NatsSinkConfig;
 use super::envelope::Capture;
-use super::sinks::{Recovery, Sink, Written};
+use super::sink::{Recovery, Sink, Written};
 use super::tag::Tag;
 use crate::{Error, Result};
 

@@ -1,6 +1,7 @@
 //! The retrieve stage: the top-k gallery matches per configured space,
 //! and the frame's [`Tag`]. Where it looks: a gallery file loaded into the
-//! process (kd-trees built once), or a `scantag serve` daemon over HTTP.
+//! process (kd-trees built once), a `scantag serve` daemon over HTTP, or
+//! the fleet of replicated-gallery daemons over NATS (`fleet_client.rs`).
 
 use std::collections::BTreeMap;
 use std::sync::atomic::Ordering;
@@ -22,6 +23,9 @@ pub enum Retriever {
     Local(Box<Gallery>),
     /// Remote.
     Daemon(DaemonClient),
+    /// The fleet: any replica of a replicated gallery, over NATS.
+    #[cfg(feature = "nats")]
+    Fleet(Box<super::fleet_client::FleetClient>),
 }
 
 impl Retriever {
@@ -36,6 +40,23 @@ impl Retriever {
             GallerySource::Daemon { url, timeout_ms } => {
                 Retriever::Daemon(DaemonClient::new(url, *timeout_ms, None))
             }
+            #[cfg(feature = "nats")]
+            GallerySource::Fleet {
+                servers,
+                name,
+                timeout_ms,
+            } => Retriever::Fleet(Box::new(super::fleet_client::FleetClient::new(
+                servers,
+                name,
+                *timeout_ms,
+            )?)),
+            #[cfg(not(feature = "nats"))]
+            GallerySource::Fleet { .. } => {
+                return Err(crate::Error::invalid(
+                    "gallery",
+                    "url = \"nats://…\" needs a build with the `nats` feature",
+                ))
+            }
         })
     }
 
@@ -47,6 +68,8 @@ impl Retriever {
         match self {
             Retriever::Local(g) => g.query(space, &space.vector(codes), k),
             Retriever::Daemon(d) => d.query(space, codes, k),
+            #[cfg(feature = "nats")]
+            Retriever::Fleet(f) => f.query(space, codes, k),
         }
     }
 }
