@@ -67,3 +67,7 @@ if [ "${1:-all}" = val ]; then
 fi
 booth enrol 1002
 booth query 1003
+# README command 1's gallery: the ten enrolled through pipelines/replay-ten.toml.
+"$scantag" gallery build --model models/small-views-zeta --from recordings/ten-enrol-front.mcap \
+  --pipeline pipelines/replay-ten.toml --out recordings/ten-enrolled.gallery
+echo "recordings/ten-enrolled.gallery: $(stat -c %s recordings/ten-enrolled.gallery) bytes"

@@ -281,3 +281,46 @@ fn a_recording_per_pipeline_source_or_a_clear_error() {
     let err = String::from_utf8_lossy(&out.stderr);
     assert!(err.contains("3 source(s), 1 recording(s)"), "{err}");
 }
+
+/// README command 1 (`scantag run pipelines/replay-ten.toml`): the ten
+/// held-out people tagged by the shipped model against the shipped gallery
+/// of them in other poses. The shape match names the right one in 45 of
+/// the 60 frames (0.75; chance 0.10; the tags' `truth_label` is who it
+/// is); this holds it above 0.65 and the deterministic replay to one
+/// answer.
+#[test]
+fn readme_command_one_names_most_of_the_ten_people() {
+    let run = || {
+        let o = Command::new(env!("CARGO_BIN_EXE_scantag"))
+            .args(["run", "pipelines/replay-ten.toml"])
+            .current_dir(ROOT)
+            .output()
+            .unwrap();
+        assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+        String::from_utf8(o.stdout).unwrap()
+    };
+    let out = run();
+    let tags: Vec<serde_json::Value> = out
+        .lines()
+        .map(|l| serde_json::from_str(l).unwrap())
+        .collect();
+    assert_eq!(tags.len(), 60);
+    let right = tags
+        .iter()
+        .filter(|t| t["matches"]["shape"][0]["label"] == t["truth_label"])
+        .count();
+    assert!(right >= 39, "{right} of 60 named right");
+    let people: std::collections::BTreeSet<_> =
+        tags.iter().map(|t| t["truth_label"].to_string()).collect();
+    assert_eq!(people.len(), 10);
+    let strip = |s: &str| -> Vec<serde_json::Value> {
+        s.lines()
+            .map(|l| {
+                let mut v: serde_json::Value = serde_json::from_str(l).unwrap();
+                v.as_object_mut().unwrap().remove("timing");
+                v
+            })
+            .collect()
+    };
+    assert_eq!(strip(&out), strip(&run()), "two replays, one answer");
+}
