@@ -54,7 +54,7 @@ step "daemon responses vs docs/daemon-openapi.yaml (openapi-core; tests/daemon/o
 python3 tests/daemon/openapi_check.py --bin target/debug/scantag
 step "recordings in the standard MCAP readers (tests/recording/check_mcap.py)"
 python3 tests/recording/check_mcap.py --bin=target/debug/scantag recordings/*.mcap
-step "a tagged recording carries the published tag and ground-truth schemas (docs/*.schema.json)"
+step "a tagged recording carries the published tag and ground-truth schemas (docs/*.schema.json) and its sensor transforms (/tf)"
 tagged=$(mktemp -d)
 sed -e 's#^kind = "jsonl"#kind = "mcap"#' -e "s#^path = \"-\"#path = \"$tagged/tagged.mcap\"#" pipelines/replay.toml > "$tagged/p.toml"
 sed -i -e "s#\"recordings/#\"$PWD/recordings/#" -e "s#\"models/#\"$PWD/models/#" "$tagged/p.toml"

@@ -6,8 +6,8 @@ use std::io::BufWriter;
 use std::path::{Path, PathBuf};
 
 use foxglove::messages::{
-    packed_element_field::NumericType, CameraCalibration, PackedElementField, PointCloud, RawImage,
-    Timestamp,
+    packed_element_field::NumericType, CameraCalibration, FrameTransform, PackedElementField,
+    PointCloud, Quaternion, RawImage, Timestamp, Vector3,
 };
 use foxglove::Encode;
 
@@ -35,6 +35,10 @@ pub struct RecordingWriter {
     schemas: HashMap<&'static str, u16>,
     sensors: HashMap<String, (Channels, SensorMeta)>,
     tags: Option<u16>,
+    /// `/tf`: each sensor's world ← sensor extrinsic as a Foxglove
+    /// `FrameTransform` (#17), so a booth's images and clouds line up in one
+    /// world frame in Foxglove.
+    tf: Option<u16>,
     frames: u64,
     calibrated: HashMap<String, bool>,
 }
@@ -74,6 +78,7 @@ impl RecordingWriter {
             schemas: HashMap::new(),
             sensors: HashMap::new(),
             tags: None,
+            tf: None,
             frames: 0,
             calibrated: HashMap::new(),
         })
@@ -147,8 +152,50 @@ impl RecordingWriter {
             metadata: md,
         })
         .map_err(|e| mcap_err(&path, e))?;
+        self.write_transform(&meta)?;
         self.sensors.insert(id, (ch, meta));
         Ok(())
+    }
+
+    /// The sensor's extrinsic on `/tf` (parent `world`, child the sensor id
+    /// every one of its messages names), stamped 0: it holds for the whole
+    /// recording.
+    fn write_transform(&mut self, meta: &SensorMeta) -> Result<()> {
+        let ch = match self.tf {
+            Some(c) => c,
+            None => {
+                let s = self.proto_schema::<FrameTransform>("foxglove.FrameTransform")?;
+                let path = self.path.clone();
+                let c = self
+                    .w()?
+                    .add_channel(s, "/tf", "protobuf", &BTreeMap::new())
+                    .map_err(|e| mcap_err(&path, e))?;
+                self.tf = Some(c);
+                c
+            }
+        };
+        let m = &meta.extrinsic;
+        let r = nalgebra::Rotation3::from_matrix(&nalgebra::Matrix3::new(
+            m[0], m[1], m[2], m[4], m[5], m[6], m[8], m[9], m[10],
+        ));
+        let q = nalgebra::UnitQuaternion::from_rotation_matrix(&r);
+        let msg = FrameTransform {
+            timestamp: stamp(0),
+            parent_frame_id: "world".into(),
+            child_frame_id: meta.id.clone(),
+            translation: Some(Vector3 {
+                x: m[3],
+                y: m[7],
+                z: m[11],
+            }),
+            rotation: Some(Quaternion {
+                x: q.i,
+                y: q.j,
+                z: q.k,
+                w: q.w,
+            }),
+        };
+        self.put(ch, 0, 0, &prost::Message::encode_to_vec(&msg))
     }
 
     fn put(&mut self, channel: u16, seq: u64, time_ns: u64, data: &[u8]) -> Result<()> {

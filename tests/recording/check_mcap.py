@@ -6,8 +6,9 @@ what scantag's own reader reports (counts, sizes, encodings). Ground-truth
 messages (`/<sensor>/truth`) validate against docs/ground-truth.schema.json
 (jsonschema, #14) and tags (`/tags`) against docs/tag.schema.json (#17).
 With --published-schemas every JSON channel must also carry the published
-schema itself as its MCAP schema (recordings written since session 15; the
-shipped ones predate it and carry a placeholder).
+schema itself as its MCAP schema, and every sensor a `/tf` transform
+(recordings written since session 15; the shipped ones predate both).
+Transforms that are there must equal the sensors' declared extrinsics.
 
     python3 tests/recording/check_mcap.py [--bin=B] [--published-schemas] recordings/*.mcap
 """
@@ -43,8 +44,16 @@ class JsonDecoderFactory:
         return None
 
 
+def rotation(q):
+    x, y, z, w = q.x, q.y, q.z, q.w
+    return [[1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)],
+            [2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)],
+            [2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)]]
+
+
 def check(path, scantag, published):
     counts = {}
+    transforms = {}
     with open(path, "rb") as f:
         reader = make_reader(f, decoder_factories=[DecoderFactory(), JsonDecoderFactory()])
         summary = reader.get_summary()
@@ -57,6 +66,11 @@ def check(path, scantag, published):
                 assert decoded.step == decoded.width * 2
             elif schema.name == "foxglove.CameraCalibration":
                 assert len(decoded.K) == 9 and decoded.K[8] == 1.0
+            elif schema.name == "foxglove.FrameTransform":
+                assert decoded.parent_frame_id == "world", decoded.parent_frame_id
+                q = decoded.rotation
+                assert abs(q.x * q.x + q.y * q.y + q.z * q.z + q.w * q.w - 1) < 1e-9, q
+                transforms[decoded.child_frame_id] = decoded
             elif schema.name == "foxglove.PointCloud":
                 assert {f.name for f in decoded.fields} >= {"x", "y", "z"}
             elif channel.message_encoding == "json":
@@ -75,11 +89,26 @@ def check(path, scantag, published):
         meta = [m for m in reader.iter_metadata() if m.name == "scantag.sensor"]
         assert meta, "no scantag.sensor metadata"
     ours = json.loads(subprocess.run([scantag, "inspect", path], check=True, capture_output=True, text=True).stdout)
+    # Each /tf transform is its sensor's declared extrinsic (world ← sensor),
+    # the rotation rebuilt here from the quaternion.
+    for s in ours["sensors"]:
+        t = transforms.get(s["id"])
+        if t is None:
+            assert not published, f"no /tf transform for sensor {s['id']}"
+            continue
+        e = s["extrinsic"]
+        r = rotation(t.rotation)
+        for i in range(3):
+            for j in range(3):
+                assert abs(r[i][j] - e[4 * i + j]) < 1e-6, (s["id"], i, j, r[i][j], e[4 * i + j])
+        tr = t.translation
+        assert max(abs(tr.x - e[3]), abs(tr.y - e[7]), abs(tr.z - e[11])) < 1e-9, (s["id"], tr)
     for ch in ours["channels"]:
         assert counts.get(ch["topic"]) == ch["count"], (ch["topic"], counts.get(ch["topic"]), ch["count"])
     truth = sum(n for t, n in counts.items() if t.endswith("/truth"))
     tags = counts.get("/tags", 0)
-    print(f"{path}: {sum(counts.values())} messages decoded by the mcap reader ({truth} ground truths, {tags} tags valid"
+    print(f"{path}: {sum(counts.values())} messages decoded by the mcap reader ({truth} ground truths, {tags} tags valid, "
+          f"{len(transforms)} sensor transforms"
           f"{', published schemas' if published else ''}); counts match scantag inspect: ok")
 
 
