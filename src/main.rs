@@ -8,7 +8,28 @@ use tracing_subscriber::EnvFilter;
 
 mod cli;
 
+/// `scantag inspect X | head`: when the reader of stdout has gone,
+/// `println!` panics ("failed printing to stdout: Broken pipe"). Exit the
+/// way a Unix tool killed by SIGPIPE does (status 128 + 13), without the
+/// panic message; every other panic keeps the default report.
+fn quiet_on_broken_stdout() {
+    let default = std::panic::take_hook();
+    std::panic::set_hook(Box::new(move |info| {
+        let p = info.payload();
+        let msg = p
+            .downcast_ref::<String>()
+            .map(String::as_str)
+            .or_else(|| p.downcast_ref::<&str>().copied())
+            .unwrap_or("");
+        if msg.starts_with("failed printing to stdout") && msg.contains("Broken pipe") {
+            std::process::exit(141);
+        }
+        default(info);
+    }));
+}
+
 fn main() -> ExitCode {
+    quiet_on_broken_stdout();
     let cli = cli::Cli::parse();
     let filter = match &cli.log {
         Some(f) => EnvFilter::try_new(f),

@@ -521,3 +521,23 @@ fn issue_14_11_the_binary_finds_its_body_model_from_any_directory() {
         .unwrap();
     assert_clean_error(&out, "missing.safetensors");
 }
+
+/// `scantag inspect X | head`: a reader that has gone is the end of the
+/// output, not a crash. Status 141 (128 + SIGPIPE, as a shell reports a
+/// tool the signal killed), no panic report on stderr.
+#[test]
+fn a_closed_stdout_ends_the_command_quietly() {
+    let (reader, writer) = std::io::pipe().unwrap();
+    drop(reader); // every write to `writer` now fails with EPIPE
+    let child = std::process::Command::new(BIN)
+        .args(["inspect", "recordings/front-3people.mcap"])
+        .current_dir(root())
+        .stdout(writer)
+        .stderr(std::process::Stdio::piped())
+        .spawn()
+        .unwrap();
+    let out = child.wait_with_output().unwrap();
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert_eq!(out.status.code(), Some(141), "{err}");
+    assert!(!err.contains("panicked"), "{err}");
+}
