@@ -104,11 +104,18 @@ paths:
               schema:
                 type: object
                 properties:
-                  status: {type: string, enum: [ok]}
+                  status: {type: string, enum: [ok, degraded], description: "degraded: a replicated gallery's replica no longer follows its stream"}
                   entries: {type: integer}
                   model: {type: string}
                   trained: {type: boolean}
                   uptime_s: {type: number}
+                  replication:
+                    type: object
+                    description: "only with --gallery nats://…/NAME (docs/fleet.md)"
+                    properties:
+                      stream: {type: string}
+                      applied: {type: integer, description: last stream sequence applied here}
+                      following: {type: boolean}
   /metrics:
     get:
       summary: Prometheus text format (requests by route and status, query latency histogram, gallery size).

@@ -260,6 +260,17 @@ fn two_replicas_on_one_server_agree_and_a_late_one_catches_up() {
     let (s, _) = get(&agent(), &format!("{}/v1/entries/e1", b.url));
     assert_eq!(s, 404);
     assert_eq!(answers(&a, &base), answers(&b, &base));
+    // Health says where each replica stands: 200 adds and one removal
+    // applied (the add of a taken id was refused before it was published),
+    // still following.
+    for d in [&a, &b] {
+        let (_, h) = get(&agent(), &format!("{}/v1/health", d.url));
+        let h: Value = serde_json::from_str(&h).unwrap();
+        assert_eq!(h["status"], "ok", "{h}");
+        assert_eq!(h["replication"]["stream"], "SCANTAG_GALLERY_site1", "{h}");
+        assert_eq!(h["replication"]["applied"], 201, "{h}");
+        assert_eq!(h["replication"]["following"], true, "{h}");
+    }
     // A third replica started now replays the stream to the same state.
     let c = replica(&url, "1", &log("c"));
     assert_eq!(entries(&c), 199);
@@ -337,7 +348,7 @@ fn two_replicas_on_one_server_agree_and_a_late_one_catches_up() {
                 .collect()
         };
         assert_eq!(norm(&r["matches"]), norm(&h["matches"]), "query {i}");
-        assert_eq!(r["applied"], 201, "200 adds, one refused add, one removal");
+        assert_eq!(r["applied"], 201, "200 adds and one removal");
     }
 }
 

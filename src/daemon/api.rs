@@ -369,13 +369,23 @@ async fn get_entry(
 }
 
 async fn health(AxState(st): AxState<Shared>) -> Json<Value> {
-    Json(json!({
-        "status": "ok",
+    let replication = st.replication();
+    // A replica that lost its stream still answers, from a gallery that
+    // no longer sees the other replicas' writes.
+    let following = replication
+        .as_ref()
+        .is_none_or(|r| r["following"].as_bool().unwrap_or(false));
+    let mut h = json!({
+        "status": if following { "ok" } else { "degraded" },
         "entries": st.len(),
         "model": st.encoder.dir,
         "trained": st.encoder.card.trained,
         "uptime_s": st.started.elapsed().as_secs_f64(),
-    }))
+    });
+    if let Some(r) = replication {
+        h["replication"] = r;
+    }
+    Json(h)
 }
 
 async fn metrics(AxState(st): AxState<Shared>) -> impl IntoResponse {

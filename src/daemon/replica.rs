@@ -163,6 +163,9 @@ pub struct GalleryLog {
     applied: tokio::sync::watch::Receiver<u64>,
     outcomes: Arc<Mutex<BTreeMap<u64, Outcome>>>,
     rt: tokio::runtime::Handle,
+    /// False once the follower has stopped (the stream is gone): the
+    /// replica no longer sees other replicas' writes (`/v1/health` says so).
+    following: Arc<std::sync::atomic::AtomicBool>,
     /// How long a write waits for the acknowledgement and its own apply.
     pub write_timeout: Duration,
 }
@@ -245,6 +248,8 @@ impl GalleryLog {
         let outcomes = Arc::new(Mutex::new(BTreeMap::new()));
         let kept = outcomes.clone();
         let name = url.name.clone();
+        let following = Arc::new(std::sync::atomic::AtomicBool::new(true));
+        let still = following.clone();
         tokio::spawn(async move {
             while let Some(m) = messages.next().await {
                 let m = match m {
@@ -274,6 +279,7 @@ impl GalleryLog {
                 }
                 let _ = tx.send(seq);
             }
+            still.store(false, std::sync::atomic::Ordering::Relaxed);
             tracing::error!(gallery = %name, "gallery stream ended: no longer following");
         });
         let replica_id = format!("{:08x}", rand::random::<u32>());
@@ -308,6 +314,7 @@ impl GalleryLog {
             applied,
             outcomes,
             rt: tokio::runtime::Handle::current(),
+            following,
             write_timeout: timeout,
         };
         let mut rx = log.applied.clone();
@@ -327,6 +334,16 @@ impl GalleryLog {
     /// The last sequence number applied here.
     pub fn applied(&self) -> u64 {
         *self.applied.borrow()
+    }
+
+    /// Whether this replica still follows the stream.
+    pub fn following(&self) -> bool {
+        self.following.load(std::sync::atomic::Ordering::Relaxed)
+    }
+
+    /// The stream's name.
+    pub fn stream(&self) -> String {
+        self.url.stream()
     }
 
     /// Publishes `op`, waits until JetStream stored it and this replica

@@ -385,6 +385,20 @@ impl State {
         wal.clear()
     }
 
+    /// A replicated gallery's state for `/v1/health`: its stream, the last
+    /// sequence applied, whether it still follows (`None` for a file).
+    pub fn replication(&self) -> Option<serde_json::Value> {
+        #[cfg(feature = "nats")]
+        if let Some(log) = &self.log {
+            return Some(serde_json::json!({
+                "stream": log.stream(),
+                "applied": log.applied(),
+                "following": log.following(),
+            }));
+        }
+        None
+    }
+
     /// Entries now.
     pub fn len(&self) -> usize {
         self.snapshot().len()
