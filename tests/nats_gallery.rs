@@ -378,7 +378,10 @@ fn a_three_node_cluster_keeps_every_acknowledged_enrolment_through_a_node_restar
                         // A write that was not acknowledged (node going
                         // down) is retried: an add with an explicit id is
                         // safe to repeat (409 = it was stored after all).
-                        for _ in 0..20 {
+                        // Retried for up to 30 s: a client rides out the
+                        // re-election, however often a try fails fast.
+                        let t0 = Instant::now();
+                        while t0.elapsed() < Duration::from_secs(30) {
                             let (st, _) = add(d, &id, &codes(base, i));
                             if st == 201 || st == 409 {
                                 acked.lock().unwrap().push(id.clone());
