@@ -12,25 +12,18 @@
 
 mod common;
 
+use std::ffi::OsStr;
 use std::io::{BufRead, BufReader};
-use std::net::{TcpListener, TcpStream};
 use std::path::{Path, PathBuf};
 use std::process::{Child, Command, Stdio};
 use std::sync::Mutex;
 use std::time::{Duration, Instant};
 
 use common::daemon::{agent, cloud, get, model, post, Daemon, BIN};
+use common::nats::free_port;
 use serde_json::{json, Value};
 
 static ONE_AT_A_TIME: Mutex<()> = Mutex::new(());
-
-fn free_port() -> u16 {
-    TcpListener::bind("127.0.0.1:0")
-        .unwrap()
-        .local_addr()
-        .unwrap()
-        .port()
-}
 
 /// One `nats-server` node: a config file in `dir`, client port `port`.
 struct Node {
@@ -41,21 +34,7 @@ struct Node {
 
 impl Node {
     fn start(conf: &Path, port: u16) -> Node {
-        let child = Command::new("nats-server")
-            .arg("-c")
-            .arg(conf)
-            .stdout(Stdio::null())
-            .stderr(Stdio::null())
-            .spawn()
-            .expect("nats-server (Debian package nats-server; .ci/run installs it)");
-        let t0 = Instant::now();
-        while TcpStream::connect(("127.0.0.1", port)).is_err() {
-            assert!(
-                t0.elapsed() < Duration::from_secs(10),
-                "nats-server on {port}"
-            );
-            std::thread::sleep(Duration::from_millis(50));
-        }
+        let child = common::nats::start([OsStr::new("-c"), conf.as_os_str()], port);
         Node {
             child: Some(child),
             conf: conf.to_path_buf(),

@@ -77,6 +77,17 @@ fn apply(g: &mut Gallery, op: &Op) -> Result<()> {
     }
 }
 
+/// Whether `op` would apply to `g` (checked before it is logged).
+fn check(g: &Gallery, op: &Op) -> Result<()> {
+    match op {
+        Op::Add { entry } => g.check_new(entry),
+        Op::Remove { id } if !g.contains(id) => {
+            Err(Error::invalid("id", format!("no entry `{id}`")))
+        }
+        Op::Remove { .. } => Ok(()),
+    }
+}
+
 fn poisoned(what: &str) -> Error {
     Error::invalid(
         "daemon",
@@ -236,13 +247,8 @@ impl State {
         let c = core.clone();
         let apply_op = move |op: &Op| -> std::result::Result<(), String> {
             let mut w = c.lock_writer().map_err(|e| e.to_string())?;
-            let r = match op {
-                Op::Add { entry } => w
-                    .gallery
-                    .check_new(entry)
-                    .and_then(|()| apply(&mut w.gallery, op)),
-                Op::Remove { .. } => apply(&mut w.gallery, op),
-            };
+            // `Gallery::add` refuses a taken id itself.
+            let r = apply(&mut w.gallery, op);
             if r.is_ok() {
                 c.publish(&w.gallery);
                 c.merge_in_background(&w.gallery);
@@ -283,30 +289,13 @@ impl State {
         if let Some(log) = &self.log {
             // Checked here first so that a request that cannot apply is
             // refused without a message; the stream's order decides races.
-            {
-                let w = self.lock_writer()?;
-                match &op {
-                    Op::Add { entry } => w.gallery.check_new(entry)?,
-                    Op::Remove { id } => {
-                        if !w.gallery.contains(id) {
-                            return Err(Error::invalid("id", format!("no entry `{id}`")));
-                        }
-                    }
-                }
-            }
+            check(&self.lock_writer()?.gallery, &op)?;
             return log.write(&op);
         }
         let mut guard = self.lock_writer()?;
         let w = &mut *guard;
         // Validate against the current gallery before logging.
-        match &op {
-            Op::Add { entry } => w.gallery.check_new(entry)?,
-            Op::Remove { id } => {
-                if !w.gallery.contains(id) {
-                    return Err(Error::invalid("id", format!("no entry `{id}`")));
-                }
-            }
-        }
+        check(&w.gallery, &op)?;
         let wal = w
             .wal
             .as_mut()

@@ -4,6 +4,7 @@
 #![allow(dead_code, clippy::unwrap_used, clippy::expect_used)] // shared test code: each binary uses a subset; a panic is the failure report
 
 pub mod daemon;
+pub mod nats;
 
 use std::io::{BufRead, BufReader};
 use std::path::PathBuf;
