@@ -81,6 +81,7 @@ fn main() {
             depth: None,
             intrinsics: None,
             members: Vec::new(),
+            member_depth: Vec::new(),
         },
         world_from_camera: None,
         points_in: 0,

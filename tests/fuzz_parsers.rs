@@ -289,6 +289,7 @@ fn tiny_recording(dir: &Path) -> Vec<u8> {
             depth: Some(Arc::new(img)),
             intrinsics: Some(K),
             members: Vec::new(),
+            member_depth: Vec::new(),
         })
         .unwrap();
         w.flush().unwrap();

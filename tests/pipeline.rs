@@ -73,6 +73,21 @@ fn a_nats_sink_takes_its_defaults_and_its_overflow_from_the_mode() {
 }
 
 #[test]
+fn a_foxglove_sink_is_loopback_and_waits_for_nobody_by_default() {
+    let text =
+        "[[source]]\nurl = \"x.mcap\"\n[model]\npath = \"m\"\n[[sink]]\nkind = \"foxglove\"\n";
+    let cfg = PipelineConfig::parse(Path::new("p.toml"), text, Path::new("/")).unwrap();
+    let scantag::pipeline::SinkConfig::Foxglove(f) = &cfg.sinks[0] else {
+        panic!("{:?}", cfg.sinks)
+    };
+    assert_eq!(f.listen, "127.0.0.1:8765");
+    assert_eq!(
+        (f.backlog, f.depth, f.wait_for_viewer_ms, f.linger_ms),
+        (1024, true, 0, 250)
+    );
+}
+
+#[test]
 fn bad_pipeline_files_name_the_line() {
     let p = Path::new("bad.toml");
     let base = "[[source]]\nurl = \"x.mcap\"\n[model]\npath = \"m\"\n";
@@ -128,6 +143,26 @@ fn bad_pipeline_files_name_the_line() {
         (
             format!("{base}[[sink]]\nkind = \"nats\"\nurl = \"nats://h:1\"\nbufer = 9\n"),
             "bufer",
+        ),
+        (
+            format!("{base}[[sink]]\nkind = \"foxglove\"\nlisten = \"8765\"\n"),
+            "expected HOST:PORT",
+        ),
+        (
+            format!("{base}[[sink]]\nkind = \"foxglove\"\nlisten = \"127.0.0.1:99999\"\n"),
+            "expected HOST:PORT",
+        ),
+        (
+            format!("{base}[[sink]]\nkind = \"foxglove\"\nbacklog = 0\n"),
+            "backlog must be in",
+        ),
+        (
+            format!("{base}[[sink]]\nkind = \"foxglove\"\nwait_for_viewer_ms = 3600000\n"),
+            "wait_for_viewer_ms must be at most",
+        ),
+        (
+            format!("{base}[[sink]]\nkind = \"foxglove\"\nport = 1\n"),
+            "port",
         ),
         ("[model]\npath = \"m\"\n".to_string(), "source"),
         (format!("{base}[fusion]\ntime_base = \"gps\"\n"), "line 6"),

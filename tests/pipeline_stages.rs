@@ -43,6 +43,7 @@ fn frame(seq: u64, points: Vec<[f32; 3]>) -> SensorFrame {
         depth: None,
         intrinsics: None,
         members: Vec::new(),
+        member_depth: Vec::new(),
     }
 }
 

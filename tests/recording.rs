@@ -50,6 +50,7 @@ fn depth_frame(sensor: &str, seq: u64) -> SensorFrame {
         depth: Some(Arc::new(img)),
         intrinsics: Some(K),
         members: Vec::new(),
+        member_depth: Vec::new(),
     }
 }
 
@@ -69,6 +70,7 @@ fn cloud_frame(sensor: &str, seq: u64) -> SensorFrame {
         depth: None,
         intrinsics: None,
         members: Vec::new(),
+        member_depth: Vec::new(),
     }
 }
 

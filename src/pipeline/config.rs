@@ -99,6 +99,52 @@ pub enum SinkConfig {
     /// A NATS JetStream stream (#17, `docs/fleet.md`): every tag published
     /// to `subject`, kept until the server acknowledged it.
     Nats(NatsSinkConfig),
+    /// A live view (#17, `docs/live-view.md`): the Foxglove WebSocket
+    /// protocol, for the Foxglove app or any client of that protocol.
+    Foxglove(FoxgloveSinkConfig),
+}
+
+/// `[[sink]] kind = "foxglove"`.
+#[derive(Debug, Clone, PartialEq, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct FoxgloveSinkConfig {
+    /// `HOST:PORT` to listen on; loopback unless a wider address is
+    /// written here (port 0: any free one, logged at `info` at start).
+    #[serde(default = "default_foxglove_listen")]
+    pub listen: String,
+    /// Messages queued per viewer; a viewer that falls behind loses its
+    /// oldest (the pipeline never waits for one).
+    #[serde(default = "default_foxglove_backlog")]
+    pub backlog: usize,
+    /// Send each sensor's depth image and calibration (the largest
+    /// messages: 2 bytes a pixel).
+    #[serde(default = "default_true")]
+    pub depth: bool,
+    /// Before the first frame, wait up to this long for a viewer to
+    /// subscribe to every channel (0: do not wait), ms. For replays
+    /// watched from their first frame.
+    #[serde(default)]
+    pub wait_for_viewer_ms: u64,
+    /// After the last frame, keep serving this long so that viewers
+    /// receive what their queues still hold, ms.
+    #[serde(default = "default_foxglove_linger")]
+    pub linger_ms: u64,
+}
+
+/// Most messages a `foxglove` sink may queue per viewer.
+pub const MAX_FOXGLOVE_BACKLOG: usize = 100_000;
+
+fn default_foxglove_listen() -> String {
+    "127.0.0.1:8765".into()
+}
+fn default_foxglove_linger() -> u64 {
+    250
+}
+fn default_foxglove_backlog() -> usize {
+    1024
+}
+fn default_true() -> bool {
+    true
 }
 
 /// `[[sink]] kind = "nats"`.

@@ -348,7 +348,41 @@ fn sink(here: &Here<'_>, s: SinkConfig, base: &Path) -> Result<SinkConfig> {
         SinkConfig::Nats(n) => {
             SinkConfig::Nats(check_nats(n).map_err(|m| here.bad(format!("[[sink]] nats: {m}")))?)
         }
+        SinkConfig::Foxglove(f) => SinkConfig::Foxglove(
+            check_foxglove(f).map_err(|m| here.bad(format!("[[sink]] foxglove: {m}")))?,
+        ),
     })
+}
+
+fn check_foxglove(
+    f: super::config::FoxgloveSinkConfig,
+) -> std::result::Result<super::config::FoxgloveSinkConfig, String> {
+    let bad = || {
+        format!(
+            "listen `{}`: expected HOST:PORT, e.g. 127.0.0.1:8765",
+            f.listen
+        )
+    };
+    let (host, port) = f.listen.rsplit_once(':').ok_or_else(bad)?;
+    if host.is_empty() || host.contains(char::is_whitespace) || port.parse::<u16>().is_err() {
+        return Err(bad());
+    }
+    if !(1..=super::config::MAX_FOXGLOVE_BACKLOG).contains(&f.backlog) {
+        return Err(format!(
+            "backlog must be in 1..={}, got {}",
+            super::config::MAX_FOXGLOVE_BACKLOG,
+            f.backlog
+        ));
+    }
+    for (name, v) in [
+        ("wait_for_viewer_ms", f.wait_for_viewer_ms),
+        ("linger_ms", f.linger_ms),
+    ] {
+        if v > 600_000 {
+            return Err(format!("{name} must be at most 600000 (10 min), got {v}"));
+        }
+    }
+    Ok(f)
 }
 
 /// A NATS subject token: not empty, none of `. * >` or white space.

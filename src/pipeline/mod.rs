@@ -19,7 +19,8 @@
 //!     │        daemon_client.rs), the Tag (tag.rs)
 //!     ▼ Envelope<Tagged>
 //! sinks      ─ sink_stage.rs: every sink (sinks.rs: jsonl, mcap, daemon;
-//!              nats_sink.rs: NATS JetStream), each recovering as it declares
+//!              nats_sink.rs: NATS JetStream; foxglove_sink.rs: the live
+//!              view), each recovering as it declares
 //! ```
 //!
 //! `stage.rs` owns what every stage shares: the queue policy (`hand_on`:
@@ -36,6 +37,8 @@ pub mod encode;
 pub mod envelope;
 #[cfg(feature = "nats")]
 pub mod fleet_client;
+#[cfg(feature = "live")]
+pub mod foxglove_sink;
 #[cfg(feature = "nats")]
 pub mod nats_sink;
 pub mod prepare;

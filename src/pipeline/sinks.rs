@@ -1,7 +1,8 @@
 //! Where tags go: JSON lines (a file or stdout), MCAP (the frames with their
 //! tags on `/tags`, so a tagged recording opens in Foxglove), or a
 //! `scantag serve` daemon (each tag becomes a gallery entry), or a NATS
-//! JetStream stream (`nats_sink.rs`, feature `nats`). Every sink is
+//! JetStream stream (`nats_sink.rs`, feature `nats`), or a live view over
+//! the Foxglove WebSocket protocol (`foxglove_sink.rs`, feature `live`). Every sink is
 //! opened from its `[[sink]]` section and says how it recovers from a failed
 //! write ([`Recovery`]): files are reopened without losing what they already
 //! hold (`on_failure = "restart"`), a daemon's client is kept.
@@ -66,6 +67,15 @@ pub fn open_sink(cfg: &SinkConfig, attempt: u32) -> Result<Box<dyn Sink>> {
             return Err(Error::invalid(
                 "sink",
                 "kind = \"nats\" needs a build with the `nats` feature",
+            ))
+        }
+        #[cfg(feature = "live")]
+        SinkConfig::Foxglove(f) => Box::new(super::foxglove_sink::FoxgloveSink::open(f)?),
+        #[cfg(not(feature = "live"))]
+        SinkConfig::Foxglove(_) => {
+            return Err(Error::invalid(
+                "sink",
+                "kind = \"foxglove\" needs a build with the `live` feature",
             ))
         }
     })

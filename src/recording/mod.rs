@@ -18,6 +18,7 @@
 //! [`FLUSH_EVERY`] frames, so a recorder killed mid-way leaves a file that
 //! [`reader`] replays up to its last complete chunk, saying where it stopped.
 
+pub mod messages;
 pub mod reader;
 pub mod scan;
 pub mod writer;

@@ -176,6 +176,7 @@ fn decode_message(
                 depth: Some(Arc::new(depth)),
                 intrinsics: Some(k),
                 members: Vec::new(),
+                member_depth: Vec::new(),
             }
         }
         "points" => {
@@ -211,6 +212,7 @@ fn decode_message(
                 depth: None,
                 intrinsics: None,
                 members: Vec::new(),
+                member_depth: Vec::new(),
             }
         }
         _ => return Ok(None),

@@ -5,12 +5,10 @@ use std::fs::File;
 use std::io::BufWriter;
 use std::path::{Path, PathBuf};
 
-use foxglove::messages::{
-    packed_element_field::NumericType, CameraCalibration, FrameTransform, PackedElementField,
-    PointCloud, Quaternion, RawImage, Timestamp, Vector3,
-};
+use foxglove::messages::{CameraCalibration, FrameTransform, PointCloud, RawImage};
 use foxglove::Encode;
 
+use super::messages;
 use super::{SensorMeta, FLUSH_EVERY};
 use crate::sensor::SensorFrame;
 use crate::{Error, Result};
@@ -45,13 +43,6 @@ pub struct RecordingWriter {
 
 fn mcap_err(path: &Path, e: mcap::McapError) -> Error {
     Error::io(path, std::io::Error::other(e.to_string()))
-}
-
-fn stamp(ns: u64) -> Option<Timestamp> {
-    Some(Timestamp::new(
-        (ns / 1_000_000_000) as u32,
-        (ns % 1_000_000_000) as u32,
-    ))
 }
 
 impl RecordingWriter {
@@ -174,27 +165,7 @@ impl RecordingWriter {
                 c
             }
         };
-        let m = &meta.extrinsic;
-        let r = nalgebra::Rotation3::from_matrix(&nalgebra::Matrix3::new(
-            m[0], m[1], m[2], m[4], m[5], m[6], m[8], m[9], m[10],
-        ));
-        let q = nalgebra::UnitQuaternion::from_rotation_matrix(&r);
-        let msg = FrameTransform {
-            timestamp: stamp(0),
-            parent_frame_id: "world".into(),
-            child_frame_id: meta.id.clone(),
-            translation: Some(Vector3 {
-                x: m[3],
-                y: m[7],
-                z: m[11],
-            }),
-            rotation: Some(Quaternion {
-                x: q.i,
-                y: q.j,
-                z: q.k,
-                w: q.w,
-            }),
-        };
+        let msg = messages::transform(&meta.id, 0, &meta.extrinsic);
         self.put(ch, 0, 0, &prost::Message::encode_to_vec(&msg))
     }
 
@@ -234,56 +205,15 @@ impl RecordingWriter {
         match (&f.depth, &f.intrinsics) {
             (Some(img), Some(k)) => {
                 if !self.calibrated.get(&f.sensor).copied().unwrap_or(false) {
-                    let (fx, fy, cx, cy) = (k.fx as f64, k.fy as f64, k.cx as f64, k.cy as f64);
-                    let cal = CameraCalibration {
-                        timestamp: stamp(t),
-                        frame_id: frame_id.clone(),
-                        width: img.width as u32,
-                        height: img.height as u32,
-                        distortion_model: "plumb_bob".into(),
-                        d: vec![0.0; 5],
-                        k: vec![fx, 0.0, cx, 0.0, fy, cy, 0.0, 0.0, 1.0],
-                        r: vec![1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0],
-                        p: vec![fx, 0.0, cx, 0.0, 0.0, fy, cy, 0.0, 0.0, 0.0, 1.0, 0.0],
-                    };
+                    let cal = messages::calibration(&frame_id, t, img, k);
                     self.put(cal_ch, f.seq, t, &prost::Message::encode_to_vec(&cal))?;
                     self.calibrated.insert(f.sensor.clone(), true);
                 }
-                let mut data = Vec::with_capacity(img.depth.len() * 2);
-                for v in &img.depth {
-                    data.extend_from_slice(&v.to_le_bytes());
-                }
-                let msg = RawImage {
-                    timestamp: stamp(t),
-                    frame_id,
-                    width: img.width as u32,
-                    height: img.height as u32,
-                    encoding: "16UC1".into(),
-                    step: img.width as u32 * 2,
-                    data: data.into(),
-                };
+                let msg = messages::depth_image(&frame_id, t, img);
                 self.put(depth_ch, f.seq, t, &prost::Message::encode_to_vec(&msg))?;
             }
             _ => {
-                let mut data = Vec::with_capacity(f.cloud.len() * 12);
-                for p in &f.cloud.points {
-                    for c in p {
-                        data.extend_from_slice(&c.to_le_bytes());
-                    }
-                }
-                let field = |name: &str, offset: u32| PackedElementField {
-                    name: name.into(),
-                    offset,
-                    r#type: NumericType::Float32 as i32,
-                };
-                let msg = PointCloud {
-                    timestamp: stamp(t),
-                    frame_id,
-                    pose: None,
-                    point_stride: 12,
-                    fields: vec![field("x", 0), field("y", 4), field("z", 8)],
-                    data: data.into(),
-                };
+                let msg = messages::cloud(&frame_id, t, &f.cloud.points);
                 self.put(points_ch, f.seq, t, &prost::Message::encode_to_vec(&msg))?;
             }
         }

@@ -210,6 +210,7 @@ impl Source for DepthAiSource {
                     depth: Some(Arc::new(img)),
                     intrinsics: Some(k),
                     members: Vec::new(),
+                    member_depth: Vec::new(),
                 }))
             }
             Ok(Err(e)) => Err(e),

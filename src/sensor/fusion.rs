@@ -25,7 +25,7 @@ use std::time::Instant;
 use crossbeam_channel::{bounded, Receiver, Select};
 
 use super::extrinsic::transform_points;
-use super::{MemberStamp, SensorFrame, Source, SourceStats};
+use super::{MemberDepth, MemberStamp, SensorFrame, Source, SourceStats};
 use crate::cloud::PointCloud;
 use crate::{Error, Result};
 
@@ -199,11 +199,22 @@ impl FusedSource {
         let mut cloud = PointCloud::default();
         let mut truth = None;
         let mut members = Vec::with_capacity(self.pending.len());
+        let mut member_depth = Vec::new();
         for (i, p) in self.pending.iter_mut().enumerate() {
             let mut f = p.take()?.frame;
             transform_points(&self.extrinsics[i], &mut f.cloud.points);
             cloud.points.extend_from_slice(&f.cloud.points);
             truth = truth.or(f.ground_truth);
+            if let (Some(depth), Some(intrinsics)) = (f.depth, f.intrinsics) {
+                member_depth.push(MemberDepth {
+                    sensor: f.sensor.clone(),
+                    seq: f.seq,
+                    stamp_ns: f.stamp_ns,
+                    world_from_camera: self.extrinsics[i],
+                    depth,
+                    intrinsics,
+                });
+            }
             members.push(MemberStamp {
                 sensor: f.sensor,
                 seq: f.seq,
@@ -221,6 +232,7 @@ impl FusedSource {
             depth: None,
             intrinsics: None,
             members,
+            member_depth,
         };
         self.seq += 1;
         self.stats.frames += 1;
@@ -315,6 +327,7 @@ mod tests {
                 depth: None,
                 intrinsics: None,
                 members: Vec::new(),
+                member_depth: Vec::new(),
             }))
         }
         fn stats(&self) -> SourceStats {

@@ -17,5 +17,5 @@ mod source;
 pub mod source_spec;
 pub mod url_query;
 
-pub use source::{MemberStamp, SensorFrame, Source, SourceStats};
+pub use source::{MemberDepth, MemberStamp, SensorFrame, Source, SourceStats};
 pub use source_spec::SourceSpec;

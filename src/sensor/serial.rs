@@ -327,6 +327,7 @@ impl Source for SerialSource {
                             depth: Some(std::sync::Arc::new(img)),
                             intrinsics: Some(intrinsics),
                             members: Vec::new(),
+                            member_depth: Vec::new(),
                         }));
                     }
                     Frame::Error(c, m) => {

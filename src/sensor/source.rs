@@ -37,6 +37,28 @@ pub struct SensorFrame {
     /// device capture stamp (kept when the booth matched on arrival times and
     /// stamped the fused frame on its own clock); empty for one sensor's frame.
     pub members: Vec<MemberStamp>,
+    /// A fused booth frame's members' depth images as they arrived, each
+    /// with its intrinsics and world ← camera extrinsic (shared, not copied:
+    /// for sinks that show each sensor, such as the live view); empty for
+    /// one sensor's frame and for members that delivered no image.
+    pub member_depth: Vec<MemberDepth>,
+}
+
+/// One booth member's depth image inside a fused frame.
+#[derive(Debug, Clone, PartialEq)]
+pub struct MemberDepth {
+    /// The member sensor's id.
+    pub sensor: String,
+    /// Its sequence number.
+    pub seq: u64,
+    /// Its capture time on its own device clock, ns.
+    pub stamp_ns: u64,
+    /// World ← camera, row-major.
+    pub world_from_camera: [f64; 16],
+    /// The image.
+    pub depth: Arc<DepthImage>,
+    /// Its intrinsics.
+    pub intrinsics: Intrinsics,
 }
 
 /// Which frame of which sensor went into a fused frame, and when it was
