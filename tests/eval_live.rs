@@ -284,8 +284,8 @@ fn a_recording_per_pipeline_source_or_a_clear_error() {
 
 /// README command 1 (`scantag run pipelines/replay-ten.toml`): the ten
 /// held-out people tagged by the shipped model against the shipped gallery
-/// of them in other poses. The shape match names the right one in 45 of
-/// the 60 frames (0.75; chance 0.10; the tags' `truth_label` is who it
+/// of them in other poses. The shape match names the right one in 48 of
+/// the 60 frames (0.80; chance 0.10; the tags' `truth_label` is who it
 /// is); this holds it above 0.65 and the deterministic replay to one
 /// answer.
 #[test]

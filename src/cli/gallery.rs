@@ -295,8 +295,7 @@ fn add_from_dataset(
 /// this thread: `scantag run`'s extrinsic (the pipeline file's, else the
 /// recording's) and preprocess stage, then its encode stage. Without a
 /// pipeline, neither extrinsic nor cleaning: the model's own steps only.
-/// Resampling takes seed 0 for every frame (as the shipped galleries were
-/// built), where `run` takes the frame's sequence number.
+/// Resampling is seeded with each frame's sequence number, as `run` does.
 fn add_from_recording(
     a: &BuildArgs,
     enc: &Encoder,
@@ -321,10 +320,11 @@ fn add_from_recording(
         }
         None => (replay, Default::default(), 1),
     };
-    // The pipeline's own `[model] subsets`: enrolled codes are made as the
-    // tags that query them.
+    // The pipeline's own `[model] subsets` and `scantag run`'s seeds (each
+    // frame's sequence number): enrolled codes are the tags a run of the
+    // same recording makes, and `eval live`'s enrolment codes.
     let mut pre =
-        PreprocessStage::new(geometry, &enc.card, ResampleSeed::Fixed(0)).with_subsets(subsets);
+        PreprocessStage::new(geometry, &enc.card, ResampleSeed::Sequence).with_subsets(subsets);
     let mut encode = EncodeStage::new(enc.clone(), std::time::Duration::ZERO);
     while let Some(f) = src.next_frame()? {
         if g.len() >= limit {

@@ -15,10 +15,10 @@ use crate::{Error, Result};
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum ResampleSeed {
     /// The frame's sequence number: a replay resamples every frame as the
-    /// run before it did (`scantag run`).
+    /// run before it did (`scantag run`, `scantag gallery build`, `eval live`).
     Sequence,
-    /// The same seed for every frame (`scantag gallery build`, whose shipped
-    /// galleries were built with seed 0).
+    /// The same seed for every frame (galleries built before session 16
+    /// used seed 0; their codes differ from a run's by the subsets drawn).
     Fixed(u64),
 }
 
