@@ -14,7 +14,7 @@ mod common;
 
 use std::net::TcpListener;
 use std::path::{Path, PathBuf};
-use std::process::{Child, Command, Output, Stdio};
+use std::process::{Child, Command, Stdio};
 use std::sync::Mutex;
 
 use common::nats::free_port;
@@ -64,18 +64,6 @@ fn scantag_run(p: &Path, frames: u32) -> Child {
         .stderr(Stdio::piped())
         .spawn()
         .unwrap()
-}
-
-/// Waits for the run and returns its output and summary line.
-fn finish(child: Child) -> (Output, Value) {
-    let out = child.wait_with_output().unwrap();
-    let err = String::from_utf8_lossy(&out.stderr).into_owned();
-    assert!(out.status.success(), "scantag run failed:\n{err}");
-    let line = err
-        .lines()
-        .find_map(|l| l.strip_prefix("summary: "))
-        .unwrap_or_else(|| panic!("no summary line:\n{err}"));
-    (out, serde_json::from_str(line).unwrap())
 }
 
 /// The viewer: connects (retrying while the pipeline starts), subscribes
@@ -128,7 +116,7 @@ fn a_viewer_decodes_one_sensors_images_clouds_transforms_and_tags() {
     );
     let run = scantag_run(&p, 12);
     let v = viewer_summary(viewer(port, 12, &[("front", rec)], &[]));
-    let (_, summary) = finish(run);
+    let (_, summary) = common::run_summary(run);
     assert_eq!(summary["tags"], 12);
     // Everything, in order: the viewer subscribed before the first frame.
     let seqs: Vec<u64> = jsonl(tmp.path())
@@ -169,7 +157,7 @@ fn a_viewer_sees_every_booth_sensor_in_one_world_frame() {
     );
     let run = scantag_run(&p, 6);
     let v = viewer_summary(viewer(port, 6, &recs, &[]));
-    let (_, summary) = finish(run);
+    let (_, summary) = common::run_summary(run);
     assert_eq!(summary["tags"], 6);
     assert_eq!(v["counts"]["/tags"], 6);
     assert_eq!(v["counts"]["/world/points"], 6);
@@ -200,7 +188,7 @@ fn a_viewer_that_stops_reading_does_not_slow_the_pipeline() {
     );
     let run = scantag_run(&p, 60);
     let stalled = viewer(port, 60, &[], &["--stall", "30"]);
-    let (_, summary) = finish(run);
+    let (_, summary) = common::run_summary(run);
     // Every frame tagged and written by the other sink, no failures, while
     // the viewer still sleeps (it reads nothing for 30 s).
     assert_eq!(summary["tags"], 60);
@@ -221,7 +209,7 @@ fn without_a_viewer_the_pipeline_goes_on_and_a_taken_port_is_named() {
     let tmp = tempfile::tempdir().unwrap();
     // No viewer, no waiting: the run is as it would be without the sink.
     let p = pipeline(tmp.path(), &["front-3people.mcap"], free_port(), "");
-    let (_, summary) = finish(scantag_run(&p, 20));
+    let (_, summary) = common::run_summary(scantag_run(&p, 20));
     assert_eq!(summary["tags"], 20);
     assert_eq!(jsonl(tmp.path()).len(), 20);
 

@@ -14,7 +14,7 @@
 mod common;
 
 use std::path::{Path, PathBuf};
-use std::process::{Child, Command, Output, Stdio};
+use std::process::{Child, Command, Stdio};
 use std::sync::Mutex;
 use std::time::Duration;
 
@@ -103,19 +103,6 @@ fn scantag_run(p: &Path) -> Child {
         .unwrap()
 }
 
-/// Waits (bounded) for the run and returns its summary line.
-fn finish(child: Child) -> (Output, Value) {
-    let out = child.wait_with_output().unwrap();
-    let err = String::from_utf8_lossy(&out.stderr).into_owned();
-    assert!(out.status.success(), "scantag run failed:\n{err}");
-    let line = err
-        .lines()
-        .find_map(|l| l.strip_prefix("summary: "))
-        .unwrap_or_else(|| panic!("no summary line:\n{err}"));
-    let summary = serde_json::from_str(line).unwrap();
-    (out, summary)
-}
-
 /// The stream's messages as nats-py reads them (each validated against
 /// the published schema by the script).
 fn read_stream(url: &str, stream: &str) -> std::result::Result<Vec<Value>, String> {
@@ -156,7 +143,7 @@ fn tags_arrive_in_order_and_match_the_published_schema() {
     let server = Server::start(&tmp.path().join("store"), free_port());
     let rec = format!("{ROOT}/recordings/front-3people.mcap");
     let p = pipeline(tmp.path(), &rec, "replay", 0, &server.url(), "");
-    let (_, summary) = finish(scantag_run(&p));
+    let (_, summary) = common::run_summary(scantag_run(&p));
     assert_eq!(summary["tags"], 180);
     assert_eq!(summary["sink_dropped"], 0);
 
@@ -209,7 +196,7 @@ fn a_replay_waits_out_a_server_outage_and_loses_nothing() {
     server.stop();
     std::thread::sleep(Duration::from_millis(2000));
     server.restart();
-    let (_, summary) = finish(run);
+    let (_, summary) = common::run_summary(run);
     assert_eq!(summary["tags"], 180);
     assert_eq!(summary["sink_dropped"], 0);
     let msgs = read_stream(&server.url(), "SCANTAG_TAGS").unwrap();
@@ -238,7 +225,7 @@ fn a_live_pipeline_drops_the_oldest_while_the_server_is_away_and_counts_them() {
     server.stop();
     std::thread::sleep(Duration::from_millis(2500));
     server.restart();
-    let (_, summary) = finish(run);
+    let (_, summary) = common::run_summary(run);
     let tags = summary["tags"].as_u64().unwrap();
     let dropped = summary["sink_dropped"].as_u64().unwrap();
     let msgs = read_stream(&server.url(), "SCANTAG_TAGS").unwrap();

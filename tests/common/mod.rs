@@ -8,7 +8,7 @@ pub mod nats;
 
 use std::io::{BufRead, BufReader};
 use std::path::PathBuf;
-use std::process::{Child, Command, Stdio};
+use std::process::{Child, Command, Output, Stdio};
 
 /// The firmware-sim binary next to this test's target dir. `cargo test
 /// --workspace` builds it; when it is missing (`cargo test -p scantag`), it
@@ -62,4 +62,18 @@ pub fn start_sim(args: &[&str]) -> Sim {
         .expect("PORT line")
         .to_string();
     Sim { child, port }
+}
+
+/// Waits for a `scantag run` child (stderr piped) and returns its output
+/// and the run summary line it printed, parsed; panics with its stderr when
+/// it failed or printed none.
+pub fn run_summary(child: Child) -> (Output, serde_json::Value) {
+    let out = child.wait_with_output().unwrap();
+    let err = String::from_utf8_lossy(&out.stderr).into_owned();
+    assert!(out.status.success(), "scantag run failed:\n{err}");
+    let line = err
+        .lines()
+        .find_map(|l| l.strip_prefix("summary: "))
+        .unwrap_or_else(|| panic!("no summary line:\n{err}"));
+    (out, serde_json::from_str(line).unwrap())
 }
