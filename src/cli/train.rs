@@ -303,6 +303,10 @@ fn run_live_eval(l: LiveEvalArgs) -> anyhow::Result<()> {
         r.chance_top3
     );
     println!("| E_θ (top-{}) | {} | 1.00 |", r.k, row(&|s| s.e_theta));
+    println!(
+        "\nE_θ floor (the true poses' own top-{} neighbours among the enrolled frames): {:.2}",
+        r.k, r.e_theta_floor
+    );
     let names: Vec<&String> = r.readout.keys().collect();
     let values: Vec<String> = r.readout.values().map(|v| format!("{v:.2}")).collect();
     println!(

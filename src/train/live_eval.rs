@@ -248,6 +248,11 @@ pub struct LiveReport {
     pub chance_top3: f64,
     /// Per space.
     pub spaces: Vec<SpaceScore>,
+    /// The lowest E_θ (top-k, same normalisation) any pose code could reach
+    /// against this enrolment: each query's k enrolled frames of least true
+    /// pose error. The enrolment holds other poses than the queries, so it
+    /// is above 0: the floor a pose bar is to be read against.
+    pub e_theta_floor: f64,
     /// Read-out of z_I: normalised MSE per phenotype parameter.
     pub readout: BTreeMap<String, f64>,
     /// Their mean over the parameters that vary among the queries.
@@ -309,6 +314,17 @@ pub fn score(enrolled: &[LiveFrame], queries: &[LiveFrame], k: usize) -> Result<
     }
     all_pairs /= (qq.len() * gq.len()) as f64;
     let k = k.min(enrolled.len());
+    let mut floor = 0.0;
+    for a in &qq {
+        let mut d: Vec<f64> = gq.iter().map(|b| e_theta(a, b)).collect();
+        d.sort_by(f64::total_cmp);
+        floor += d[..k].iter().sum::<f64>() / k as f64;
+    }
+    let e_theta_floor = if all_pairs > 0.0 {
+        floor / qq.len() as f64 / all_pairs
+    } else {
+        f64::NAN
+    };
     let mut spaces = Vec::new();
     // The true spectrum is a space only when every frame has one.
     let with_spectrum = enrolled
@@ -386,6 +402,7 @@ pub fn score(enrolled: &[LiveFrame], queries: &[LiveFrame], k: usize) -> Result<
         chance_top1: 1.0 / p,
         chance_top3: 3.0f64.min(p) / p,
         spaces,
+        e_theta_floor,
         readout: PHENOTYPE_LABELS
             .iter()
             .zip(readout)
@@ -554,6 +571,8 @@ mod tests {
         let by = |s: &str| r.spaces.iter().find(|x| x.space == s).unwrap().clone();
         assert_eq!(by("z_i").identity_top1, 1.0);
         assert!(by("z_e").e_theta.abs() < 1e-12, "{}", by("z_e").e_theta);
+        // Every query pose is enrolled: the floor is 0, and z_E reaches it.
+        assert!(r.e_theta_floor.abs() < 1e-12, "{}", r.e_theta_floor);
         // Each z_E value is held by all four people: ties go to the lowest
         // index, person 0, so z_E names a quarter of the queries.
         assert!((by("z_e").identity_top1 - 0.25).abs() < 1e-12);
@@ -565,6 +584,34 @@ mod tests {
         // and left out of the mean (height and proportions, both ≈ 0).
         assert!(r.readout["gender"].is_nan());
         assert!(r.readout_mean < 0.02, "{}", r.readout_mean);
+    }
+
+    /// Queries in poses the enrolment does not hold: the floor is above 0,
+    /// and no space, not even the pose code itself, goes below it.
+    #[test]
+    fn no_space_beats_the_pose_floor() {
+        let mut enrolled = Vec::new();
+        let mut queries = Vec::new();
+        for p in 0..3 {
+            let phen = [0.5, 0.5, 0.5, 0.5, 0.2 * p as f64, 0.5];
+            let l = format!("p{p}");
+            for b in [0.0, 40.0, 80.0] {
+                enrolled.push(frame(&l, phen, b, vec![p as f32], vec![b as f32]));
+                let qb = b + 15.0;
+                queries.push(frame(&l, phen, qb, vec![p as f32], vec![qb as f32]));
+            }
+        }
+        let r = score(&enrolled, &queries, 2).unwrap();
+        assert!(r.e_theta_floor > 0.01, "{}", r.e_theta_floor);
+        for s in &r.spaces {
+            assert!(
+                s.e_theta >= r.e_theta_floor - 1e-12,
+                "{}: {} < {}",
+                s.space,
+                s.e_theta,
+                r.e_theta_floor
+            );
+        }
     }
 
     /// A code that carries nothing (constant) reads out at the queries'
