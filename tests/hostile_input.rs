@@ -307,6 +307,17 @@ fn issue_14_6_flipped_bits_in_a_recording_are_damage_not_an_abort() {
         &capped(&["inspect", p.to_str().unwrap()]),
         "1073741823 bytes claimed",
     );
+    // A gallery handed to `inspect` is named as one, with the command that
+    // reads it; any other non-MCAP file is only "not an MCAP file".
+    let gallery = format!(
+        "{}/recordings/3people-enrolled.gallery",
+        env!("CARGO_MANIFEST_DIR")
+    );
+    assert_clean_error(&capped(&["inspect", &gallery]), "scantag gallery stats");
+    let p = write(d.path(), "text.mcap", b"hello, not a recording\n");
+    let out = capped(&["inspect", p.to_str().unwrap()]);
+    assert_clean_error(&out, "not an MCAP file");
+    assert!(!String::from_utf8_lossy(&out.stderr).contains("gallery"));
     // A truncated file keeps its prefix.
     let p = write(d.path(), "cut.mcap", &clean[..clean.len() / 2]);
     let (n, err) = frames_of(&p);

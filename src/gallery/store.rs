@@ -20,7 +20,8 @@ use crate::error::Location;
 use crate::model::Codes;
 use crate::{Error, Result};
 
-const MAGIC: &[u8; 8] = b"STAGGALL";
+/// The first bytes of every gallery file.
+pub const MAGIC: &[u8; 8] = b"STAGGALL";
 const VERSION: u16 = 2;
 /// Files hold binary entries (kind 3), which a v1 reader would skip as an
 /// unknown kind and then miscount: it must refuse them by version instead.

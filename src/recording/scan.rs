@@ -408,9 +408,15 @@ where
         ..ScanReport::default()
     };
     if !bytes.starts_with(mcap::MAGIC) {
+        // A gallery is the file users most often hand here by mistake.
+        let what = if bytes.starts_with(crate::gallery::store::MAGIC) {
+            "not an MCAP file (bad magic): this is a scantag gallery, see `scantag gallery stats`"
+        } else {
+            "not an MCAP file (bad magic)"
+        };
         report.stopped = Some(Damage {
             offset: 0,
-            what: "not an MCAP file (bad magic)".into(),
+            what: what.into(),
         });
         return report;
     }
