@@ -432,6 +432,10 @@ pub fn run_eval(a: EvalArgs) -> anyhow::Result<()> {
                         row(&|x| format!("{:.3}", x.e_beta_params[d]))
                     );
                 }
+                println!(
+                    "\nFloors (each body's top-{} by its true phenotype / pose): E_β {:.3}, E_θ {:.3}",
+                    t.k, t.e_beta_floor, t.e_theta_floor
+                );
                 eprintln!(
                     "{} held-out shapes, top-{}, {} encodings each; errors divided by the all-pairs mean; E_β on standardised phenotype parameters (per parameter below it)",
                     t.shapes, t.k, t.repeats

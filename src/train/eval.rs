@@ -80,6 +80,11 @@ pub struct RetrievalTable {
     pub repeats: usize,
     /// Rows for X, z, z_E, z_I.
     pub rows: Vec<RetrievalRow>,
+    /// The lowest E_β any code could reach here: each body's k nearest by
+    /// its true standardised phenotype (same normalisation).
+    pub e_beta_floor: f64,
+    /// The lowest E_θ: each body's k nearest by its true pose.
+    pub e_theta_floor: f64,
 }
 
 fn joint_quaternions(s: &Sample, bones: &[String]) -> Result<Vec<UnitQuaternion<f64>>> {
@@ -252,6 +257,37 @@ impl RetrievalTruth {
         self.betas.is_empty()
     }
 
+    /// The floors of E_β and E_θ (normalised as [`RetrievalTruth::score`]):
+    /// each shape's `k` others of least true β error, and of least true
+    /// pose error, leave-one-out. No code retrieves below them.
+    pub fn floors(&self, k: usize) -> (f64, f64) {
+        let m = self.len();
+        if m <= k || k == 0 {
+            return (f64::NAN, f64::NAN);
+        }
+        let mean_of_k_smallest = |mut d: Vec<f64>| {
+            d.sort_by(f64::total_cmp);
+            d[..k].iter().sum::<f64>() / k as f64
+        };
+        let (mut fb, mut ft) = (0.0, 0.0);
+        for q in 0..m {
+            let others = (0..m).filter(|&r| r != q);
+            fb += mean_of_k_smallest(
+                others
+                    .clone()
+                    .map(|r| e_beta(&self.betas[q], &self.betas[r]))
+                    .collect(),
+            );
+            ft += mean_of_k_smallest(
+                others
+                    .map(|r| e_theta(&self.quats[q], &self.quats[r]))
+                    .collect(),
+            );
+        }
+        let mf = m as f64;
+        (fb / mf / self.all_beta, ft / mf / self.all_theta)
+    }
+
     /// Normalised (E_β, E_θ) of top-`k` L2 retrieval with one vector per
     /// shape (leave-one-out: a query never retrieves itself).
     pub fn score(&self, vecs: &[Vec<f32>], k: usize) -> (f64, f64) {
@@ -355,11 +391,14 @@ pub fn retrieval(
             }
         })
         .collect();
+    let (e_beta_floor, e_theta_floor) = truth.floors(k);
     Ok(RetrievalTable {
         shapes: m,
         k,
         repeats: repeats.max(1),
         rows,
+        e_beta_floor,
+        e_theta_floor,
     })
 }
 
@@ -515,6 +554,29 @@ mod tests {
         // A constant dimension stays at 0 instead of dividing by zero.
         let flat = standardise(&[[0.5; 6], [0.5; 6]]);
         assert_eq!(flat, vec![[0.0; 6]; 2]);
+    }
+
+    #[test]
+    fn the_true_phenotype_retrieves_at_the_floor_and_nothing_below_it() {
+        let (t, betas) = truth(1.0);
+        let (floor, _) = t.floors(3);
+        // L2 on the standardised phenotype ranks as E_β does: at the floor.
+        let exact: Vec<Vec<f32>> = standardise(&betas)
+            .iter()
+            .map(|b| b.iter().map(|&v| v as f32).collect())
+            .collect();
+        let (eb, _) = t.score(&exact, 3);
+        assert!((eb - floor).abs() < 1e-6, "{eb} vs floor {floor}");
+        assert!(floor > 0.0 && floor < 0.2, "{floor}");
+        // Anything else is above it: height alone, and noise.
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(3);
+        let noise: Vec<Vec<f32>> = (0..betas.len())
+            .map(|_| (0..4).map(|_| rng.random_range(-1.0f32..1.0)).collect())
+            .collect();
+        let by_height: Vec<Vec<f32>> = betas.iter().map(|b| vec![b[4] as f32]).collect();
+        for v in [&noise, &by_height] {
+            assert!(t.score(v, 3).0 > floor + 0.1);
+        }
     }
 
     #[test]
