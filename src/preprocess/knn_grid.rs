@@ -346,6 +346,15 @@ pub(crate) fn mean_knn_distances(points: &[[f32; 3]], k: usize, threads: usize) 
 /// Rings searched on the grid before a point falls back to the kd-tree.
 const MAX_RING: i64 = 3;
 
+/// The first scan of a point's block admits only candidates under this
+/// multiple of the point before's k-th distance. The selection that
+/// follows then runs on ~25 candidates instead of ~55 (it was a third of
+/// the pass, `perf`); a point with fewer than `k` under the guess scans
+/// its block again under the proven bound, so the result stays exact. On
+/// the shipped 640×400 frames 1.25 fails for ~7 % of the points and was
+/// the fastest of 1.1–1.4 (`frame_640x400/outliers_grid`: −7 %).
+const GUESS_FACTOR: f64 = 1.25;
+
 type Fallback = OnceLock<Option<KdTree>>;
 
 fn nz(k: usize) -> NonZeroUsize {
@@ -358,7 +367,7 @@ fn scan_cells(grid: &Grid, fallback: &Fallback, k: usize, start: usize, out: &mu
     let mut ring1: Vec<std::ops::Range<usize>> = Vec::with_capacity(9);
     // The point before and its k-th distance: the k-th neighbour distance
     // is 1-Lipschitz, so d_k(q) ≤ d_k(prev) + |q − prev| bounds the search
-    // (and keeps the candidate lists short) before it starts.
+    // before it starts, and d_k(prev) · GUESS_FACTOR is a good first guess.
     let mut prev: Option<([f64; 3], f64)> = None;
     let end = start + out.len();
     let mut pos = start;
@@ -373,14 +382,26 @@ fn scan_cells(grid: &Grid, fallback: &Fallback, k: usize, start: usize, out: &mu
         }
         for i in pos..cell_end {
             let q = &grid.points[i];
-            best.start(prev.map_or(f64::INFINITY, |(p, kth)| {
+            let (bound, guess) = prev.map_or((f64::INFINITY, f64::INFINITY), |(p, kth)| {
                 let step =
                     ((q[0] - p[0]).powi(2) + (q[1] - p[1]).powi(2) + (q[2] - p[2]).powi(2)).sqrt();
                 // Inflated past any rounding of the sums and roots.
-                (kth + step) * (1.0 + 1e-9) + f64::MIN_POSITIVE
-            }));
+                (
+                    (kth + step) * (1.0 + 1e-9) + f64::MIN_POSITIVE,
+                    kth * GUESS_FACTOR,
+                )
+            });
+            best.start(guess.min(bound));
             for r in &ring1 {
                 best.offer_all(q, &grid.points[r.clone()]);
+            }
+            if best.len < k && guess < bound {
+                // Fewer than k under the guess: the k nearest may lie
+                // beyond it. Again, under the bound that holds.
+                best.start(bound);
+                for r in &ring1 {
+                    best.offer_all(q, &grid.points[r.clone()]);
+                }
             }
             best.settle();
             let mut ring = 1;
