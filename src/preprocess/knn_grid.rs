@@ -16,8 +16,10 @@
 //! rings (a point far from the rest) asks a kiddo kd-tree built on first
 //! need; so the result is exact for any cloud and the cell size only
 //! changes the speed. kiddo is also the
-//! reference in the tests. Measured: 1.96× faster than one kiddo query per
-//! point on 640×400 frames (`cargo bench --bench preprocess -- frame_640x400`).
+//! reference in the tests. Measured: 2.7× faster than one kiddo query per
+//! point on 640×400 frames (64.7 vs 172.5 ms per 8 frames, one core, since
+//! the first scan runs under a guess of the k-th distance; 1.96× before:
+//! `cargo bench --bench preprocess -- frame_640x400`).
 
 use std::num::NonZeroUsize;
 use std::sync::OnceLock;
