@@ -1,5 +1,6 @@
-//! Encoder latency (one frame) and throughput (batches of 8) with tract on
-//! the committed trained model, at N = 1024 and 2048 points; and exact
+//! Encoder latency (one frame) and throughput (batches of 8, and the same 8
+//! as single calls) with tract on the committed trained model, at N = 256
+//! (the shipped models' N_S), 1024 and 2048 points; and exact
 //! gallery queries (k = 5) at 10k / 100k / 1M entries per space against
 //! brute force, and on codes shaped like real ones (`GALLERY_CODES`, #16
 //! item 3). `benches/compare_onnxruntime.py` times onnxruntime on the
@@ -31,7 +32,7 @@ fn encoder(c: &mut Criterion) {
     let enc =
         Encoder::load(&Path::new(env!("CARGO_MANIFEST_DIR")).join("models/small-bodies")).unwrap();
     let mut g = c.benchmark_group("encoder_tract");
-    for n in [1024usize, 2048] {
+    for n in [256usize, 1024, 2048] {
         let one = cloud(n, 1);
         g.throughput(Throughput::Elements(1));
         g.bench_with_input(BenchmarkId::new("latency_b1", n), &one, |b, p| {
@@ -42,6 +43,9 @@ fn encoder(c: &mut Criterion) {
         g.throughput(Throughput::Elements(8));
         g.bench_with_input(BenchmarkId::new("throughput_b8", n), &refs, |b, r| {
             b.iter(|| enc.encode_batch(r).unwrap())
+        });
+        g.bench_with_input(BenchmarkId::new("singles_b8", n), &refs, |b, r| {
+            b.iter(|| r.iter().map(|c| enc.encode(c).unwrap()).count())
         });
     }
     g.finish();

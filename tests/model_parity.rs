@@ -8,7 +8,9 @@
 #![allow(clippy::unwrap_used, clippy::expect_used)] // test code: a panic is the failure report
 
 use rand::{Rng, SeedableRng};
-use scantag::model::{write_folder, ArchSpec, DecoderWeights, Encoder, EncoderWeights, ModelCard};
+use scantag::model::{
+    write_folder, ArchSpec, DecoderWeights, Encoder, EncoderWeights, ModelCard, POINTS_PER_RUN,
+};
 use scantag::preprocess::Centering;
 
 fn card(arch: ArchSpec) -> ModelCard {
@@ -86,20 +88,28 @@ fn tract_matches_the_reference_forward_pass() {
             assert!((qn - 1.0).abs() < 1e-5, "R is a unit quaternion");
         }
         println!("architecture {ai}: worst relative difference {worst:.2e}");
-        // Batch of 3 equals one by one.
-        let clouds: Vec<Vec<[f32; 3]>> = (0..3)
-            .map(|_| {
-                (0..64)
-                    .map(|_| [rng.random(), rng.random(), rng.random()])
-                    .collect()
-            })
-            .collect();
-        let refs: Vec<&[[f32; 3]]> = clouds.iter().map(|c| c.as_slice()).collect();
-        let batch = enc.encode_batch(&refs).unwrap();
-        for (c, b) in clouds.iter().zip(&batch) {
-            let one = enc.encode(c).unwrap();
-            close(&b.x, &one.x, "batch X");
-            close(&b.z_i, &one.z_i, "batch z_i");
+        // A batch equals one by one, in order: 3 clouds in one run, and 5
+        // of 1,000 points, run in chunks of POINTS_PER_RUN points (2, 2, 1).
+        assert!(
+            5 * 1000 > 2 * POINTS_PER_RUN,
+            "the second case spans three runs"
+        );
+        for (count, n) in [(3usize, 64usize), (5, 1000)] {
+            let clouds: Vec<Vec<[f32; 3]>> = (0..count)
+                .map(|_| {
+                    (0..n)
+                        .map(|_| [rng.random(), rng.random(), rng.random()])
+                        .collect()
+                })
+                .collect();
+            let refs: Vec<&[[f32; 3]]> = clouds.iter().map(|c| c.as_slice()).collect();
+            let batch = enc.encode_batch(&refs).unwrap();
+            assert_eq!(batch.len(), count);
+            for (c, b) in clouds.iter().zip(&batch) {
+                let one = enc.encode(c).unwrap();
+                close(&b.x, &one.x, "batch X");
+                close(&b.z_i, &one.z_i, "batch z_i");
+            }
         }
     }
 }

@@ -137,6 +137,15 @@ pub fn read_card(dir: &Path) -> Result<ModelCard> {
     Ok(card)
 }
 
+/// The most points one run of the plan takes: a larger batch is run in
+/// chunks of whole clouds. tract evaluates the graph layer by layer, and a
+/// run's widest activation (points × 256 floats) past ~2 MB leaves the
+/// cache: on the shipped encoder 8 clouds of 1,024 points cost 19.5–24.7 ms
+/// as one run against 16.7–17.6 ms as eight (one core, BENCHMARKS.md
+/// "Encoder"), while 8 × 256 points, the shipped models' N_S, cost the same
+/// either way.
+pub const POINTS_PER_RUN: usize = 2048;
+
 impl Encoder {
     /// Loads `DIR/encoder.onnx` (or, where this build reads no ONNX or the
     /// folder has none, `DIR/encoder.nnef.tar`) and checks it against
@@ -182,7 +191,8 @@ impl Encoder {
         Ok(enc)
     }
 
-    /// Encodes clouds that all have the same point count, as one batch.
+    /// Encodes clouds that all have the same point count, as one batch
+    /// (run in chunks of at most [`POINTS_PER_RUN`] points).
     ///
     /// # Errors
     /// [`Error::InvalidParameter`] for an empty batch, an empty cloud or
@@ -205,6 +215,18 @@ impl Encoder {
                 ),
             ));
         }
+        // Runs of at most POINTS_PER_RUN points (a chunk of whole clouds).
+        let per_run = (POINTS_PER_RUN / n).clamp(1, b);
+        let mut codes = Vec::with_capacity(b);
+        for chunk in clouds.chunks(per_run) {
+            codes.extend(self.encode_run(chunk, n)?);
+        }
+        Ok(codes)
+    }
+
+    /// One run of the plan on `clouds` (each `n` points, checked).
+    fn encode_run(&self, clouds: &[&[[f32; 3]]], n: usize) -> Result<Vec<Codes>> {
+        let b = clouds.len();
         let mut flat = Vec::with_capacity(b * n * 3);
         for c in clouds {
             for p in c.iter() {

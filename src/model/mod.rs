@@ -20,7 +20,7 @@ pub use decoder::Decoder;
 pub use decoder_weights::DecoderWeights;
 #[cfg(feature = "onnx")]
 pub use encoder::write_folder;
-pub use encoder::{read_card, Codes, Encoder};
+pub use encoder::{read_card, Codes, Encoder, POINTS_PER_RUN};
 pub use plan::ModelFormat;
 pub use spec::{ArchSpec, ModelCard};
 pub use weights::EncoderWeights;
