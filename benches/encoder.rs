@@ -45,7 +45,7 @@ fn encoder(c: &mut Criterion) {
             b.iter(|| enc.encode_batch(r).unwrap())
         });
         g.bench_with_input(BenchmarkId::new("singles_b8", n), &refs, |b, r| {
-            b.iter(|| r.iter().map(|c| enc.encode(c).unwrap()).count())
+            b.iter(|| r.iter().map(|c| enc.encode(c).unwrap()).collect::<Vec<_>>())
         });
     }
     g.finish();

@@ -90,10 +90,12 @@ fn tract_matches_the_reference_forward_pass() {
         println!("architecture {ai}: worst relative difference {worst:.2e}");
         // A batch equals one by one, in order: 3 clouds in one run, and 5
         // of 1,000 points, run in chunks of POINTS_PER_RUN points (2, 2, 1).
-        assert!(
-            5 * 1000 > 2 * POINTS_PER_RUN,
-            "the second case spans three runs"
-        );
+        const {
+            assert!(
+                5 * 1000 > 2 * POINTS_PER_RUN,
+                "the second case spans three runs"
+            )
+        };
         for (count, n) in [(3usize, 64usize), (5, 1000)] {
             let clouds: Vec<Vec<[f32; 3]>> = (0..count)
                 .map(|_| {
