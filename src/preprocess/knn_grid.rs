@@ -12,7 +12,7 @@
 //! its 3×3×3 block once (nine z-columns, each one contiguous slice of the
 //! sorted points, found through a dense table of column starts), and its
 //! points scan only those. A point whose k-th distance is not yet inside
-//! the searched block widens its own search ring by ring, and past three
+//! the searched block widens its own search ring by ring, and past two
 //! rings (a point far from the rest) asks a kiddo kd-tree built on first
 //! need; so the result is exact for any cloud and the cell size only
 //! changes the speed. kiddo is also the
@@ -346,7 +346,10 @@ pub(crate) fn mean_knn_distances(points: &[[f32; 3]], k: usize, threads: usize) 
 }
 
 /// Rings searched on the grid before a point falls back to the kd-tree.
-const MAX_RING: i64 = 3;
+/// On the shipped 640×400 frames ~2.5 % of the points get past ring 2; for
+/// them the tree was faster than ring 3 (`frame_640x400/outliers_grid`,
+/// one core: 62.0–63.0 ms at 2, 63.7–64.8 at 3, 66.7 at 4, 73–74 at 1).
+const MAX_RING: i64 = 2;
 
 /// The first scan of a point's block admits only candidates under this
 /// multiple of the point before's k-th distance. The selection that
