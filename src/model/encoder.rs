@@ -138,12 +138,12 @@ pub fn read_card(dir: &Path) -> Result<ModelCard> {
 }
 
 /// The most points one run of the plan takes: a larger batch is run in
-/// chunks of whole clouds. tract evaluates the graph layer by layer, and a
-/// run's widest activation (points × 256 floats) past ~2 MB leaves the
-/// cache: on the shipped encoder 8 clouds of 1,024 points cost 19.5–24.7 ms
-/// as one run against 16.7–17.6 ms as eight (one core, BENCHMARKS.md
-/// "Encoder"), while 8 × 256 points, the shipped models' N_S, cost the same
-/// either way.
+/// chunks of whole clouds. Measured on the shipped encoder (one core,
+/// BENCHMARKS.md "Encoder"): 8 clouds of 1,024 points cost 19.5–24.7 ms as
+/// one run against 16.7–17.6 ms as eight, while 8 × 256 points, the shipped
+/// models' N_S, cost the same either way. The likely cause, not measured:
+/// tract evaluates layer by layer, and past ~2,048 points a run's widest
+/// activation (points × 256 floats, 2 MB) no longer fits the cache.
 pub const POINTS_PER_RUN: usize = 2048;
 
 impl Encoder {

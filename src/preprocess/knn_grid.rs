@@ -17,9 +17,9 @@
 //! need; so the result is exact for any cloud and the cell size only
 //! changes the speed. kiddo is also the
 //! reference in the tests. Measured: 2.7× faster than one kiddo query per
-//! point on 640×400 frames (64.7 vs 172.5 ms per 8 frames, one core, since
-//! the first scan runs under a guess of the k-th distance; 1.96× before:
-//! `cargo bench --bench preprocess -- frame_640x400`).
+//! point on 640×400 frames (62–65 vs 172.5 ms per 8 frames, one core, with
+//! the guess of the k-th distance and the tree after ring 2; 1.96× on the
+//! earlier machine before them: `cargo bench --bench preprocess -- frame_640x400`).
 
 use std::num::NonZeroUsize;
 use std::sync::OnceLock;
@@ -352,12 +352,14 @@ pub(crate) fn mean_knn_distances(points: &[[f32; 3]], k: usize, threads: usize) 
 const MAX_RING: i64 = 2;
 
 /// The first scan of a point's block admits only candidates under this
-/// multiple of the point before's k-th distance. The selection that
-/// follows then runs on ~25 candidates instead of ~55 (it was a third of
-/// the pass, `perf`); a point with fewer than `k` under the guess scans
+/// multiple of the point before's k-th distance, so the selection that
+/// follows runs on fewer than the ~55 it saw without the guess (counted
+/// on the shipped 640×400 frames, k = 20; the selection was a third of
+/// the pass, `perf`). A point with fewer than `k` under the guess scans
 /// its block again under the proven bound, so the result stays exact. On
-/// the shipped 640×400 frames 1.25 fails for ~7 % of the points and was
-/// the fastest of 1.1–1.4 (`frame_640x400/outliers_grid`: −7 %).
+/// those frames a factor of 1.2 sent 9 % of the points to the second scan
+/// (1.1: 22 %); 1.25 was the fastest of 1.2–1.4
+/// (`frame_640x400/outliers_grid`: −7 %).
 const GUESS_FACTOR: f64 = 1.25;
 
 type Fallback = OnceLock<Option<KdTree>>;
@@ -396,16 +398,15 @@ fn scan_cells(grid: &Grid, fallback: &Fallback, k: usize, start: usize, out: &mu
                     kth * GUESS_FACTOR,
                 )
             });
-            best.start(guess.min(bound));
-            for r in &ring1 {
-                best.offer_all(q, &grid.points[r.clone()]);
-            }
-            if best.len < k && guess < bound {
-                // Fewer than k under the guess: the k nearest may lie
-                // beyond it. Again, under the bound that holds.
-                best.start(bound);
+            // Under the guess first; with fewer than k under it the k
+            // nearest may lie beyond it: again, under the bound that holds.
+            for first in [guess.min(bound), bound] {
+                best.start(first);
                 for r in &ring1 {
                     best.offer_all(q, &grid.points[r.clone()]);
+                }
+                if best.len >= k || first >= bound {
+                    break;
                 }
             }
             best.settle();
