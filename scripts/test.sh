@@ -47,6 +47,9 @@ mnist=$(bash scripts/fetch-mnist.sh)
 target/debug/scantag data digits --mnist "$mnist" --n 1100 --out "$digits/ds" --quiet >/dev/null
 for id in 3 700 1050 1099; do target/debug/scantag data mesh "$digits/ds" --id "$id" --out "$digits/digit-$id.obj" >/dev/null; done
 python3 tests/spectrum/libigl_check.py --bin target/debug/scantag --digits "$digits"
+step "Table 1's classifier vs scikit-learn (scripts/classify_check.py)"
+target/debug/scantag eval classify --model models/small-digits --data "$digits/ds" --train 1000 --test 200 --codes "$digits/codes.jsonl" --json > "$digits/table.json"
+python3 scripts/classify_check.py "$digits/codes.jsonl" --scantag "$digits/table.json"
 rm -rf "$digits"
 step "encoder.onnx / decoder.onnx: onnx.checker + onnxruntime vs tract (tests/model/onnx_check.py)"
 python3 tests/model/onnx_check.py --bin target/debug/scantag

@@ -170,3 +170,52 @@ fn pose_sampler_version_follows_reject_crossings_and_old_manifests_resume() {
     let s = generate(DatasetKind::Bodies, old, model, &v1, false).unwrap();
     assert_eq!((s.resumed, s.generated), (12, 0));
 }
+
+#[test]
+fn any_first_digits_hold_every_class_and_each_class_keeps_its_test_share() {
+    // Session 18: ids were in class order, so the first 5,000 training
+    // digits (`eval classify`) and the first 3,000 (AE `max_shapes`) held
+    // only the low classes. Three bars per class, the first 20 taken.
+    let d = tempfile::tempdir().unwrap();
+    let pkg = d.path().join("package/src/digits");
+    std::fs::create_dir_all(&pkg).unwrap();
+    for label in 0..10 {
+        let mut data = vec![0f32; 3 * 784];
+        for img in 0..3 {
+            for r in 6..22 {
+                for c in 10..12 + label + img {
+                    data[img * 784 + r * 28 + c] = 0.8;
+                }
+            }
+        }
+        std::fs::write(
+            pkg.join(format!("{label}.json")),
+            serde_json::json!({ "data": data }).to_string(),
+        )
+        .unwrap();
+    }
+    let out = d.path().join("digits");
+    let mut p = params(20);
+    p.test_fraction = 0.5;
+    generate(DatasetKind::Digits, p, d.path(), &out, false).unwrap();
+    let ds = Dataset::open(&out).unwrap();
+    assert_eq!(
+        ds.manifest.generator.digit_order.as_deref(),
+        Some("interleaved")
+    );
+    let labels: Vec<u8> = ds.shapes.iter().map(|r| r.digit.unwrap()).collect();
+    let expect: Vec<u8> = (0..20).map(|i| (i % 10) as u8).collect();
+    assert_eq!(labels, expect, "ids cycle through the classes");
+    let first: std::collections::BTreeSet<u8> = ds
+        .split(Split::Train)
+        .take(10)
+        .map(|r| r.digit.unwrap())
+        .collect();
+    assert_eq!(first.len(), 10, "the first 10 training digits: {first:?}");
+    // Two digits of each class taken: index 0 trains, index 1 tests.
+    let test: Vec<(u8, usize)> = ds
+        .split(Split::Test)
+        .map(|r| (r.digit.unwrap(), r.mnist_index.unwrap()))
+        .collect();
+    assert_eq!(test, (0..10).map(|c| (c, 1)).collect::<Vec<_>>());
+}

@@ -402,6 +402,11 @@ pub struct ClassifyArgs {
     /// JSON on stdout.
     #[arg(long)]
     pub json: bool,
+    /// Also write the digits' codes here, one JSON object per line (`split`,
+    /// `digit`, `r`, `x`, `z_r`, `z_e`, `z_i`, ...), for
+    /// `scripts/classify_check.py`.
+    #[arg(long)]
+    pub codes: Option<PathBuf>,
 }
 
 pub fn run_eval(a: EvalArgs) -> anyhow::Result<()> {
@@ -482,7 +487,13 @@ pub fn run_eval(a: EvalArgs) -> anyhow::Result<()> {
         EvalTask::Classify(c) => {
             let enc = scantag::model::Encoder::load(&c.model)?;
             let data = scantag::train::dataset::Dataset::open(&c.data)?;
-            let t = scantag::train::eval::classify(&enc, &data, c.train, c.test, progress)?;
+            let codes = scantag::train::classify::DigitCodes::encode(
+                &enc, &data, c.train, c.test, progress,
+            )?;
+            if let Some(p) = &c.codes {
+                codes.write_jsonl(p)?;
+            }
+            let t = codes.table();
             if c.json {
                 println!("{}", serde_json::to_string_pretty(&t)?);
             } else {

@@ -5,8 +5,7 @@
 //!   neighbours by L2 in X, z, z_E and z_I; E_β = MSE of the shape
 //!   parameters, E_θ = mean over joints of L_Q between joint quaternions;
 //!   both divided by their mean over all pairs (1.0 = random retrieval);
-//! - classification (Table 1): a linear classifier (multinomial logistic
-//!   regression on standardised features) per latent segment on digits.
+//! - classification (Table 1) is [`super::classify`].
 
 use std::collections::BTreeSet;
 
@@ -399,126 +398,6 @@ pub fn retrieval(
         rows,
         e_beta_floor,
         e_theta_floor,
-    })
-}
-
-/// Accuracy of a linear classifier per segment.
-#[derive(Debug, Clone, Serialize)]
-pub struct ClassifyTable {
-    /// Training shapes.
-    pub train: usize,
-    /// Test shapes.
-    pub test: usize,
-    /// (segment, test accuracy).
-    pub rows: Vec<(String, f64)>,
-}
-
-/// Multinomial logistic regression on standardised features, full-batch
-/// gradient descent with L2 (λ = 1e-3); returns test accuracy. Written here
-/// (60 lines) rather than pulling a machine-learning crate for one linear model.
-pub fn linear_classifier(
-    train: &[Vec<f32>],
-    train_y: &[usize],
-    test: &[Vec<f32>],
-    test_y: &[usize],
-    classes: usize,
-) -> f64 {
-    let d = train.first().map(|v| v.len()).unwrap_or(0);
-    let n = train.len().max(1);
-    let mut mean = vec![0f64; d];
-    let mut sd = vec![0f64; d];
-    for v in train {
-        for k in 0..d {
-            mean[k] += v[k] as f64 / n as f64;
-        }
-    }
-    for v in train {
-        for k in 0..d {
-            sd[k] += (v[k] as f64 - mean[k]).powi(2) / n as f64;
-        }
-    }
-    let sd: Vec<f64> = sd.iter().map(|s| s.sqrt().max(1e-9)).collect();
-    let norm =
-        |v: &[f32]| -> Vec<f64> { (0..d).map(|k| (v[k] as f64 - mean[k]) / sd[k]).collect() };
-    let xs: Vec<Vec<f64>> = train.iter().map(|v| norm(v)).collect();
-    let mut w = vec![0f64; (d + 1) * classes];
-    let (lr, l2) = (0.5, 1e-3);
-    let mut grad = vec![0f64; w.len()];
-    let logits = |w: &[f64], x: &[f64]| -> Vec<f64> {
-        (0..classes)
-            .map(|c| w[c * (d + 1) + d] + (0..d).map(|k| w[c * (d + 1) + k] * x[k]).sum::<f64>())
-            .collect()
-    };
-    for _ in 0..400 {
-        grad.iter_mut().for_each(|g| *g = 0.0);
-        for (x, &y) in xs.iter().zip(train_y) {
-            let z = logits(&w, x);
-            let m = z.iter().copied().fold(f64::NEG_INFINITY, f64::max);
-            let e: Vec<f64> = z.iter().map(|v| (v - m).exp()).collect();
-            let s: f64 = e.iter().sum();
-            for c in 0..classes {
-                let p = e[c] / s - if c == y { 1.0 } else { 0.0 };
-                for k in 0..d {
-                    grad[c * (d + 1) + k] += p * x[k] / n as f64;
-                }
-                grad[c * (d + 1) + d] += p / n as f64;
-            }
-        }
-        for (wi, gi) in w.iter_mut().zip(&grad) {
-            *wi -= lr * (gi + l2 * *wi);
-        }
-    }
-    let correct = test
-        .iter()
-        .zip(test_y)
-        .filter(|(v, &y)| {
-            let z = logits(&w, &norm(v));
-            let best = (0..classes)
-                .max_by(|&a, &b| z[a].total_cmp(&z[b]))
-                .unwrap_or(0);
-            best == y
-        })
-        .count();
-    correct as f64 / test.len().max(1) as f64
-}
-
-/// Table 1 on a digits dataset: classifiers trained on up to `n_train`
-/// training digits' codes, tested on up to `n_test` held-out digits.
-///
-/// # Errors
-/// When the dataset is not digits, or encoding fails.
-pub fn classify(
-    enc: &Encoder,
-    data: &Dataset,
-    n_train: usize,
-    n_test: usize,
-    progress: bool,
-) -> Result<ClassifyTable> {
-    let n_t = data.manifest.params.surface_points;
-    let train = load_samples(data, Split::Train, n_t, 0, Some(n_train), None, progress)?;
-    let test = load_samples(data, Split::Test, n_t, 0, Some(n_test), None, progress)?;
-    let label = |s: &Sample| {
-        s.record
-            .digit
-            .map(|d| d as usize)
-            .ok_or_else(|| Error::invalid("data", "classification needs digits"))
-    };
-    let ty: Vec<usize> = train.iter().map(label).collect::<Result<_>>()?;
-    let sy: Vec<usize> = test.iter().map(label).collect::<Result<_>>()?;
-    let tc = encode_samples(enc, &train, 1)?;
-    let sc = encode_samples(enc, &test, 2)?;
-    let rows = ["z_R", "z_E", "z_I", "z_RE", "z_RI", "z_EI", "z", "S"]
-        .iter()
-        .map(|sp| {
-            let a: Vec<Vec<f32>> = tc.iter().map(|c| space(c, sp)).collect();
-            let b: Vec<Vec<f32>> = sc.iter().map(|c| space(c, sp)).collect();
-            (sp.to_string(), linear_classifier(&a, &ty, &b, &sy, 10))
-        })
-        .collect();
-    Ok(ClassifyTable {
-        train: train.len(),
-        test: test.len(),
-        rows,
     })
 }
 

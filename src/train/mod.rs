@@ -14,6 +14,8 @@ pub mod ae_spectrum;
 #[cfg(feature = "train")]
 pub mod checkpoint;
 #[cfg(feature = "train")]
+pub mod classify;
+#[cfg(feature = "train")]
 pub mod codes;
 #[cfg(feature = "train")]
 pub mod config;

@@ -91,6 +91,26 @@ fn body_record(model: &BodyModel, check: &CollisionCheck, p: &Params, id: usize)
     rec
 }
 
+/// Reorders class-ordered digits as 0, 1, …, 9, 0, 1, … (each class's own
+/// order kept; a class that runs out drops out of the cycle), so that the
+/// first N shapes of the dataset, or of a split, hold every class.
+fn interleave_classes(digits: Vec<Digit>) -> Vec<Digit> {
+    let mut by_class: BTreeMap<u8, std::collections::VecDeque<Digit>> = BTreeMap::new();
+    for d in digits {
+        by_class.entry(d.label).or_default().push_back(d);
+    }
+    let mut out = Vec::new();
+    loop {
+        let before = out.len();
+        for q in by_class.values_mut() {
+            out.extend(q.pop_front());
+        }
+        if out.len() == before {
+            return out;
+        }
+    }
+}
+
 fn digit_record(
     digits: &[Digit],
     per_class: &BTreeMap<u8, usize>,
@@ -156,9 +176,11 @@ pub fn generate(
             Source::Bodies(Box::new(model), Box::new(check))
         }
         DatasetKind::Digits => {
-            let digits = load_mnist(source)?;
+            let digits = interleave_classes(load_mnist(source)?);
+            let n = params.count.min(digits.len());
+            // Each class's last `test_fraction` of the digits taken is test.
             let mut per_class = BTreeMap::new();
-            for d in &digits {
+            for d in &digits[..n] {
                 *per_class.entry(d.label).or_insert(0) += 1;
             }
             Source::Digits(digits, per_class)
@@ -181,6 +203,7 @@ pub fn generate(
                 1
             },
             spectrum: "cotangent Laplacian, lumped mass, λ₀ dropped, raw eigenvalues (× area for the target)".into(),
+            digit_order: matches!(kind, DatasetKind::Digits).then(|| "interleaved".into()),
         },
         params: params.clone(),
         source: source.to_path_buf(),

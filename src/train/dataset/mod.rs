@@ -81,6 +81,13 @@ pub struct Generator {
     pub pose_sampler_version: u32,
     /// Human-readable spectrum convention.
     pub spectrum: String,
+    /// Digits: the order of shape ids. `interleaved` (classes 0, 1, …, 9,
+    /// 0, …, so any first N are class-balanced; since session 18) or
+    /// `class` (all 0s, then all 1s, …: the first N of a split held only the
+    /// low classes, which AE `max_shapes` and `eval classify` took). Absent
+    /// in older manifests, which are `class`. Bodies: absent.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub digit_order: Option<String>,
 }
 
 /// `manifest.json`.
