@@ -23,6 +23,28 @@ pub struct ModelInput {
     /// Seed for sampling and resampling.
     #[arg(long, default_value_t = 0)]
     pub seed: u64,
+    /// How --png tiles look at a cloud: `front` (bodies) or `top` (digits,
+    /// height fields seen from above).
+    #[arg(long, value_enum, default_value_t = TileView::Front)]
+    pub view: TileView,
+}
+
+/// `--view`.
+#[derive(Debug, Clone, Copy, clap::ValueEnum)]
+pub enum TileView {
+    /// From −Y, Z up.
+    Front,
+    /// From +Z, Y up.
+    Top,
+}
+
+impl From<TileView> for View {
+    fn from(v: TileView) -> View {
+        match v {
+            TileView::Front => View::Front,
+            TileView::Top => View::Top,
+        }
+    }
 }
 
 /// `scantag transfer`: pose transfer (the z_E of --pose with the z_R, z_I of --shape).
@@ -56,11 +78,21 @@ pub struct InterpolateArgs {
     #[arg(long)]
     pub to: PathBuf,
     /// Groups to move (r, e, i; comma-separated), others stay at --from's.
-    #[arg(long, default_value = "e", value_delimiter = ',')]
+    #[arg(
+        long,
+        default_value = "e",
+        value_delimiter = ',',
+        conflicts_with = "grid"
+    )]
     pub group: Vec<Group>,
-    /// Number of codes, both ends included.
+    /// Number of codes, both ends included (per axis with --grid).
     #[arg(long, default_value_t = 5)]
     pub steps: usize,
+    /// The paper's grid instead of a strip: z_E moves from --from's to
+    /// --to's along the columns, z_I down the rows, z_R stays --from's
+    /// (grid-RR-CC.ply).
+    #[arg(long)]
+    pub grid: bool,
     /// Output folder (step-00.ply ...).
     #[arg(long)]
     pub out: PathBuf,
@@ -145,13 +177,13 @@ fn write_ply(path: &Path, pts: &[[f32; 3]]) -> anyhow::Result<()> {
     .with_context(|| format!("writing {}", path.display()))
 }
 
-/// Renders rows of clouds (front view, one shared scale) into a PNG.
-fn strip(path: &Path, rows: &[Vec<Vec<[f32; 3]>>]) -> anyhow::Result<()> {
+/// Renders rows of clouds (one view, one shared scale) into a PNG.
+fn strip(path: &Path, rows: &[Vec<Vec<[f32; 3]>>], view: View) -> anyhow::Result<()> {
     let tile = 240;
     let cols = rows.iter().map(|r| r.len()).max().unwrap_or(1);
     let mut img = Image::new(tile * cols, tile * rows.len().max(1), [255, 255, 255]);
     let all: Vec<[f32; 3]> = rows.iter().flatten().flatten().copied().collect();
-    let fit = fit_of(&all, View::Front);
+    let fit = fit_of(&all, view);
     let colours = [[0.2, 0.45, 0.9], [0.9, 0.5, 0.2], [0.25, 0.65, 0.3]];
     for (ri, row) in rows.iter().enumerate() {
         for (ci, pts) in row.iter().enumerate() {
@@ -160,7 +192,7 @@ fn strip(path: &Path, rows: &[Vec<Vec<[f32; 3]>>]) -> anyhow::Result<()> {
             } else {
                 colours[0]
             };
-            img.draw_points(pts, View::Front, ci * tile, ri * tile, tile, c, Some(fit));
+            img.draw_points(pts, view, ci * tile, ri * tile, tile, c, Some(fit));
         }
     }
     img.write_png(path)?;
@@ -206,7 +238,7 @@ pub fn run_transfer(a: TransferArgs) -> anyhow::Result<()> {
         rows.push(vec![pp, ps, out]);
     }
     if let Some(png) = &a.png {
-        strip(png, &rows)?;
+        strip(png, &rows, a.m.view.into())?;
     }
     Ok(())
 }
@@ -215,8 +247,29 @@ pub fn run_interpolate(a: InterpolateArgs) -> anyhow::Result<()> {
     let l = a.m.load()?;
     let (ca, _) = a.m.encode(&l, &a.from)?;
     let (cb, _) = a.m.encode(&l, &a.to)?;
-    let codes = latent::interpolate(&Latent::of(&ca), &Latent::of(&cb), &a.group, a.steps)?;
     std::fs::create_dir_all(&a.out).with_context(|| format!("creating {}", a.out.display()))?;
+    if a.grid {
+        let grid = latent::grid(&Latent::of(&ca), &Latent::of(&cb), a.steps)?;
+        let mut rows = Vec::new();
+        for (r, codes) in grid.iter().enumerate() {
+            let mut row = Vec::new();
+            for (c, z) in codes.iter().enumerate() {
+                let pts = decode(&l, z)?;
+                write_ply(&a.out.join(format!("grid-{r:02}-{c:02}.ply")), &pts)?;
+                row.push(pts);
+            }
+            rows.push(row);
+        }
+        println!(
+            "{}",
+            serde_json::json!({"out": a.out, "rows": grid.len(), "columns": a.steps, "rows_move": "i", "columns_move": "e"})
+        );
+        if let Some(png) = &a.png {
+            strip(png, &rows, a.m.view.into())?;
+        }
+        return Ok(());
+    }
+    let codes = latent::interpolate(&Latent::of(&ca), &Latent::of(&cb), &a.group, a.steps)?;
     let mut row = Vec::new();
     for (k, z) in codes.iter().enumerate() {
         let pts = decode(&l, z)?;
@@ -229,7 +282,7 @@ pub fn run_interpolate(a: InterpolateArgs) -> anyhow::Result<()> {
         serde_json::json!({"out": a.out, "steps": codes.len(), "groups": a.group})
     );
     if let Some(png) = &a.png {
-        strip(png, &[row])?;
+        strip(png, &[row], a.m.view.into())?;
     }
     Ok(())
 }
@@ -251,7 +304,7 @@ pub fn run_sample(a: SampleArgs) -> anyhow::Result<()> {
         serde_json::json!({"out": a.out, "samples": codes.len(), "fixed": a.fix})
     );
     if let Some(png) = &a.png {
-        strip(png, &[row])?;
+        strip(png, &[row], a.m.view.into())?;
     }
     Ok(())
 }

@@ -112,6 +112,23 @@ pub fn interpolate(a: &Latent, b: &Latent, groups: &[Group], steps: usize) -> Re
         .collect())
 }
 
+/// The paper's interpolation grid: row r moves z_I from `a`'s to `b`'s,
+/// column c moves z_E likewise (`steps` each, both ends included); z_R
+/// stays `a`'s. Corner (0, 0) is `a`; (last, last) is `b` but for z_R.
+///
+/// # Errors
+/// As [`interpolate`].
+pub fn grid(a: &Latent, b: &Latent, steps: usize) -> Result<Vec<Vec<Latent>>> {
+    interpolate(a, b, &[Group::I], steps)?
+        .iter()
+        .map(|row| {
+            let mut end = row.clone();
+            end.z_e = b.z_e.clone();
+            interpolate(row, &end, &[Group::E], steps)
+        })
+        .collect()
+}
+
 /// `n` codes keeping `base`'s `fixed` groups and drawing the others from the
 /// prior N(0, I), seeded.
 pub fn sample(base: &Latent, fixed: &[Group], n: usize, seed: u64) -> Vec<Latent> {
@@ -153,6 +170,20 @@ mod tests {
             .iter()
             .all(|c| c.z_r == vec![0.0; 2] && c.z_i == vec![0.0]));
         assert!(interpolate(&lat(0.0), &lat(1.0), &[Group::E], 1).is_err());
+    }
+
+    #[test]
+    fn the_grid_moves_z_i_down_and_z_e_across() {
+        let g = grid(&lat(0.0), &lat(1.0), 3).unwrap();
+        assert_eq!((g.len(), g[0].len()), (3, 3));
+        for (r, row) in g.iter().enumerate() {
+            for (c, z) in row.iter().enumerate() {
+                assert_eq!(z.z_i, vec![r as f32 / 2.0], "row {r} col {c}");
+                assert_eq!(z.z_e, vec![c as f32 / 2.0; 3], "row {r} col {c}");
+                assert_eq!(z.z_r, vec![0.0; 2], "z_R stays the first code's");
+            }
+        }
+        assert!(grid(&lat(0.0), &lat(1.0), 1).is_err());
     }
 
     #[test]
