@@ -8,6 +8,7 @@ use std::path::Path;
 
 use scantag::body::{DEFAULT_MODEL_PATH, POSE_SAMPLER_VERSION};
 use scantag::train::dataset::{generate, Dataset, DatasetKind, Params, ShapeSource, Split};
+use scantag::train::samples::TrainingSplit;
 use scantag::train::spectrum::{lbo_spectrum, MassKind};
 
 fn params(count: usize) -> Params {
@@ -218,4 +219,22 @@ fn any_first_digits_hold_every_class_and_each_class_keeps_its_test_share() {
         .map(|r| (r.digit.unwrap(), r.mnist_index.unwrap()))
         .collect();
     assert_eq!(test, (0..10).map(|c| (c, 1)).collect::<Vec<_>>());
+    assert!(TrainingSplit::of_dataset(&ds, Some(5), 2).is_ok());
+    // A dataset made before (class order, no `digit_order`) is refused
+    // where a first-N would take only low classes.
+    let mpath = out.join("manifest.json");
+    let mut m: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(&mpath).unwrap()).unwrap();
+    m["generator"]
+        .as_object_mut()
+        .unwrap()
+        .remove("digit_order");
+    std::fs::write(&mpath, m.to_string()).unwrap();
+    let old = Dataset::open(&out).unwrap();
+    let e = TrainingSplit::of_dataset(&old, Some(5), 0).unwrap_err();
+    assert!(e.to_string().contains("class order"), "{e}");
+    assert!(
+        TrainingSplit::of_dataset(&old, None, 0).is_ok(),
+        "all of it is fine"
+    );
 }

@@ -71,7 +71,22 @@ impl TrainingSplit {
         max_shapes: Option<usize>,
         validation: usize,
     ) -> Result<Self> {
-        Self::of(data.split(Split::Train).count(), max_shapes, validation)
+        let available = data.split(Split::Train).count();
+        let split = Self::of(available, max_shapes, validation)?;
+        let class_ordered = data.manifest.kind == crate::train::dataset::DatasetKind::Digits
+            && data.manifest.generator.digit_order.is_none();
+        if class_ordered && (split.train < available || validation > 0) {
+            return Err(crate::Error::invalid(
+                "data",
+                format!(
+                    "this digits dataset is in class order (made before session 18): the first \
+                     {} training digits are the low classes only and the held-out ones the high; \
+                     regenerate it with `scantag data digits`",
+                    split.train
+                ),
+            ));
+        }
+        Ok(split)
     }
 }
 
