@@ -83,17 +83,23 @@ fn records_regenerate_meshes_spectra_and_points() {
     assert_eq!(ds.split(Split::Test).count(), 1);
 }
 
-#[test]
-fn digits_from_a_package_folder_with_bad_files_reported() {
-    let d = tempfile::tempdir().unwrap();
-    let pkg = d.path().join("package/src/digits");
+/// Writes an MNIST-like package under `root`: `per_class` images per class,
+/// image `img` of `label` a vertical bar `width(label, img)` pixels wide (or
+/// empty for `None`). Returns the class files' folder.
+fn bar_package(
+    root: &Path,
+    per_class: usize,
+    width: impl Fn(usize, usize) -> Option<usize>,
+) -> std::path::PathBuf {
+    let pkg = root.join("package/src/digits");
     std::fs::create_dir_all(&pkg).unwrap();
     for label in 0..10 {
-        // Two images per class: a filled bar of width label+2, and an empty one.
-        let mut data = vec![0f32; 2 * 784];
-        for r in 6..22 {
-            for c in 10..12 + label {
-                data[r * 28 + c] = 0.8;
+        let mut data = vec![0f32; per_class * 784];
+        for img in 0..per_class {
+            for r in 6..22 {
+                for c in 10..10 + width(label, img).unwrap_or(0) {
+                    data[img * 784 + r * 28 + c] = 0.8;
+                }
             }
         }
         std::fs::write(
@@ -102,6 +108,14 @@ fn digits_from_a_package_folder_with_bad_files_reported() {
         )
         .unwrap();
     }
+    pkg
+}
+
+#[test]
+fn digits_from_a_package_folder_with_bad_files_reported() {
+    let d = tempfile::tempdir().unwrap();
+    // Two images per class: a filled bar of width label+2, and an empty one.
+    let pkg = bar_package(d.path(), 2, |label, img| (img == 0).then_some(label + 2));
     let out = d.path().join("digits");
     let mut p = params(usize::MAX);
     p.test_fraction = 0.5;
@@ -178,23 +192,7 @@ fn any_first_digits_hold_every_class_and_each_class_keeps_its_test_share() {
     // digits (`eval classify`) and the first 3,000 (AE `max_shapes`) held
     // only the low classes. Three bars per class, the first 20 taken.
     let d = tempfile::tempdir().unwrap();
-    let pkg = d.path().join("package/src/digits");
-    std::fs::create_dir_all(&pkg).unwrap();
-    for label in 0..10 {
-        let mut data = vec![0f32; 3 * 784];
-        for img in 0..3 {
-            for r in 6..22 {
-                for c in 10..12 + label + img {
-                    data[img * 784 + r * 28 + c] = 0.8;
-                }
-            }
-        }
-        std::fs::write(
-            pkg.join(format!("{label}.json")),
-            serde_json::json!({ "data": data }).to_string(),
-        )
-        .unwrap();
-    }
+    bar_package(d.path(), 3, |label, img| Some(label + img + 2));
     let out = d.path().join("digits");
     let mut p = params(20);
     p.test_fraction = 0.5;
