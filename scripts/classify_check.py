@@ -39,7 +39,9 @@ def main():
     ap.add_argument("--tol", type=float, default=0.015)
     a = ap.parse_args()
     rows = [json.loads(l) for l in open(a.codes)]
-    split = {s: [r for r in rows if r["split"] == s] for s in ("train", "test")}
+    # The scored digits are "test" (the test split) or "validation".
+    split = {"train": [r for r in rows if r["split"] == "train"],
+             "test": [r for r in rows if r["split"] != "train"]}
     y = {s: np.array([r["digit"] for r in split[s]]) for s in split}
     n = len(split["train"])
     ours = {}

@@ -402,6 +402,12 @@ pub struct ClassifyArgs {
     /// JSON on stdout.
     #[arg(long)]
     pub json: bool,
+    /// Score on the last N digits of the training split instead of the
+    /// test split (N = the config's `vae.validation_shapes`: the digits
+    /// neither level trained on), to compare settings without looking at
+    /// the test split.
+    #[arg(long, value_name = "N", conflicts_with = "test")]
+    pub validation: Option<usize>,
     /// Also write the digits' codes here, one JSON object per line (`split`,
     /// `digit`, `r`, `x`, `z_r`, `z_e`, `z_i`, ...), for
     /// `scripts/classify_check.py`.
@@ -488,7 +494,14 @@ pub fn run_eval(a: EvalArgs) -> anyhow::Result<()> {
             let enc = scantag::model::Encoder::load(&c.model)?;
             let data = scantag::train::dataset::Dataset::open(&c.data)?;
             let codes = scantag::train::classify::DigitCodes::encode(
-                &enc, &data, c.train, c.test, progress,
+                &enc,
+                &data,
+                c.train,
+                match c.validation {
+                    Some(n) => scantag::train::classify::Scored::Validation(n),
+                    None => scantag::train::classify::Scored::Test(c.test),
+                },
+                progress,
             )?;
             if let Some(p) = &c.codes {
                 codes.write_jsonl(p)?;
@@ -511,7 +524,10 @@ pub fn run_eval(a: EvalArgs) -> anyhow::Result<()> {
                 println!(
                     "| paper (Table 1) | 0.32 | 0.47 | 0.60 | 0.64 | 0.68 | 0.88 | 0.88 | 0.98 |"
                 );
-                eprintln!("{} training and {} test digits", t.train, t.test);
+                eprintln!(
+                    "{} training digits, {} {} digits scored",
+                    t.train, t.test, t.scored
+                );
             }
             Ok(())
         }

@@ -33,9 +33,12 @@ pub const L2: f64 = 1e-3;
 pub struct ClassifyTable {
     /// Training shapes.
     pub train: usize,
-    /// Test shapes.
+    /// Scored shapes.
     pub test: usize,
-    /// (segment, test accuracy).
+    /// Which: `test` (the test split) or `validation` (the training
+    /// split's last digits).
+    pub scored: &'static str,
+    /// (segment, accuracy on the scored digits).
     pub rows: Vec<(String, f64)>,
 }
 
@@ -44,8 +47,10 @@ pub struct ClassifyTable {
 pub struct DigitCodes {
     /// (digit, codes) of training digits (point subset seed 1).
     pub train: Vec<(usize, Codes)>,
-    /// (digit, codes) of held-out digits (point subset seed 2).
+    /// (digit, codes) of the scored digits (point subset seed 2).
     pub test: Vec<(usize, Codes)>,
+    /// `test` or `validation` ([`Scored`]).
+    pub scored: &'static str,
 }
 
 #[derive(Serialize)]
@@ -56,16 +61,29 @@ struct CodesLine<'a> {
     codes: &'a Codes,
 }
 
+/// Which digits a [`ClassifyTable`] scores.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Scored {
+    /// Up to this many digits of the test split (Table 1).
+    Test(usize),
+    /// The last this many digits of the training split — the GDVAE's
+    /// held-out validation digits when it is `vae.validation_shapes` — for
+    /// comparing settings without looking at the test split.
+    Validation(usize),
+}
+
 impl DigitCodes {
-    /// Encodes up to `n_train` training and `n_test` held-out digits.
+    /// Encodes up to `n_train` training digits and the `scored` ones.
     ///
     /// # Errors
-    /// When the dataset is not digits, or encoding fails.
+    /// When the dataset is not digits or is in the old class order, when
+    /// the validation digits would overlap the classifier's training
+    /// digits, or when encoding fails.
     pub fn encode(
         enc: &Encoder,
         data: &Dataset,
         n_train: usize,
-        n_test: usize,
+        scored: Scored,
         progress: bool,
     ) -> Result<DigitCodes> {
         if data.manifest.generator.digit_order.is_none() {
@@ -76,17 +94,37 @@ impl DigitCodes {
             ));
         }
         let n_t = data.manifest.params.surface_points;
-        let load = |split, n, seed| -> Result<Vec<(usize, Codes)>> {
-            let samples = load_samples(data, split, n_t, 0, Some(n), None, progress)?;
+        let load = |split, skip, n, seed| -> Result<Vec<(usize, Codes)>> {
+            let samples = load_samples(data, split, n_t, skip, Some(n), None, progress)?;
             let labels: Vec<usize> = samples.iter().map(digit).collect::<Result<_>>()?;
             Ok(labels
                 .into_iter()
                 .zip(encode_samples(enc, &samples, seed)?)
                 .collect())
         };
+        let test = match scored {
+            Scored::Test(n) => load(Split::Test, 0, n, 2)?,
+            Scored::Validation(n) => {
+                let available = data.split(Split::Train).count();
+                if n_train + n > available {
+                    return Err(Error::invalid(
+                        "validation",
+                        format!(
+                            "{n_train} classifier digits + {n} validation digits overlap in a \
+                             training split of {available}"
+                        ),
+                    ));
+                }
+                load(Split::Train, available - n, n, 2)?
+            }
+        };
         Ok(DigitCodes {
-            train: load(Split::Train, n_train, 1)?,
-            test: load(Split::Test, n_test, 2)?,
+            train: load(Split::Train, 0, n_train, 1)?,
+            test,
+            scored: match scored {
+                Scored::Test(_) => "test",
+                Scored::Validation(_) => "validation",
+            },
         })
     }
 
@@ -97,7 +135,7 @@ impl DigitCodes {
     /// When the file cannot be written.
     pub fn write_jsonl(&self, path: &Path) -> Result<()> {
         crate::cloud::write_atomically(path, |w| {
-            for (split, rows) in [("train", &self.train), ("test", &self.test)] {
+            for (split, rows) in [("train", &self.train), (self.scored, &self.test)] {
                 for (d, c) in rows {
                     let line = CodesLine {
                         split,
@@ -127,6 +165,7 @@ impl DigitCodes {
         ClassifyTable {
             train: self.train.len(),
             test: self.test.len(),
+            scored: self.scored,
             rows,
         }
     }
@@ -151,7 +190,7 @@ pub fn classify(
     n_test: usize,
     progress: bool,
 ) -> Result<ClassifyTable> {
-    Ok(DigitCodes::encode(enc, data, n_train, n_test, progress)?.table())
+    Ok(DigitCodes::encode(enc, data, n_train, Scored::Test(n_test), progress)?.table())
 }
 
 /// Fits the classifier on `train` and returns its accuracy on `test`.
