@@ -50,6 +50,11 @@ python3 tests/spectrum/libigl_check.py --bin target/debug/scantag --digits "$dig
 step "Table 1's classifier vs scikit-learn (scripts/classify_check.py)"
 target/debug/scantag eval classify --model models/small-digits --data "$digits/ds" --train 1000 --test 200 --codes "$digits/codes.jsonl" --json > "$digits/table.json"
 python3 scripts/classify_check.py "$digits/codes.jsonl" --scantag "$digits/table.json"
+target/debug/scantag eval classify --model models/small-digits --data "$digits/ds" --train 800 --validation 150 --codes "$digits/vcodes.jsonl" --json > "$digits/vtable.json"
+python3 scripts/classify_check.py "$digits/vcodes.jsonl" --scantag "$digits/vtable.json"
+if target/debug/scantag eval classify --model models/small-digits --data "$digits/ds" --train 900 --validation 150 2>/dev/null; then
+  echo "eval classify accepted validation digits that overlap the classifier's" >&2; exit 1
+fi
 rm -rf "$digits"
 step "encoder.onnx / decoder.onnx: onnx.checker + onnxruntime vs tract (tests/model/onnx_check.py)"
 python3 tests/model/onnx_check.py --bin target/debug/scantag
