@@ -235,4 +235,9 @@ fn any_first_digits_hold_every_class_and_each_class_keeps_its_test_share() {
         TrainingSplit::of_dataset(&old, None, 0).is_ok(),
         "all of it is fine"
     );
+    // Resuming it with this build says why it cannot.
+    let mut p = params(20);
+    p.test_fraction = 0.5;
+    let e = generate(DatasetKind::Digits, p, d.path(), &out, false).unwrap_err();
+    assert!(e.to_string().contains("class order"), "{e}");
 }

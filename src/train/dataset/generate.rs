@@ -220,13 +220,24 @@ pub fn generate(
         {
             return Err(Error::Unprocessable {
                 operation: "dataset generation",
-                message: format!(
-                    "{} was made with other settings ({:?} {:?}, scantag {}); use a new folder or the same settings",
-                    mpath.display(),
-                    old.kind,
-                    old.params,
-                    old.generator.version
-                ),
+                message: if old.kind == manifest.kind
+                    && old.params == manifest.params
+                    && old.generator.digit_order != manifest.generator.digit_order
+                {
+                    format!(
+                        "{} lists its digits in class order (made before session 18); this \
+                         build interleaves the classes: use a new folder",
+                        mpath.display()
+                    )
+                } else {
+                    format!(
+                        "{} was made with other settings ({:?} {:?}, {:?}); use a new folder or the same settings",
+                        mpath.display(),
+                        old.kind,
+                        old.params,
+                        old.generator
+                    )
+                },
             });
         }
     } else {
