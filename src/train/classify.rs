@@ -86,7 +86,7 @@ impl DigitCodes {
         scored: Scored,
         progress: bool,
     ) -> Result<DigitCodes> {
-        if data.manifest.generator.digit_order.is_none() {
+        if data.manifest.digits_in_class_order() {
             return Err(Error::invalid(
                 "data",
                 "this digits dataset is in class order (made before session 18): its first \

@@ -73,9 +73,7 @@ impl TrainingSplit {
     ) -> Result<Self> {
         let available = data.split(Split::Train).count();
         let split = Self::of(available, max_shapes, validation)?;
-        let class_ordered = data.manifest.kind == crate::train::dataset::DatasetKind::Digits
-            && data.manifest.generator.digit_order.is_none();
-        if class_ordered && (split.train < available || validation > 0) {
+        if data.manifest.digits_in_class_order() && (split.train < available || validation > 0) {
             return Err(crate::Error::invalid(
                 "data",
                 format!(

@@ -222,7 +222,7 @@ pub fn generate(
                 operation: "dataset generation",
                 message: if old.kind == manifest.kind
                     && old.params == manifest.params
-                    && old.generator.digit_order != manifest.generator.digit_order
+                    && old.digits_in_class_order()
                 {
                     format!(
                         "{} lists its digits in class order (made before session 18); this \

@@ -108,6 +108,15 @@ pub struct Manifest {
     pub source: PathBuf,
 }
 
+impl Manifest {
+    /// A digits dataset made before session 18, its ids in class order
+    /// ([`Generator::digit_order`] absent): any first N of it holds only
+    /// the low classes.
+    pub fn digits_in_class_order(&self) -> bool {
+        self.kind == DatasetKind::Digits && self.generator.digit_order.is_none()
+    }
+}
+
 /// Train or test.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "kebab-case")]
