@@ -207,6 +207,37 @@ fn train_resume_export_and_refusals() {
             assert!(v > -0.1, "{name} {v}");
         }
     }
+    // `eval retrieval --validation N` scores the training split's last N
+    // bodies: 10 are this run's validation bodies (after the 32 it trained
+    // on), accepted; 15 would include trained-on bodies, refused by the
+    // config the run recorded.
+    let m_s = m.to_string_lossy().into_owned();
+    let retrieval = |n: &str| {
+        run(&[
+            "eval",
+            "retrieval",
+            "--model",
+            &m_s,
+            "--data",
+            &data_s,
+            "--validation",
+            n,
+            "--repeats",
+            "1",
+            "--json",
+        ])
+    };
+    let o = retrieval("10");
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let t: serde_json::Value = serde_json::from_slice(&o.stdout).unwrap();
+    assert_eq!(
+        (t["scored"].as_str(), t["shapes"].as_u64()),
+        (Some("validation"), Some(10))
+    );
+    let o = retrieval("15");
+    assert!(!o.status.success());
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(err.contains("trained on the first 32"), "{err}");
 }
 
 /// `ae.spectral_weight` (#13): the head's error on the standardised log

@@ -367,12 +367,20 @@ pub struct RetrievalArgs {
     /// Model folder.
     #[arg(long)]
     pub model: PathBuf,
-    /// Bodies dataset (its test split is used).
+    /// Bodies dataset (its test split is used, or with --validation the
+    /// training split's last bodies).
     #[arg(long)]
     pub data: PathBuf,
     /// Held-out shapes to use (at most).
     #[arg(long, default_value_t = 1000)]
     pub n: usize,
+    /// Score the last N bodies of the training split instead of the test
+    /// split, to compare settings without looking at the test split; the
+    /// model's folder must hold the config it trained with, and the run
+    /// must not have trained on them (`ae.max_shapes` at most the split
+    /// less N).
+    #[arg(long, value_name = "N", conflicts_with = "n")]
+    pub validation: Option<usize>,
     /// Neighbours per query (paper: 3).
     #[arg(long, default_value_t = 3)]
     pub k: usize,
@@ -421,7 +429,11 @@ pub fn run_eval(a: EvalArgs) -> anyhow::Result<()> {
         EvalTask::Retrieval(r) => {
             let enc = scantag::model::Encoder::load(&r.model)?;
             let data = scantag::train::dataset::Dataset::open(&r.data)?;
-            let t = scantag::train::eval::retrieval(&enc, &data, r.n, r.k, r.repeats, progress)?;
+            let scored = match r.validation {
+                Some(n) => scantag::train::samples::Scored::Validation(n),
+                None => scantag::train::samples::Scored::Test(r.n),
+            };
+            let t = scantag::train::eval::retrieval(&enc, &data, scored, r.k, r.repeats, progress)?;
             if r.json {
                 println!("{}", serde_json::to_string_pretty(&t)?);
             } else {
@@ -448,8 +460,8 @@ pub fn run_eval(a: EvalArgs) -> anyhow::Result<()> {
                     t.k, t.e_beta_floor, t.e_theta_floor
                 );
                 eprintln!(
-                    "{} held-out shapes, top-{}, {} encodings each; errors divided by the all-pairs mean; E_β on standardised phenotype parameters (per parameter below it)",
-                    t.shapes, t.k, t.repeats
+                    "{} held-out {} shapes, top-{}, {} encodings each; errors divided by the all-pairs mean; E_β on standardised phenotype parameters (per parameter below it)",
+                    t.shapes, t.scored, t.k, t.repeats
                 );
             }
             Ok(())

@@ -61,16 +61,7 @@ struct CodesLine<'a> {
     codes: &'a Codes,
 }
 
-/// Which digits a [`ClassifyTable`] scores.
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
-pub enum Scored {
-    /// Up to this many digits of the test split (Table 1).
-    Test(usize),
-    /// The last this many digits of the training split — the GDVAE's
-    /// held-out validation digits when it is `vae.validation_shapes` — for
-    /// comparing settings without looking at the test split.
-    Validation(usize),
-}
+pub use crate::train::samples::Scored;
 
 impl DigitCodes {
     /// Encodes up to `n_train` training digits and the `scored` ones.
@@ -102,29 +93,22 @@ impl DigitCodes {
                 .zip(encode_samples(enc, &samples, seed)?)
                 .collect())
         };
-        let test = match scored {
-            Scored::Test(n) => load(Split::Test, 0, n, 2)?,
-            Scored::Validation(n) => {
-                let available = data.split(Split::Train).count();
-                if n_train + n > available {
-                    return Err(Error::invalid(
-                        "validation",
-                        format!(
-                            "{n_train} classifier digits + {n} validation digits overlap in a \
-                             training split of {available}"
-                        ),
-                    ));
-                }
-                load(Split::Train, available - n, n, 2)?
-            }
-        };
+        let (split, skip, n) = scored.selection(data);
+        if split == Split::Train && n_train > skip {
+            return Err(Error::invalid(
+                "validation",
+                format!(
+                    "{n_train} classifier digits + {n} validation digits overlap in a \
+                     training split of {}",
+                    skip + n
+                ),
+            ));
+        }
+        let test = load(split, skip, n, 2)?;
         Ok(DigitCodes {
             train: load(Split::Train, 0, n_train, 1)?,
             test,
-            scored: match scored {
-                Scored::Test(_) => "test",
-                Scored::Validation(_) => "validation",
-            },
+            scored: scored.name(),
         })
     }
 

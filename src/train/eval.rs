@@ -16,7 +16,7 @@ use crate::cloud::PointCloud;
 use crate::error::{Error, Result};
 use crate::model::{Codes, Encoder};
 use crate::train::dataset::{Dataset, Split};
-use crate::train::samples::{load_samples, Sample};
+use crate::train::samples::{load_samples, Sample, Scored, TrainingSplit};
 
 /// Encodes every sample `repeats` times (fresh point subsets each time).
 ///
@@ -71,6 +71,8 @@ pub struct RetrievalRow {
 /// The retrieval table.
 #[derive(Debug, Clone, Serialize)]
 pub struct RetrievalTable {
+    /// Which held-out bodies: `test` or `validation` ([`Scored`]).
+    pub scored: &'static str,
     /// Held-out shapes used.
     pub shapes: usize,
     /// Neighbours per query.
@@ -324,23 +326,41 @@ impl RetrievalTruth {
     }
 }
 
-/// Runs the retrieval protocol on up to `n` held-out bodies of `data`.
+/// Runs the retrieval protocol on the `scored` held-out bodies of `data`.
 ///
 /// # Errors
-/// When the dataset is not bodies, or encoding fails.
+/// When the dataset is not bodies, when validation bodies would include
+/// bodies the model trained on (by the config in its folder), or when
+/// encoding fails.
 pub fn retrieval(
     enc: &Encoder,
     data: &Dataset,
-    n: usize,
+    scored: Scored,
     k: usize,
     repeats: usize,
     progress: bool,
 ) -> Result<RetrievalTable> {
+    let (split, skip, n) = scored.selection(data);
+    if split == Split::Train {
+        let cfg = crate::train::pick::run_config(&enc.dir)?;
+        let trained =
+            TrainingSplit::of_dataset(data, cfg.ae.max_shapes, cfg.vae.validation_shapes)?.train;
+        if trained > skip {
+            return Err(Error::invalid(
+                "validation",
+                format!(
+                    "the model trained on the first {trained} training bodies (its config.toml); \
+                     the last {n} of {} overlap them",
+                    skip + n
+                ),
+            ));
+        }
+    }
     let samples = load_samples(
         data,
-        Split::Test,
+        split,
         8000.min(data.manifest.params.surface_points),
-        0,
+        skip,
         Some(n),
         None,
         progress,
@@ -392,6 +412,7 @@ pub fn retrieval(
         .collect();
     let (e_beta_floor, e_theta_floor) = truth.floors(k);
     Ok(RetrievalTable {
+        scored: scored.name(),
         shapes: m,
         k,
         repeats: repeats.max(1),

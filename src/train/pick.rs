@@ -136,7 +136,7 @@ fn read_candidate(dir: &Path) -> Result<(Candidate, Comparable)> {
 /// The config a folder was trained with: `config.toml` (model folders in
 /// `models/`) or the effective config its `vae.state.json` checkpoint
 /// records (training output folders).
-fn run_config(dir: &Path) -> Result<TrainConfig> {
+pub(crate) fn run_config(dir: &Path) -> Result<TrainConfig> {
     let toml_path = dir.join("config.toml");
     if toml_path.exists() {
         return TrainConfig::load(&toml_path);

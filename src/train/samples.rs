@@ -88,6 +88,41 @@ impl TrainingSplit {
     }
 }
 
+/// Which shapes an evaluation scores: the test split (what a report
+/// quotes), or the training split's last shapes, held out from training,
+/// for comparing settings without looking at the test split.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Scored {
+    /// Up to this many shapes of the test split.
+    Test(usize),
+    /// The last this many shapes of the training split (a run's held-out
+    /// validation shapes when they are the split's last:
+    /// `ae.max_shapes + vae.validation_shapes` = the training split).
+    Validation(usize),
+}
+
+impl Scored {
+    /// The split, the shapes skipped in it and the shapes taken.
+    pub fn selection(self, data: &Dataset) -> (Split, usize, usize) {
+        match self {
+            Scored::Test(n) => (Split::Test, 0, n),
+            Scored::Validation(n) => {
+                let available = data.split(Split::Train).count();
+                let n = n.min(available);
+                (Split::Train, available - n, n)
+            }
+        }
+    }
+
+    /// `test` or `validation`.
+    pub fn name(self) -> &'static str {
+        match self {
+            Scored::Test(_) => "test",
+            Scored::Validation(_) => "validation",
+        }
+    }
+}
+
 /// Loads `split` of a dataset with `n_t` surface points per shape, at most
 /// `limit` shapes after the first `skip` (in dataset order), on all cores,
 /// showing progress.
