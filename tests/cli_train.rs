@@ -186,6 +186,13 @@ fn train_resume_export_and_refusals() {
         "epoch {best} of {scores:?} should be exported: {meta}"
     );
     assert!(m.join("vae-best.weights.bpk").exists());
+    // The folder records the effective config that trained it.
+    let written = scantag::train::config::TrainConfig::load(&m.join("config.toml")).unwrap();
+    let given = scantag::train::config::TrainConfig::load(Path::new(&cfg)).unwrap();
+    assert_eq!(
+        toml::to_string(&written).unwrap(),
+        toml::to_string(&given).unwrap()
+    );
     // The exact held-out HFVAE terms (#12) keep their bounds every epoch:
     // I(x; z) ≤ log N of the 10 validation codes, the TCs and the
     // dimension-wise KL ≥ 0 up to one sample's noise.

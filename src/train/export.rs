@@ -276,6 +276,16 @@ pub fn write_model_folder(
         producer: format!("scantag {}", env!("CARGO_PKG_VERSION")),
     };
     crate::model::write_folder(dir, &card, &enc, &dec)?;
+    // The folder says what trained it (the effective config, seed and
+    // epochs included): `eval retrieval --validation` and `train pick`
+    // read it, and an untrained (`--epochs 0`) export has no checkpoint
+    // that would.
+    let text = toml::to_string(cfg).map_err(|e| Error::invalid("config", e.to_string()))?;
+    let text = format!(
+        "# The effective config of the run that exported this folder ({}).\n{text}",
+        card.producer
+    );
+    crate::cloud::write_atomically(&dir.join("config.toml"), |w| w.write_all(text.as_bytes()))?;
     crate::model::Encoder::load(dir)?;
     Ok(())
 }
