@@ -200,17 +200,19 @@ fn the_shipped_model_on_held_out_people_booth_and_single_sensor() {
 
 /// `models/small-views-spectral` (#13: views, a spectral head on the AE;
 /// seed 0 of three, committed because it was the first, not the best): its
-/// booth identity by z_I and by X beat the whole-body model's
-/// (`models/small-bodies`, the default before session 14) on the same
-/// recordings (measured 0.45 and 0.57 against 0.32 and 0.15; mean over
-/// three seeds 0.48 and 0.51, README "On what the sensor sees").
+/// booth identity by X beats the whole-body model's (`models/small-bodies`)
+/// on the same recordings — an AE trained on views knows people as a
+/// sensor sees them — and its z_I keeps its measured floor (0.45; it beat
+/// the whole-body model shipped before session 19, 0.32, too, but the
+/// session-19 `small-bodies`, its z_I tied to the metric spectrum, names
+/// 0.55 by z_I: README "Bodies").
 #[test]
 fn the_spectral_head_model_names_people_better_than_the_whole_body_one() {
     // Booth identity top-1 by (z_I, X), one subset per frame.
     let top1 = |model| identity("pipelines/booth-3-sensors.toml", 3, Some(model), "1");
     let (zi, x) = top1("models/small-views-spectral");
-    let (zi0, x0) = top1("models/small-bodies");
-    assert!(zi >= 0.40 && zi > zi0, "z_I {zi} vs whole-body {zi0}");
+    let (_, x0) = top1("models/small-bodies");
+    assert!(zi >= 0.40, "z_I {zi}");
     assert!(x >= 0.45 && x > x0, "X {x} vs whole-body {x0}");
 }
 
