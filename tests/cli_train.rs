@@ -157,6 +157,15 @@ fn train_resume_export_and_refusals() {
     // the JSON, which the resume above read back).
     let spectral = log_column(&ae, "val_spectral");
     assert!(spectral.iter().all(|v| v.is_null()), "{spectral:?}");
+    // X's retrieval errors on the 10 validation bodies, every epoch (#12
+    // item 5): normalised by their all-pairs mean, so finite and near 1
+    // for an AE this small.
+    for c in ["val_eb_x", "val_et_x"] {
+        for v in log_column(&ae, c) {
+            let v = v.as_f64().unwrap_or(f64::NAN);
+            assert!(v > 0.0 && v < 2.0, "{c} {v}");
+        }
+    }
     assert!(ae.join("metrics.png").exists() && ae.join("metrics.csv").exists());
     // The GDVAE on it, exported.
     let (m, enc) = train_vae_and_load(d.path(), &cfg, &data_s, &ae_s);

@@ -20,6 +20,7 @@ use crate::train::ae_spectrum::{spectral_mse, SpectrumTargets};
 use crate::train::checkpoint::{self, CheckpointState};
 use crate::train::config::TrainConfig;
 use crate::train::dataset::{Dataset, Split};
+use crate::train::eval::RetrievalTruth;
 use crate::train::losses::chamfer_hausdorff;
 use crate::train::nets::Autoencoder;
 use crate::train::samples::{
@@ -64,7 +65,7 @@ pub struct AeSummary {
 }
 
 /// Metric columns of the AE log.
-pub const AE_COLUMNS: [&str; 9] = [
+pub const AE_COLUMNS: [&str; 11] = [
     "loss",
     "chamfer",
     "hausdorff",
@@ -72,6 +73,8 @@ pub const AE_COLUMNS: [&str; 9] = [
     "val_chamfer",
     "val_hausdorff",
     "val_spectral",
+    "val_eb_x",
+    "val_et_x",
     "shapes_per_s",
     "lr",
 ];
@@ -141,19 +144,39 @@ pub(crate) fn floats<const D: usize>(t: Tensor<D>) -> Result<Vec<f32>> {
         .map_err(|e| Error::invalid("tensor", format!("{e:?}")))
 }
 
-/// Held-out reconstruction terms and the spectral head's error (NaN
-/// without one): means over the held-out shapes, one pass (all NaN when
-/// there are none).
+/// What [`evaluate`] measures on the held-out shapes.
+pub(crate) struct HeldOut {
+    /// Chamfer and Hausdorff terms, means over the shapes.
+    chamfer: f64,
+    hausdorff: f64,
+    /// The spectral head's error (NaN without one).
+    spectral: f64,
+    /// The retrieval protocol's E_β and E_θ by X (top 3, one encoding;
+    /// NaN for shapes without phenotype and pose, e.g. digits): what the
+    /// GDVAE can find in X, against the AE's training budget (#12 item 5).
+    e_beta_x: f64,
+    e_theta_x: f64,
+}
+
+/// Held-out reconstruction terms, the spectral head's error and X's
+/// retrieval errors, one pass (all NaN when there are no held-out shapes).
 pub(crate) fn evaluate(
     model: &Autoencoder,
     test: &[Sample],
     cfg: &TrainConfig,
     targets: Option<&SpectrumTargets>,
     device: &Device,
-) -> Result<(f64, f64, f64)> {
+) -> Result<HeldOut> {
     if test.is_empty() {
-        return Ok((f64::NAN, f64::NAN, f64::NAN));
+        return Ok(HeldOut {
+            chamfer: f64::NAN,
+            hausdorff: f64::NAN,
+            spectral: f64::NAN,
+            e_beta_x: f64::NAN,
+            e_theta_x: f64::NAN,
+        });
     }
+    let mut xs: Vec<Vec<f32>> = Vec::with_capacity(test.len());
     let plain = device.clone().inner();
     let valid = model.valid();
     let mut rng = ChaCha8Rng::seed_from_u64(cfg.seed ^ 0x7e57);
@@ -170,6 +193,8 @@ pub(crate) fn evaluate(
             &plain,
         )?;
         let (r, code) = valid.encoder.forward(x);
+        let width = code.dims()[1];
+        xs.extend(floats(code.clone())?.chunks(width).map(<[f32]>::to_vec));
         if let (Some(head), Some(t)) = (&valid.spectral, targets) {
             let e = spectral_mse(head.forward(code.clone()), t.batch(&refs, &plain)?);
             sp += floats(e)?[0] as f64 * chunk.len() as f64;
@@ -181,7 +206,21 @@ pub(crate) fn evaluate(
     }
     let m = test.len() as f64;
     let sp = if targets.is_some() { sp / m } else { f64::NAN };
-    Ok((c / m, h / m, sp))
+    // Bodies only: digits have no phenotype, and k = 3 needs four shapes.
+    let (e_beta_x, e_theta_x) = match RetrievalTruth::of(test) {
+        Ok(truth) if test.len() > 3 => {
+            let (b, t, _) = truth.score_with_params(&xs, 3);
+            (b, t)
+        }
+        _ => (f64::NAN, f64::NAN),
+    };
+    Ok(HeldOut {
+        chamfer: c / m,
+        hausdorff: h / m,
+        spectral: sp,
+        e_beta_x,
+        e_theta_x,
+    })
 }
 
 /// Trains the AE; checkpoints and metrics land in `run.out`.
@@ -328,7 +367,8 @@ pub fn train_ae(run: &AeRun) -> Result<AeSummary> {
             break;
         }
         let nb = batches.max(1) as f64;
-        let (tc, th, ts) = evaluate(&model, &val, cfg, targets.as_ref(), &device)?;
+        let held = evaluate(&model, &val, cfg, targets.as_ref(), &device)?;
+        let (tc, th, ts) = (held.chamfer, held.hausdorff, held.spectral);
         let rate = (batches * cfg.ae.batch) as f64 / t0.elapsed().as_secs_f64();
         let train_spectral = if targets.is_some() { ss / nb } else { f64::NAN };
         log.push(
@@ -341,6 +381,8 @@ pub fn train_ae(run: &AeRun) -> Result<AeSummary> {
                 tc,
                 th,
                 ts,
+                held.e_beta_x,
+                held.e_theta_x,
                 rate,
                 cfg.ae.lr,
             ],
@@ -352,6 +394,8 @@ pub fn train_ae(run: &AeRun) -> Result<AeSummary> {
             hausdorff = sh / nb,
             val_chamfer = tc,
             val_spectral = ts,
+            val_eb_x = held.e_beta_x,
+            val_et_x = held.e_theta_x,
             shapes_per_s = rate,
             "ae epoch"
         );
