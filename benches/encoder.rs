@@ -15,6 +15,10 @@ use rand::{Rng, SeedableRng};
 use scantag::gallery::{brute_force, SpaceIndex};
 use scantag::model::Encoder;
 
+/// The binary's allocator (src/main.rs), so the bench times what ships.
+#[global_allocator]
+static ALLOCATOR: mimalloc::MiMalloc = mimalloc::MiMalloc;
+
 fn cloud(n: usize, seed: u64) -> Vec<[f32; 3]> {
     let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(seed);
     (0..n)

@@ -24,6 +24,10 @@ use scantag::train::config::TrainConfig;
 use scantag::train::losses::{chamfer_hausdorff, jacobian_penalty};
 use scantag::train::nets::{Autoencoder, Gdvae};
 
+/// The binary's allocator (src/main.rs), so the bench times what ships.
+#[global_allocator]
+static ALLOCATOR: mimalloc::MiMalloc = mimalloc::MiMalloc;
+
 fn bench(c: &mut Criterion) {
     let cfg = TrainConfig::load(Path::new("configs/small-metric.toml")).expect("config");
     let (b, n) = (cfg.ae.batch, cfg.ae.input_points);

@@ -8,6 +8,14 @@ use tracing_subscriber::EnvFilter;
 
 mod cli;
 
+/// mimalloc instead of glibc's malloc: glibc returns the encoder's per-run
+/// activations (up to a few MB a layer) to the kernel and page-faults them
+/// back in on every frame; mimalloc keeps them. Measured on the encoder
+/// bench, one core: single-cloud latency −19 %, batch of 8 −12 %
+/// (BENCHMARKS.md, "Encoder"). The benches set the same allocator.
+#[global_allocator]
+static ALLOCATOR: mimalloc::MiMalloc = mimalloc::MiMalloc;
+
 /// `scantag inspect X | head`: when the reader of stdout has gone,
 /// `println!` panics ("failed printing to stdout: Broken pipe"). Exit the
 /// way a Unix tool killed by SIGPIPE does (status 128 + 13), without the

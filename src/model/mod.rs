@@ -3,9 +3,11 @@
 //! ONNX graphs written from them (`onnx`, behind the `onnx` feature), the
 //! loading of a graph in either of its forms, ONNX or NNEF ([`plan`]), and
 //! the tract runtimes that load a model folder: [`encoder`] (clouds →
-//! codes) and [`decoder`] (codes → points). This is the only module that
+//! codes) and [`decoder`] (codes → points), and one operator of our own
+//! for their plans ([`axis_max`]: PointNet's max-pool). This is the only module that
 //! imports tract.
 
+pub mod axis_max;
 pub mod decoder;
 pub mod decoder_weights;
 pub mod encoder;

@@ -95,11 +95,17 @@ pub fn load_plan(
             .map_err(|e| model_err(&path, format!("not a loadable NNEF model: {e}")))?
     };
     check_names(&typed, &path, inputs, outputs)?;
-    let plan = typed
-        .into_optimized()
-        .and_then(|m| m.into_runnable())
-        .map_err(|e| model_err(&path, format!("cannot optimise: {e}")))?;
+    let plan =
+        optimised_plan(typed).map_err(|e| model_err(&path, format!("cannot optimise: {e}")))?;
     Ok((plan, path))
+}
+
+/// tract's optimised plan of `typed`, its max-pools run by
+/// [`AxisMax`](super::axis_max::AxisMax) (the same values, faster).
+pub(crate) fn optimised_plan(typed: TypedModel) -> TractResult<Arc<TypedRunnableModel>> {
+    let mut optimised = typed.into_optimized()?;
+    super::axis_max::use_axis_max(&mut optimised);
+    optimised.into_runnable()
 }
 
 /// The ONNX file typed and decluttered: the graph both forms share.
