@@ -66,6 +66,12 @@ pub fn save<M: Module>(
 /// When serialisation or the write fails.
 pub fn save_weights<M: Module>(dir: &Path, level: &str, model: &M) -> Result<()> {
     let (w, _, _) = paths(dir, level);
+    // BatchNorm's running statistics (burn's `RunningState`) keep the last
+    // update aside per thread; `valid()` folds it in (the state is shared
+    // with `model`), so the record holds the statistics a validation pass
+    // sees, not those of one step before — and a resumed run continues
+    // bit for bit (`a_resumed_run_steps_as_the_uninterrupted_one`).
+    drop(model.valid());
     let wb = model
         .clone()
         .into_record()
@@ -183,4 +189,101 @@ pub fn start<M: Module>(
         steps: s.steps,
         log,
     })
+}
+
+#[cfg(test)]
+#[allow(clippy::unwrap_used)]
+mod tests {
+    use super::*;
+    use burn::optim::{AdamConfig, GradientsParams};
+    use burn::tensor::{Device, Distribution, Tensor};
+
+    use crate::train::config::TrainConfig;
+    use crate::train::losses::chamfer_hausdorff;
+    use crate::train::nets::Autoencoder;
+
+    fn step(
+        m: Autoencoder,
+        optim: &mut ModuleOptimizer,
+        x: &Tensor<3>,
+        lr: f64,
+    ) -> (Autoencoder, f32) {
+        let (r, code) = m.encoder.forward(x.clone());
+        let y = m.decoder.forward(r, code);
+        let (lc, lh) = chamfer_hausdorff(x.clone(), y, 0.75, 0.5);
+        let loss = lc.mean() + lh.mean().mul_scalar(0.1);
+        let value = loss.clone().into_scalar();
+        let grads = GradientsParams::from_grads(loss.backward(), &m);
+        (optim.step(lr, m, grads), value)
+    }
+
+    /// Every float parameter's id and whether it trains, in visiting order.
+    struct Trainable(Vec<(String, bool)>);
+
+    impl burn::module::ModuleVisitor for Trainable {
+        fn visit_float<const D: usize>(&mut self, p: &burn::module::Param<Tensor<D>>) {
+            self.0.push((p.id.to_string(), p.val().is_require_grad()));
+        }
+    }
+
+    /// A run saved after three Adam steps and resumed in a fresh module and
+    /// optimizer takes its next steps exactly as the run that never
+    /// stopped: the same losses and, afterwards, the same codes (weights,
+    /// Adam's moments and step count, BatchNorm's running statistics all
+    /// restored). Until session 20 neither held: the T-net's output layer
+    /// was built without a gradient and only trained after a resume, and
+    /// the record kept BatchNorm's statistics of one step before.
+    #[test]
+    fn a_resumed_run_steps_as_the_uninterrupted_one() {
+        let root = Path::new(env!("CARGO_MANIFEST_DIR"));
+        let cfg = TrainConfig::load(&root.join("configs/small-metric.toml")).unwrap();
+        let device = Device::flex().autodiff();
+        device.seed(3);
+        let fresh = || Autoencoder::new(&cfg.arch, cfg.ae.batch_norm, None, &device);
+        let x = Tensor::<3>::random([4, 64, 3], Distribution::Uniform(-0.5, 0.5), &device);
+        let probe = Tensor::<3>::from_data(x.to_data(), &device.clone().inner());
+        let codes = |m: &Autoencoder| -> Vec<f32> {
+            let c = m.valid().encoder.forward(probe.clone()).1;
+            c.into_data().try_to_vec::<f32>().unwrap()
+        };
+        let (mut m, mut optim) = (fresh(), AdamConfig::new().init());
+        for _ in 0..3 {
+            m = step(m, &mut optim, &x, 1e-3).0;
+        }
+        let d = tempfile::tempdir().unwrap();
+        let state = CheckpointState {
+            level: "ae".into(),
+            epochs_done: 1,
+            config: "c".into(),
+            steps: 3,
+        };
+        save(d.path(), &m, &optim, &state).unwrap();
+        let (mut m2, mut optim2, s2) = load(d.path(), "ae", "c", fresh(), AdamConfig::new().init())
+            .unwrap()
+            .unwrap();
+        assert_eq!(s2, state);
+        // Every parameter trains, before and after loading (BatchNorm's
+        // running statistics are visited as parameters that do not).
+        let (mut ta, mut tb) = (Trainable(vec![]), Trainable(vec![]));
+        m.visit(&mut ta);
+        m2.visit(&mut tb);
+        let trains = |t: &Trainable| t.0.iter().filter(|(_, g)| *g).count();
+        assert_eq!(
+            trains(&ta),
+            trains(&tb),
+            "trainable parameters before / after loading"
+        );
+        assert_eq!(codes(&m), codes(&m2), "codes right after loading");
+        for k in 4..=6 {
+            let (a, loss) = step(m, &mut optim, &x, 1e-3);
+            let (b, loss2) = step(m2, &mut optim2, &x, 1e-3);
+            (m, m2) = (a, b);
+            assert_eq!(
+                loss.to_bits(),
+                loss2.to_bits(),
+                "step {k}: {loss} vs resumed {loss2}"
+            );
+        }
+        assert_eq!(codes(&m), codes(&m2), "codes after three resumed steps");
+    }
 }

@@ -74,9 +74,13 @@ impl TNet {
     fn new(k: usize, spec: &ArchSpec, bn: bool, device: &Device) -> TNet {
         let (conv, cw) = stack(k, &spec.tnet_conv, bn, device);
         let out = LinearConfig::new(spec.tnet_fc, k * k).init(device);
+        // Zeros, still trainable: `zeros_like` gives a tensor that does not
+        // require a gradient, and until session 20 this layer stayed at
+        // zero (T = I, the T-net did nothing) — and became trainable on
+        // `--resume`, whose loaded parameters do require one.
         let out = Linear {
-            weight: out.weight.map(|w| w.zeros_like()),
-            bias: out.bias.map(|b| b.map(|t| t.zeros_like())),
+            weight: out.weight.map(|w| w.zeros_like().require_grad()),
+            bias: out.bias.map(|b| b.map(|t| t.zeros_like().require_grad())),
         };
         TNet {
             conv,
