@@ -16,6 +16,7 @@ use scantag::gallery::{brute_force, SpaceIndex};
 use scantag::model::Encoder;
 
 /// The binary's allocator (src/main.rs), so the bench times what ships.
+#[cfg(feature = "mimalloc")]
 #[global_allocator]
 static ALLOCATOR: mimalloc::MiMalloc = mimalloc::MiMalloc;
 

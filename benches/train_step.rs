@@ -25,6 +25,7 @@ use scantag::train::losses::{chamfer_hausdorff, jacobian_penalty};
 use scantag::train::nets::{Autoencoder, Gdvae};
 
 /// The binary's allocator (src/main.rs), so the bench times what ships.
+#[cfg(feature = "mimalloc")]
 #[global_allocator]
 static ALLOCATOR: mimalloc::MiMalloc = mimalloc::MiMalloc;
 

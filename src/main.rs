@@ -12,7 +12,9 @@ mod cli;
 /// activations (up to a few MB a layer) to the kernel and page-faults them
 /// back in on every frame; mimalloc keeps them. Measured on the encoder
 /// bench, one core: single-cloud latency −19 %, batch of 8 −12 %
-/// (BENCHMARKS.md, "Encoder"). The benches set the same allocator.
+/// (BENCHMARKS.md, "Encoder"). The benches set the same allocator. Off
+/// in the board build (`--no-default-features`): it costs resident memory.
+#[cfg(feature = "mimalloc")]
 #[global_allocator]
 static ALLOCATOR: mimalloc::MiMalloc = mimalloc::MiMalloc;
 
