@@ -9,11 +9,12 @@ use tracing_subscriber::EnvFilter;
 mod cli;
 
 /// mimalloc instead of glibc's malloc: glibc returns the encoder's per-run
-/// activations (up to a few MB a layer) to the kernel and page-faults them
-/// back in on every frame; mimalloc keeps them. Measured on the encoder
-/// bench, one core: single-cloud latency −19 %, batch of 8 −12 %
-/// (BENCHMARKS.md, "Encoder"). The benches set the same allocator. Off
-/// in the board build (`--no-default-features`): it costs resident memory.
+/// activations (up to 2 MB a layer, `model::POINTS_PER_RUN` × 256 floats)
+/// to the kernel and page-faults them back in on every frame; mimalloc
+/// keeps them. Measured on the encoder bench, one core: single-cloud
+/// latency −19 %, batch of 8 −12 % (BENCHMARKS.md, "A row-wise max-pool
+/// and mimalloc"). The benches set the same allocator. Off in the board
+/// build (`--no-default-features`): it costs resident memory.
 #[cfg(feature = "mimalloc")]
 #[global_allocator]
 static ALLOCATOR: mimalloc::MiMalloc = mimalloc::MiMalloc;

@@ -4,8 +4,8 @@
 //! tract 0.23 evaluates `Reduce<Max>` one output element at a time: for
 //! each of the B·C outputs it slices the input's N-long lane (stride C) and
 //! folds it through ndarray's iterator. On the shipped encoder that was
-//! about a quarter of a frame's encoding time (`perf`, BENCHMARKS.md
-//! "Encoder"), more than onnxruntime spends on the whole pool. [`AxisMax`]
+//! 27 % of a frame's encoding samples (`perf`, BENCHMARKS.md "A row-wise
+//! max-pool and mimalloc"). [`AxisMax`]
 //! does the same reduction row by row instead — for each of the N rows,
 //! `acc[c] = max(acc[c], x[n, c])` over the contiguous C values, which the
 //! compiler vectorises — and [`use_axis_max`] swaps it in for every
@@ -17,9 +17,9 @@
 //! empty lane gives `f32::MIN`. The one intended difference: tract reduces
 //! a lane that happens to be contiguous (a reduction over the last axis)
 //! with its SIMD `ReduceMax` kernel, which can differ from the fold on NaN
-//! only. The test oracle is tract's own `Reduce<Max>` on the same tensors
-//! (`tests` below) and, on the shipped models, the unpatched plan
-//! (`tests/model_forms.rs`).
+//! and on the sign of a zero only. The test oracles (`tests` below):
+//! tract's own `Reduce<Max>` on the same tensors, and on the shipped
+//! encoders the plan without the swap.
 
 use tract_nnef::internal::*;
 use tract_nnef::tract_core::ops::nn::{Reduce, Reducer};
@@ -133,6 +133,10 @@ mod tests {
             .to_vec()
     }
 
+    fn same_bits(a: &[f32], b: &[f32]) -> bool {
+        a.len() == b.len() && a.iter().zip(b).all(|(x, y)| x.to_bits() == y.to_bits())
+    }
+
     fn tract_max(axis: usize, t: &Tensor) -> Tensor {
         Reducer::Max.reduce(&[axis], t).unwrap()
     }
@@ -164,9 +168,8 @@ mod tests {
             for axis in 0..shape.len() {
                 let (want, got) = (tract_max(axis, &t), ours(axis, &t));
                 assert_eq!(got.shape(), want.shape(), "{shape:?} axis {axis}");
-                let (w, g) = (values(&want), values(&got));
                 assert!(
-                    w.iter().zip(&g).all(|(a, b)| a.to_bits() == b.to_bits()),
+                    same_bits(&values(&want), &values(&got)),
                     "{shape:?} axis {axis}"
                 );
             }
@@ -184,6 +187,9 @@ mod tests {
 
     /// The shipped encoders' plans with and without [`use_axis_max`]: both
     /// max-pools swapped, the same codes bit for bit on a batch of clouds.
+    /// `small-views-zeta` is the one whose T-net trained (`small-bodies`
+    /// has T = I, its T-net output weights zero, so a wrong T-net pool
+    /// could not change its codes).
     #[test]
     fn shipped_encoders_give_the_same_codes_with_axis_max() {
         let root = std::path::Path::new(env!("CARGO_MANIFEST_DIR"));
@@ -216,11 +222,7 @@ mod tests {
             assert_eq!(want.len(), got.len());
             for (w, g) in want.iter().zip(&got) {
                 assert_eq!(w.shape(), g.shape(), "{model}");
-                let (w, g) = (values(w), values(g));
-                assert!(
-                    w.iter().zip(&g).all(|(a, b)| a.to_bits() == b.to_bits()),
-                    "{model}"
-                );
+                assert!(same_bits(&values(w), &values(g)), "{model}");
             }
         }
     }

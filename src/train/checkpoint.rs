@@ -217,12 +217,12 @@ mod tests {
         (optim.step(lr, m, grads), value)
     }
 
-    /// Every float parameter's id and whether it trains, in visiting order.
-    struct Trainable(Vec<(String, bool)>);
+    /// Counts the float parameters that take a gradient.
+    struct Trainable(usize);
 
     impl burn::module::ModuleVisitor for Trainable {
         fn visit_float<const D: usize>(&mut self, p: &burn::module::Param<Tensor<D>>) {
-            self.0.push((p.id.to_string(), p.val().is_require_grad()));
+            self.0 += usize::from(p.val().is_require_grad());
         }
     }
 
@@ -262,17 +262,12 @@ mod tests {
             .unwrap()
             .unwrap();
         assert_eq!(s2, state);
-        // Every parameter trains, before and after loading (BatchNorm's
-        // running statistics are visited as parameters that do not).
-        let (mut ta, mut tb) = (Trainable(vec![]), Trainable(vec![]));
+        // As many parameters train before and after loading (BatchNorm's
+        // running statistics are visited too, as parameters that do not).
+        let (mut ta, mut tb) = (Trainable(0), Trainable(0));
         m.visit(&mut ta);
         m2.visit(&mut tb);
-        let trains = |t: &Trainable| t.0.iter().filter(|(_, g)| *g).count();
-        assert_eq!(
-            trains(&ta),
-            trains(&tb),
-            "trainable parameters before / after loading"
-        );
+        assert_eq!(ta.0, tb.0, "trainable parameters before / after loading");
         assert_eq!(codes(&m), codes(&m2), "codes right after loading");
         for k in 4..=6 {
             let (a, loss) = step(m, &mut optim, &x, 1e-3);
