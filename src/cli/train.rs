@@ -70,6 +70,11 @@ pub struct Common {
 pub struct AeArgs {
     #[command(flatten)]
     pub common: Common,
+    /// Start from the encoder and decoder of the AE trained in this folder
+    /// (`train ae --out`; same architecture) instead of random weights.
+    /// Recorded as the config's `ae.init`, so `--resume` needs it again.
+    #[arg(long)]
+    pub init: Option<PathBuf>,
 }
 
 /// `scantag train vae`.
@@ -88,8 +93,11 @@ pub struct VaeArgs {
     pub no_covariance: bool,
 }
 
+/// The config of `c` with its overrides (`--seed`, `--epochs`, the AE's
+/// `--init`) and the text checkpoints record.
 fn load_config(
     c: &Common,
+    init: Option<&PathBuf>,
     epochs_of: impl Fn(&mut TrainConfig) -> &mut usize,
 ) -> anyhow::Result<(TrainConfig, String)> {
     let mut cfg =
@@ -99,6 +107,9 @@ fn load_config(
     }
     if let Some(e) = c.epochs {
         *epochs_of(&mut cfg) = e;
+    }
+    if let Some(dir) = init {
+        cfg.ae.init = Some(dir.clone());
     }
     // The effective config is what checkpoints record and compare — all of
     // it but the epoch counts, so `--resume --epochs N` can extend a run.
@@ -139,7 +150,8 @@ pub fn run_train(a: TrainArgs) -> anyhow::Result<()> {
             Ok(())
         }
         TrainLevel::Ae(a) => {
-            let (config, config_text) = load_config(&a.common, |c| &mut c.ae.epochs)?;
+            let (config, config_text) =
+                load_config(&a.common, a.init.as_ref(), |c| &mut c.ae.epochs)?;
             let run = scantag::train::ae::AeRun {
                 config,
                 config_text,
@@ -164,7 +176,7 @@ pub fn run_train(a: TrainArgs) -> anyhow::Result<()> {
             Ok(())
         }
         TrainLevel::Vae(a) => {
-            let (config, config_text) = load_config(&a.common, |c| &mut c.vae.epochs)?;
+            let (config, config_text) = load_config(&a.common, None, |c| &mut c.vae.epochs)?;
             let run = scantag::train::vae::VaeRun {
                 config,
                 config_text,

@@ -85,6 +85,52 @@ pub fn new_ae(cfg: &TrainConfig, device: &Device) -> Autoencoder {
     Autoencoder::new(&cfg.arch, cfg.ae.batch_norm, head, device)
 }
 
+/// The AE of `cfg` with the encoder and decoder of the AE trained in
+/// `from` (`ae.init`, a warm start); a spectral head of `cfg` starts fresh.
+///
+/// # Errors
+/// When `from` holds no AE run, or one of another architecture.
+pub fn warm_start(from: &Path, cfg: &TrainConfig, device: &Device) -> Result<Autoencoder> {
+    let state = checkpoint::read_state(from, "ae")?.ok_or_else(|| {
+        Error::invalid(
+            "ae.init",
+            format!("{} holds no AE run (ae.state.json)", from.display()),
+        )
+    })?;
+    let src: TrainConfig = toml::from_str(&state.config).map_err(|e| {
+        Error::invalid(
+            "ae.init",
+            format!("{}: its recorded config: {}", from.display(), e.message()),
+        )
+    })?;
+    let (a, b) = (&src.arch, &cfg.arch);
+    let same = a.conv == b.conv
+        && a.tnet_after == b.tnet_after
+        && a.tnet_conv == b.tnet_conv
+        && a.tnet_fc == b.tnet_fc
+        && a.fc_encoder == b.fc_encoder
+        && a.latent == b.latent
+        && a.fc_decoder == b.fc_decoder
+        && a.out_points == b.out_points
+        && src.ae.batch_norm == cfg.ae.batch_norm;
+    if !same {
+        return Err(Error::invalid(
+            "ae.init",
+            format!(
+                "{} trained another AE architecture (arch conv/tnet/fc/latent/out_points or ae.batch_norm differ)",
+                from.display()
+            ),
+        ));
+    }
+    let trained = load_ae(from, &src, device)?;
+    let fresh = new_ae(cfg, device);
+    Ok(Autoencoder {
+        encoder: trained.encoder,
+        decoder: trained.decoder,
+        spectral: fresh.spectral,
+    })
+}
+
 /// Builds a `[B, N, 3]` tensor of augmented inputs.
 pub(crate) fn batch_tensor(
     samples: &[&Sample],
@@ -271,7 +317,13 @@ pub fn train_ae(run: &AeRun) -> Result<AeSummary> {
     };
     let device = Device::flex().autodiff();
     device.seed(cfg.seed);
-    let model = new_ae(cfg, &device);
+    let model = match (&cfg.ae.init, run.resume) {
+        (Some(from), false) => {
+            tracing::info!(from = %from.display(), "warm start");
+            warm_start(from, cfg, &device)?
+        }
+        _ => new_ae(cfg, &device),
+    };
     let optim = AdamConfig::new().init();
     let st = checkpoint::start(
         &run.out,
@@ -429,4 +481,60 @@ pub fn train_ae(run: &AeRun) -> Result<AeSummary> {
 /// When the folder lacks `ae.weights.bpk` or it does not fit `cfg`.
 pub fn load_ae(dir: &Path, cfg: &TrainConfig, device: &Device) -> Result<Autoencoder> {
     checkpoint::load_weights(dir, "ae", new_ae(cfg, device))
+}
+
+#[cfg(test)]
+#[allow(clippy::unwrap_used)]
+mod tests {
+    use super::*;
+    use burn::tensor::Distribution;
+
+    /// A warm start takes the trained encoder and decoder as they are (the
+    /// same codes and reconstructions, bit for bit), gives a config with a
+    /// spectral head a fresh one, and refuses another architecture.
+    #[test]
+    fn a_warm_start_keeps_the_trained_encoder_and_decoder() {
+        let root = Path::new(env!("CARGO_MANIFEST_DIR"));
+        let src = TrainConfig::load(&root.join("configs/small-metric.toml")).unwrap();
+        let device = Device::flex().autodiff();
+        device.seed(5);
+        let trained = new_ae(&src, &device);
+        let d = tempfile::tempdir().unwrap();
+        let state = CheckpointState {
+            level: "ae".into(),
+            epochs_done: 1,
+            config: toml::to_string(&src).unwrap(),
+            steps: 1,
+        };
+        let optim = AdamConfig::new().init();
+        checkpoint::save(d.path(), &trained, &optim, &state).unwrap();
+
+        let mut cfg = src.clone();
+        cfg.ae.spectral_weight = 1.0;
+        cfg.ae.init = Some(d.path().to_path_buf());
+        device.seed(6);
+        let warm = warm_start(d.path(), &cfg, &device).unwrap();
+        assert!(warm.spectral.is_some(), "the config's spectral head");
+        let x = Tensor::<3>::random([2, 64, 3], Distribution::Uniform(-0.5, 0.5), &device);
+        let out = |m: &Autoencoder| -> (Vec<f32>, Vec<f32>) {
+            let v = m.valid();
+            let x = Tensor::<3>::from_data(x.to_data(), &device.clone().inner());
+            let (r, code) = v.encoder.forward(x);
+            let y = v.decoder.forward(r, code.clone());
+            (floats(code).unwrap(), floats(y).unwrap())
+        };
+        assert_eq!(out(&trained), out(&warm), "codes and reconstructions");
+        // A randomly initialised AE of the same seed is not the trained one.
+        device.seed(6);
+        assert_ne!(out(&trained).0, out(&new_ae(&cfg, &device)).0);
+
+        let mut other = cfg.clone();
+        other.arch.latent += 1;
+        let e = warm_start(d.path(), &other, &device).err().unwrap();
+        assert!(e.to_string().contains("architecture"), "{e}");
+        let e = warm_start(&d.path().join("none"), &cfg, &device)
+            .err()
+            .unwrap();
+        assert!(e.to_string().contains("no AE run"), "{e}");
+    }
 }

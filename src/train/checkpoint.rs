@@ -92,6 +92,21 @@ pub fn load_weights<M: Module>(dir: &Path, level: &str, model: M) -> Result<M> {
     model.try_load_record(rec).map_err(|e| record_err(&w, e))
 }
 
+/// Reads where the run of `level` in `dir` stands, if it has a checkpoint.
+///
+/// # Errors
+/// When the state file cannot be read or parsed.
+pub fn read_state(dir: &Path, level: &str) -> Result<Option<CheckpointState>> {
+    let (_, _, s) = paths(dir, level);
+    if !s.exists() {
+        return Ok(None);
+    }
+    let text = std::fs::read_to_string(&s).map_err(|e| Error::io(&s, e))?;
+    serde_json::from_str(&text)
+        .map(Some)
+        .map_err(|e| Error::parse(&s, Location::Line(e.line()), e.to_string()))
+}
+
 /// Loads a checkpoint of `level` if `dir` has one: (model, optimizer, state).
 ///
 /// # Errors
@@ -104,12 +119,9 @@ pub fn load<M: Module>(
     optim: ModuleOptimizer,
 ) -> Result<Option<(M, ModuleOptimizer, CheckpointState)>> {
     let (_, o, s) = paths(dir, level);
-    if !s.exists() {
+    let Some(state) = read_state(dir, level)? else {
         return Ok(None);
-    }
-    let text = std::fs::read_to_string(&s).map_err(|e| Error::io(&s, e))?;
-    let state: CheckpointState = serde_json::from_str(&text)
-        .map_err(|e| Error::parse(&s, Location::Line(e.line()), e.to_string()))?;
+    };
     if state.config != config_text {
         return Err(Error::parse(
             &s,

@@ -83,6 +83,13 @@ pub struct AeConfig {
     /// find it. Dropped on export: the runtime graph is unchanged.
     #[serde(default)]
     pub spectral_weight: f64,
+    /// Warm start (#13): an AE training folder (`train ae --out`) whose
+    /// encoder and decoder weights the run starts from instead of a random
+    /// initialisation; its architecture must equal this one's. The spectral
+    /// head, when this config has one, starts fresh. Part of the config, so
+    /// a `--resume` names the same start. Absent: random initialisation.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub init: Option<std::path::PathBuf>,
 }
 
 /// The GDVAE's settings (appendix C.2 and §4.3).
