@@ -104,10 +104,12 @@ pub fn warm_start(from: &Path, cfg: &TrainConfig, device: &Device) -> Result<Aut
         )
     })?;
     let (a, b) = (&src.arch, &cfg.arch);
+    // Dropping T-nets is allowed when they are the identity (see below).
+    let drop_tnets = b.tnet_after.is_empty() && !a.tnet_after.is_empty();
+    let same_tnets = drop_tnets
+        || (a.tnet_after == b.tnet_after && a.tnet_conv == b.tnet_conv && a.tnet_fc == b.tnet_fc);
     let same = a.conv == b.conv
-        && a.tnet_after == b.tnet_after
-        && a.tnet_conv == b.tnet_conv
-        && a.tnet_fc == b.tnet_fc
+        && same_tnets
         && a.fc_encoder == b.fc_encoder
         && a.latent == b.latent
         && a.fc_decoder == b.fc_decoder
@@ -122,7 +124,30 @@ pub fn warm_start(from: &Path, cfg: &TrainConfig, device: &Device) -> Result<Aut
             ),
         ));
     }
-    let trained = load_ae(from, &src, device)?;
+    let mut trained = load_ae(from, &src, device)?;
+    if drop_tnets {
+        // A T-net whose output layer is zero computes T = I (every AE
+        // before session 20 trained so): the encoder without it computes
+        // the same codes. Any other T-net cannot be dropped.
+        for (t, l) in trained.encoder.tnets.iter().zip(&a.tnet_after) {
+            let w = floats(t.out.weight.val())?;
+            let bias = match &t.out.bias {
+                Some(p) => floats(p.val())?,
+                None => Vec::new(),
+            };
+            if w.iter().chain(&bias).any(|v| *v != 0.0) {
+                return Err(Error::invalid(
+                    "ae.init",
+                    format!(
+                        "{}: the T-net after layer {l} is not the identity, so it cannot be dropped (arch.tnet_after = [])",
+                        from.display()
+                    ),
+                ));
+            }
+        }
+        trained.encoder.tnets.clear();
+        trained.encoder.tnet_after.clear();
+    }
     let fresh = new_ae(cfg, device);
     Ok(Autoencoder {
         encoder: trained.encoder,
@@ -527,6 +552,32 @@ mod tests {
         // A randomly initialised AE of the same seed is not the trained one.
         device.seed(6);
         assert_ne!(out(&trained).0, out(&new_ae(&cfg, &device)).0);
+
+        // The fresh T-net is the identity (a zero output layer): without it
+        // the encoder computes the same codes, up to rounding.
+        let mut no_tnet = cfg.clone();
+        no_tnet.arch.tnet_after.clear();
+        let dropped = warm_start(d.path(), &no_tnet, &device).unwrap();
+        assert!(dropped.encoder.tnets.is_empty());
+        let (c0, y0) = out(&trained);
+        let (c1, y1) = out(&dropped);
+        let close = |a: &[f32], b: &[f32]| {
+            a.iter()
+                .zip(b)
+                .all(|(p, q)| (p - q).abs() <= 1e-5 * (1.0 + p.abs()))
+        };
+        assert!(
+            close(&c0, &c1) && close(&y0, &y1),
+            "codes without the identity T-net"
+        );
+        // A trained (non-zero) T-net is refused.
+        let mut moved = new_ae(&src, &device);
+        let t = &mut moved.encoder.tnets[0];
+        t.out.weight = t.out.weight.clone().map(|w| w.add_scalar(0.01));
+        let d2 = tempfile::tempdir().unwrap();
+        checkpoint::save(d2.path(), &moved, &optim, &state).unwrap();
+        let e = warm_start(d2.path(), &no_tnet, &device).err().unwrap();
+        assert!(e.to_string().contains("not the identity"), "{e}");
 
         let mut other = cfg.clone();
         other.arch.latent += 1;
