@@ -17,13 +17,14 @@ const ROOT: &str = env!("CARGO_MANIFEST_DIR");
 const SENSORS: [&str; 3] = ["front", "back-left", "back-right"];
 
 /// The shipped model's booth identity top-1 by z_I on these recordings
-/// (`models/small-views-zeta` through `pipelines/booth-3-sensors.toml`,
-/// 8 averaged subsets) must not fall below #13's 0.85: measured 0.92 = 55
-/// of 60 (chance 0.10; the whole-body model shipped before it, 0.32). The
-/// shipped run is seed 1 of three, picked by `scantag train pick` on its
-/// held-out objective (no labels); seeds 0 and 2 measure 0.77 and 0.90.
+/// (`models/small-views-warm` through `pipelines/booth-3-sensors.toml`,
+/// 8 averaged subsets) must not fall below #13's 0.85: measured 0.87 = 52
+/// of 60 (chance 0.10; `small-views-zeta`, the default before it, 0.92;
+/// the whole-body model before that, 0.32). Chosen on the validation
+/// people, never on these (README "A warm start from the whole-body AE").
 const SHIPPED_BOOTH_TOP1_FLOOR: f64 = 0.85;
-/// The same with one sensor (`pipelines/replay.toml`): measured 0.80.
+/// The same with one sensor (`pipelines/replay.toml`): measured 0.80 (48
+/// of 60; `small-views-zeta` 0.80).
 const SHIPPED_ONE_SENSOR_TOP1_FLOOR: f64 = 0.75;
 
 fn set(name: &str) -> Vec<PathBuf> {
@@ -174,7 +175,7 @@ fn the_shipped_model_on_held_out_people_booth_and_single_sensor() {
     );
     assert!(zi["identity_top3"].as_f64().unwrap() >= top1);
     // The one-number baseline is scored too, and the booth's z_I beats it
-    // (measured 0.92 vs 0.22).
+    // (measured 0.87 vs 0.22).
     let height = space(&r, "height")["identity_top1"].as_f64().unwrap();
     assert!(top1 > height, "z_I {top1} vs height alone {height}");
     // The same evaluation twice: identical (lossless, deterministic replay).
@@ -243,14 +244,13 @@ fn identity(pipeline: &str, sensors: usize, model: Option<&str>, subsets: &str) 
     (of("z_i"), of("x"))
 }
 
-/// The shipped `models/small-views-zeta` (#13: rendered views, the
-/// spectral-head AE trained 40 epochs, z_I tied to the metric spectrum
-/// with ζ = 5000, the GDVAE 40 epochs) with the pipelines' 8 averaged
-/// subsets per frame names more of the ten people than the whole-body
-/// model shipped before it, on the booth and with one sensor (measured 0.92
-/// and 0.80 against 0.32 and 0.17; README "Ten times the spectral weight"),
-/// and the averaging itself is what lifts X on the booth (0.65 against
-/// 0.53 with one subset).
+/// The shipped `models/small-views-warm` (#13: rendered views, its AE
+/// fine-tuned from the whole-body one, z_I tied to the metric spectrum
+/// with ζ = 20000) with the pipelines' 8 averaged subsets per frame names
+/// more of the ten people than the whole-body model (`small-bodies`, one
+/// subset), on the booth and with one sensor (measured 0.87 and 0.80
+/// against 0.55 and 0.47), and the averaging lifts X on the booth (0.42
+/// against 0.40 with one subset; z_I 0.87 against 0.68).
 #[test]
 fn averaged_subsets_and_the_metric_model_name_more_people() {
     let booth = "pipelines/booth-3-sensors.toml";

@@ -15,11 +15,10 @@ use scantag::pipeline::{run, GallerySource, Mode, PipelineConfig, SinkConfig};
 use scantag::sensor::SourceSpec;
 
 const ROOT: &str = env!("CARGO_MANIFEST_DIR");
-/// Required top-1 same-person rate by shape (chance: 1/3; measured 0.983,
-/// 177 of 180, with the view model shipped since session 15 and the gallery
-/// built with run's seeds in session 16 — 0.583 with the whole-body model of
-/// #12; the margin leaves room for a few frames to flip on another CPU's
-/// float rounding).
+/// Required top-1 same-person rate by shape (chance: 1/3; measured 0.911,
+/// 164 of 180, with `models/small-views-warm`, the default since session
+/// 21 — 0.983 with `small-views-zeta` before it, 0.583 with the
+/// whole-body model of #12).
 const SAME_PERSON_AT_LEAST: f64 = 0.90;
 
 #[test]
