@@ -265,7 +265,8 @@ fn run_to_end(cfg: &PipelineConfig) -> scantag::pipeline::RunSummary {
 /// typed stages (#15; the same bytes as the build before that redesign,
 /// once the new `similarity` and `members` fields are taken out), and
 /// rewritten in session 14 when the file's model became
-/// `models/small-views-metric` with 8 averaged subsets (#13). Rewrite with
+/// `models/small-views-metric` with 8 averaged subsets (#13), and in
+/// session 21 for `models/small-views-warm`. Rewrite with
 /// `SCANTAG_BLESS=1 cargo test --test pipeline replay_tags_match` after a
 /// change that is meant to move them.
 const GOLDEN_TAGS: &str = "tests/data/replay-tags.jsonl";
