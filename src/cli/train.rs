@@ -1,7 +1,7 @@
 //! `scantag train ae|vae`: the two training levels (feature `train`).
 
 use std::io::IsTerminal;
-use std::path::PathBuf;
+use std::path::{Path, PathBuf};
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::Arc;
 
@@ -97,7 +97,7 @@ pub struct VaeArgs {
 /// `--init`) and the text checkpoints record.
 fn load_config(
     c: &Common,
-    init: Option<&PathBuf>,
+    init: Option<&Path>,
     epochs_of: impl Fn(&mut TrainConfig) -> &mut usize,
 ) -> anyhow::Result<(TrainConfig, String)> {
     let mut cfg =
@@ -109,7 +109,7 @@ fn load_config(
         *epochs_of(&mut cfg) = e;
     }
     if let Some(dir) = init {
-        cfg.ae.init = Some(dir.clone());
+        cfg.ae.init = Some(dir.to_path_buf());
     }
     // The effective config is what checkpoints record and compare — all of
     // it but the epoch counts, so `--resume --epochs N` can extend a run.
@@ -151,7 +151,7 @@ pub fn run_train(a: TrainArgs) -> anyhow::Result<()> {
         }
         TrainLevel::Ae(a) => {
             let (config, config_text) =
-                load_config(&a.common, a.init.as_ref(), |c| &mut c.ae.epochs)?;
+                load_config(&a.common, a.init.as_deref(), |c| &mut c.ae.epochs)?;
             let run = scantag::train::ae::AeRun {
                 config,
                 config_text,
