@@ -4,7 +4,9 @@
 use std::process::ExitCode;
 
 use clap::Parser;
-use tracing_subscriber::EnvFilter;
+use tracing_subscriber::filter::Targets;
+use tracing_subscriber::layer::SubscriberExt;
+use tracing_subscriber::util::SubscriberInitExt;
 
 mod cli;
 
@@ -42,20 +44,24 @@ fn quiet_on_broken_stdout() {
 fn main() -> ExitCode {
     quiet_on_broken_stdout();
     let cli = cli::Cli::parse();
+    // `Targets`, not `EnvFilter`: the same `level` / `target=level` lists
+    // that `RUST_LOG` takes in practice, without the regex engine that
+    // `EnvFilter`'s span-field directives link in (board-build weight,
+    // #16 item 7).
     let filter = match &cli.log {
-        Some(f) => EnvFilter::try_new(f),
-        None => EnvFilter::try_from_default_env().or_else(|_| EnvFilter::try_new("warn")),
-    };
-    let filter = match filter {
-        Ok(f) => f,
-        Err(e) => {
-            eprintln!("error: bad log filter: {e}");
-            return ExitCode::from(2);
-        }
+        Some(f) => match f.parse::<Targets>() {
+            Ok(t) => t,
+            Err(e) => {
+                eprintln!("error: bad log filter {f:?} (--log): {e}");
+                return ExitCode::from(2);
+            }
+        },
+        None => log_filter_from_env(),
     };
     tracing_subscriber::fmt()
-        .with_env_filter(filter)
         .with_writer(std::io::stderr)
+        .finish()
+        .with(filter)
         .init();
     match cli::run(cli) {
         Ok(()) => ExitCode::SUCCESS,
@@ -63,5 +69,18 @@ fn main() -> ExitCode {
             eprintln!("error: {e:#}");
             ExitCode::FAILURE
         }
+    }
+}
+
+/// `RUST_LOG` when it is set and parses, else `warn`. A bad value is
+/// reported once and ignored, so a stray variable does not stop a run.
+fn log_filter_from_env() -> Targets {
+    let warn = || Targets::new().with_default(tracing::Level::WARN);
+    match std::env::var("RUST_LOG") {
+        Ok(v) if !v.trim().is_empty() => v.parse().unwrap_or_else(|e| {
+            eprintln!("warning: ignoring RUST_LOG={v:?}: {e}");
+            warn()
+        }),
+        _ => warn(),
     }
 }

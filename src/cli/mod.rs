@@ -23,8 +23,8 @@ use clap::{Parser, Subcommand};
 #[derive(Debug, Parser)]
 #[command(name = "scantag", version, about, long_about = None)]
 pub struct Cli {
-    /// Log filter (tracing `EnvFilter` syntax, e.g. `info`, `scantag=debug`);
-    /// overrides `RUST_LOG`.
+    /// Log filter: a level or comma-separated `target=level` directives
+    /// (e.g. `info`, `warn,scantag::pipeline=debug`); overrides `RUST_LOG`.
     #[arg(long, global = true)]
     pub log: Option<String>,
     /// The command to run.
