@@ -294,6 +294,74 @@ fn the_spectral_head_learns_and_stays_out_of_the_export() {
     assert_eq!(enc.card.arch.latent, 16);
 }
 
+/// Latent distillation (`ae.distill`, #13): a views AE warm-started from a
+/// whole-body AE learns that AE's codes of the whole bodies: the logged
+/// term falls over the epochs; without a weight it is not computed (null),
+/// and without a teacher the run is refused before it trains.
+#[test]
+fn distillation_pulls_view_codes_toward_the_whole_body_codes() {
+    let d = tempfile::tempdir().unwrap();
+    let data_s = tiny_bodies(d.path());
+    let whole_cfg = tiny_config(d.path(), 3);
+    let teacher = d.path().join("teacher").to_string_lossy().into_owned();
+    let o = run(&[
+        "train", "ae", "--config", &whole_cfg, "--data", &data_s, "--out", &teacher,
+    ]);
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+
+    let views_cfg = |name: &str, distill: f64| -> String {
+        let mut t: toml::Table =
+            toml::from_str(&std::fs::read_to_string(&whole_cfg).unwrap()).unwrap();
+        let ae = t["ae"].as_table_mut().unwrap();
+        ae.insert("epochs".into(), 6.into());
+        ae.insert("target_points".into(), 64.into());
+        ae.insert("distill".into(), distill.into());
+        let views: toml::Table = toml::from_str("per_body = 1").unwrap();
+        t.insert("views".into(), views.into());
+        let p = d.path().join(name);
+        std::fs::write(&p, toml::to_string(&t).unwrap()).unwrap();
+        p.to_string_lossy().into_owned()
+    };
+    let student = |cfg: &str, out: &str, init: bool| {
+        let out = d.path().join(out);
+        let out_s = out.to_string_lossy().into_owned();
+        let mut args = vec![
+            "train", "ae", "--config", cfg, "--data", &data_s, "--out", &out_s,
+        ];
+        if init {
+            args.extend(["--init", teacher.as_str()]);
+        }
+        (run(&args), out)
+    };
+    let distilled = views_cfg("distill.toml", 10.0);
+    let (o, out) = student(&distilled, "no-teacher", false);
+    assert!(!o.status.success());
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(
+        err.contains("ae.distill") && err.contains("--init"),
+        "{err}"
+    );
+    assert!(!out.join("ae.weights.bpk").exists());
+
+    let (o, out) = student(&distilled, "distilled", true);
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let term: Vec<f64> = log_column(&out, "distill")
+        .iter()
+        .map(|v| v.as_f64().unwrap())
+        .collect();
+    eprintln!("distill term by epoch: {term:?}");
+    assert_eq!(term.len(), 6);
+    assert!(term.iter().all(|x| x.is_finite() && *x > 0.0), "{term:?}");
+    assert!(
+        term[5] < 0.8 * term[0],
+        "the view codes did not move toward the teacher's: {term:?}"
+    );
+
+    let (o, out) = student(&views_cfg("plain.toml", 0.0), "plain", true);
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    assert!(log_column(&out, "distill").iter().all(|v| v.is_null()));
+}
+
 #[test]
 fn sigint_stops_cleanly_and_keeps_the_last_epoch() {
     let d = tempfile::tempdir().unwrap();

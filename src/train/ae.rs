@@ -24,7 +24,7 @@ use crate::train::eval::RetrievalTruth;
 use crate::train::losses::chamfer_hausdorff;
 use crate::train::nets::Autoencoder;
 use crate::train::samples::{
-    augmented_input, augmented_pair, flatten, load_samples, Sample, TrainingSplit,
+    augmented_example, augmented_input, flatten, load_samples, Points, Sample, TrainingSplit,
 };
 
 /// Options of one `scantag train ae` run.
@@ -65,11 +65,12 @@ pub struct AeSummary {
 }
 
 /// Metric columns of the AE log.
-pub const AE_COLUMNS: [&str; 11] = [
+pub const AE_COLUMNS: [&str; 12] = [
     "loss",
     "chamfer",
     "hausdorff",
     "spectral",
+    "distill",
     "val_chamfer",
     "val_hausdorff",
     "val_spectral",
@@ -91,18 +92,7 @@ pub fn new_ae(cfg: &TrainConfig, device: &Device) -> Autoencoder {
 /// # Errors
 /// When `from` holds no AE run, or one of another architecture.
 pub fn warm_start(from: &Path, cfg: &TrainConfig, device: &Device) -> Result<Autoencoder> {
-    let state = checkpoint::read_state(from, "ae")?.ok_or_else(|| {
-        Error::invalid(
-            "ae.init",
-            format!("{} holds no AE run (ae.state.json)", from.display()),
-        )
-    })?;
-    let src: TrainConfig = toml::from_str(&state.config).map_err(|e| {
-        Error::invalid(
-            "ae.init",
-            format!("{}: its recorded config: {}", from.display(), e.message()),
-        )
-    })?;
+    let src = init_config(from)?;
     let (a, b) = (&src.arch, &cfg.arch);
     // Dropping T-nets is allowed when they are the identity (see below).
     let drop_tnets = b.tnet_after.is_empty() && !a.tnet_after.is_empty();
@@ -156,6 +146,32 @@ pub fn warm_start(from: &Path, cfg: &TrainConfig, device: &Device) -> Result<Aut
     })
 }
 
+/// The config an AE run in `from` (`ae.init`) recorded.
+fn init_config(from: &Path) -> Result<TrainConfig> {
+    let state = checkpoint::read_state(from, "ae")?.ok_or_else(|| {
+        Error::invalid(
+            "ae.init",
+            format!("{} holds no AE run (ae.state.json)", from.display()),
+        )
+    })?;
+    toml::from_str(&state.config).map_err(|e| {
+        Error::invalid(
+            "ae.init",
+            format!("{}: its recorded config: {}", from.display(), e.message()),
+        )
+    })
+}
+
+/// The distillation teacher (`ae.distill`): the `ae.init` AE as it was
+/// trained, frozen (no autodiff), with its own architecture.
+///
+/// # Errors
+/// When `from` holds no AE run.
+pub fn distill_teacher(from: &Path, device: &Device) -> Result<Autoencoder> {
+    let src = init_config(from)?;
+    Ok(load_ae(from, &src, device)?.valid())
+}
+
 /// Builds a `[B, N, 3]` tensor of augmented inputs.
 pub(crate) fn batch_tensor(
     samples: &[&Sample],
@@ -176,36 +192,54 @@ pub(crate) fn batch_tensor(
     ))
 }
 
+/// One step's batch ([`batch_with_target`]).
+pub(crate) struct Batch {
+    /// `[B, N_S, 3]` inputs.
+    pub input: Tensor<3>,
+    /// `[B, M, 3]` reconstruction targets.
+    pub target: Tensor<3>,
+    /// The whole bodies for the distillation teacher (`n_whole > 0`).
+    pub whole: Vec<Points>,
+}
+
+/// `[B, N, 3]` from clouds of equal size.
+pub(crate) fn cloud_tensor(clouds: &[Points], device: &Device) -> Tensor<3> {
+    let n = clouds.first().map(|c| c.len()).unwrap_or(0);
+    Tensor::from_data(
+        TensorData::new(flatten(clouds), [clouds.len(), n, 3]),
+        device,
+    )
+}
+
 /// Builds the AE's `[B, N_S, 3]` inputs and `[B, M, 3]` reconstruction
-/// targets (`M = n_target`, or the inputs themselves when it is 0).
+/// targets (`M = n_target`, or the inputs themselves when it is 0), and
+/// with `n_whole > 0` the teacher's whole bodies
+/// ([`crate::train::samples::Augmented::whole`]).
+#[allow(clippy::too_many_arguments)] // the augmentation's settings, each named at the call
 pub(crate) fn batch_with_target(
     samples: &[&Sample],
     n_s: usize,
     n_target: usize,
+    n_whole: usize,
     max_deg: f64,
     centering: Centering,
     rng: &mut ChaCha8Rng,
     device: &Device,
-) -> Result<(Tensor<3>, Tensor<3>)> {
-    if n_target == 0 {
-        let x = batch_tensor(samples, n_s, max_deg, centering, rng, device)?;
-        return Ok((x.clone(), x));
-    }
+) -> Result<Batch> {
     let mut inputs = Vec::with_capacity(samples.len());
     let mut targets = Vec::with_capacity(samples.len());
+    let mut whole = Vec::new();
     for s in samples {
-        let (x, t) = augmented_pair(s, n_s, n_target, max_deg, centering, rng)?;
-        inputs.push(x);
-        targets.push(t.unwrap_or_default());
+        let a = augmented_example(s, n_s, n_target, n_whole, max_deg, centering, rng)?;
+        targets.push(a.target.unwrap_or_else(|| a.input.clone()));
+        inputs.push(a.input);
+        whole.extend(a.whole);
     }
-    let tensor = |clouds: &[Vec<[f32; 3]>]| {
-        let n = clouds.first().map(|c| c.len()).unwrap_or(0);
-        Tensor::from_data(
-            TensorData::new(flatten(clouds), [clouds.len(), n, 3]),
-            device,
-        )
-    };
-    Ok((tensor(&inputs), tensor(&targets)))
+    Ok(Batch {
+        input: cloud_tensor(&inputs, device),
+        target: cloud_tensor(&targets, device),
+        whole,
+    })
 }
 
 /// Reads a float tensor back.
@@ -254,10 +288,13 @@ pub(crate) fn evaluate(
     let (mut c, mut h, mut sp) = (0.0, 0.0, 0.0);
     for chunk in test.chunks(cfg.ae.batch) {
         let refs: Vec<&Sample> = chunk.iter().collect();
-        let (x, target) = batch_with_target(
+        let Batch {
+            input: x, target, ..
+        } = batch_with_target(
             &refs,
             cfg.ae.input_points,
             cfg.ae.target_points,
+            0,
             0.0,
             cfg.ae.normalization,
             &mut rng,
@@ -349,6 +386,18 @@ pub fn train_ae(run: &AeRun) -> Result<AeSummary> {
         }
         _ => new_ae(cfg, &device),
     };
+    let teacher = match &cfg.ae.init {
+        _ if cfg.ae.distill == 0.0 => None,
+        Some(from) => {
+            tracing::info!(from = %from.display(), weight = cfg.ae.distill, "distilling whole-body codes");
+            Some(distill_teacher(from, &device)?)
+        }
+        None => return Err(Error::invalid(
+            "ae.distill",
+            "needs a teacher: the AE whose whole-body codes the views learn (--init or ae.init)",
+        )),
+    };
+    let plain = device.clone().inner();
     let optim = AdamConfig::new().init();
     let st = checkpoint::start(
         &run.out,
@@ -374,7 +423,7 @@ pub fn train_ae(run: &AeRun) -> Result<AeSummary> {
             &format!("ae epoch {}/{}", epoch + 1, cfg.ae.epochs),
             run.progress,
         );
-        let (mut sl, mut sc, mut sh, mut ss) = (0.0, 0.0, 0.0, 0.0);
+        let (mut sl, mut sc, mut sh, mut ss, mut sd) = (0.0, 0.0, 0.0, 0.0, 0.0);
         let t0 = Instant::now();
         for bi in 0..batches {
             if run.stop.load(Ordering::Relaxed) {
@@ -385,16 +434,42 @@ pub fn train_ae(run: &AeRun) -> Result<AeSummary> {
                 .iter()
                 .map(|&i| &train[i])
                 .collect();
-            let (x, target) = batch_with_target(
+            let n_whole = if teacher.is_some() {
+                cfg.ae.input_points
+            } else {
+                0
+            };
+            let Batch {
+                input: x,
+                target,
+                whole,
+            } = batch_with_target(
                 &refs,
                 cfg.ae.input_points,
                 cfg.ae.target_points,
+                n_whole,
                 cfg.ae.rotation_deg,
                 cfg.ae.normalization,
                 &mut rng,
                 &device,
             )?;
+            // The teacher's codes of the whole bodies: constants of the step.
+            let taught = match &teacher {
+                Some(t) => {
+                    let code = t.encoder.forward(cloud_tensor(&whole, &plain)).1;
+                    let dims = code.dims();
+                    Some(Tensor::<2>::from_data(
+                        TensorData::new(floats(code)?, dims),
+                        &device,
+                    ))
+                }
+                None => None,
+            };
             let (r, code) = model.encoder.forward(x);
+            let distill = taught.map(|t| {
+                let d = code.clone() - t;
+                (d.clone() * d).mean()
+            });
             let spectral = match (&model.spectral, &targets) {
                 (Some(head), Some(t)) => Some(spectral_mse(
                     head.forward(code.clone()),
@@ -409,6 +484,10 @@ pub fn train_ae(run: &AeRun) -> Result<AeSummary> {
             if let Some(e) = spectral {
                 ss += floats(e.clone().detach())?[0] as f64;
                 loss = loss + e.mul_scalar(cfg.ae.spectral_weight);
+            }
+            if let Some(e) = distill {
+                sd += floats(e.clone().detach())?[0] as f64;
+                loss = loss + e.mul_scalar(cfg.ae.distill);
             }
             let lv = floats(loss.clone().detach())?[0] as f64;
             if !lv.is_finite() {
@@ -448,6 +527,7 @@ pub fn train_ae(run: &AeRun) -> Result<AeSummary> {
         let (tc, th, ts) = (held.chamfer, held.hausdorff, held.spectral);
         let rate = (batches * cfg.ae.batch) as f64 / t0.elapsed().as_secs_f64();
         let train_spectral = if targets.is_some() { ss / nb } else { f64::NAN };
+        let train_distill = if teacher.is_some() { sd / nb } else { f64::NAN };
         log.push(
             epoch + 1,
             vec![
@@ -455,6 +535,7 @@ pub fn train_ae(run: &AeRun) -> Result<AeSummary> {
                 sc / nb,
                 sh / nb,
                 train_spectral,
+                train_distill,
                 tc,
                 th,
                 ts,

@@ -90,6 +90,19 @@ pub struct AeConfig {
     /// a `--resume` names the same start. Absent: random initialisation.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub init: Option<std::path::PathBuf>,
+    /// Latent distillation (#13): the weight of `mean (X(view) − X₀(body))²`
+    /// in the loss, where X₀ is the code the `ae.init` AE (frozen, as
+    /// trained) gives the whole body: `input_points` surface points, the
+    /// step's rotation, normalised on their own, the way that AE was
+    /// trained. A view's code then learns the whole body's, pose included,
+    /// instead of only what completing its surface needs. Needs `ae.init`;
+    /// 0 (the default) = off.
+    #[serde(default, skip_serializing_if = "is_zero")]
+    pub distill: f64,
+}
+
+fn is_zero(v: &f64) -> bool {
+    *v == 0.0
 }
 
 /// The GDVAE's settings (appendix C.2 and §4.3).
@@ -280,6 +293,9 @@ impl TrainConfig {
                 return Err(Error::invalid(n, "must be a positive number"));
             }
         }
+        if !(self.ae.distill.is_finite() && self.ae.distill >= 0.0) {
+            return Err(Error::invalid("ae.distill", "must be a number ≥ 0"));
+        }
         if self.vae.select != EpochSelect::Last && self.vae.validation_shapes < 10 {
             return Err(Error::invalid(
                 "vae.validation_shapes",
@@ -303,4 +319,34 @@ pub struct Ablation {
     pub no_jacobian: bool,
     /// Drop the covariance penalty (γ_I = 0).
     pub no_covariance: bool,
+}
+
+#[cfg(test)]
+#[allow(clippy::unwrap_used)]
+mod tests {
+    use super::*;
+
+    fn shipped() -> TrainConfig {
+        let root = Path::new(env!("CARGO_MANIFEST_DIR"));
+        TrainConfig::load(&root.join("configs/small-views-warm.toml")).unwrap()
+    }
+
+    /// Distillation's weight must be ≥ 0 (its teacher, `ae.init` or
+    /// `--init`, is checked when the AE trains: the GDVAE stage reads the
+    /// same file without it); off, it stays out of the recorded config, so
+    /// older runs' configs read back unchanged.
+    #[test]
+    fn distillation_takes_a_sane_weight() {
+        let mut c = shipped();
+        assert_eq!(c.ae.distill, 0.0);
+        assert!(!toml::to_string(&c).unwrap().contains("distill"));
+        c.ae.distill = 1.0;
+        c.validate().unwrap();
+        let back: TrainConfig = toml::from_str(&toml::to_string(&c).unwrap()).unwrap();
+        assert_eq!(back.ae.distill, 1.0);
+        for bad in [-1.0, f64::NAN] {
+            c.ae.distill = bad;
+            assert!(c.validate().is_err(), "{bad}");
+        }
+    }
 }

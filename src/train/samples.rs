@@ -266,6 +266,39 @@ pub fn augmented_pair<R: Rng>(
     centering: Centering,
     rng: &mut R,
 ) -> Result<(Points, Option<Points>)> {
+    let a = augmented_example(sample, n_s, n_target, 0, max_deg, centering, rng)?;
+    Ok((a.input, a.target))
+}
+
+/// One augmented training example ([`augmented_example`]).
+#[derive(Debug, Clone)]
+pub struct Augmented {
+    /// What the encoder sees: `n_s` points of the body or of one view.
+    pub input: Points,
+    /// The reconstruction target in the input's frame (`n_target > 0`).
+    pub target: Option<Points>,
+    /// The whole body as a whole-body AE sees it in its own training
+    /// (`n_whole > 0`): `n_whole` surface points, the input's rotation, then
+    /// normalised on their own (not with the input's similarity). The
+    /// distillation teacher's input (`ae.distill`, #13).
+    pub whole: Option<Points>,
+}
+
+/// [`augmented_pair`] plus, with `n_whole > 0`, the whole body normalised on
+/// its own ([`Augmented::whole`]), drawn after the pair so that the pair's
+/// random draws do not depend on `n_whole`.
+///
+/// # Errors
+/// When a subset cannot be normalised (all points coincide).
+pub fn augmented_example<R: Rng>(
+    sample: &Sample,
+    n_s: usize,
+    n_target: usize,
+    n_whole: usize,
+    max_deg: f64,
+    centering: Centering,
+    rng: &mut R,
+) -> Result<Augmented> {
     let source = if sample.views.is_empty() {
         &sample.points
     } else {
@@ -280,15 +313,29 @@ pub fn augmented_pair<R: Rng>(
         None
     };
     let (c, sim) = normalize(&PointCloud::from_points(pts), centering)?;
-    if n_target == 0 {
-        return Ok((c.points, None));
-    }
-    let mut target = random_subset(&sample.points, n_target, rng);
-    if let Some(a) = angle {
-        rotate_about_height(&mut target, a);
-    }
-    let target = target.into_iter().map(|p| sim.apply(p)).collect();
-    Ok((c.points, Some(target)))
+    let target = if n_target == 0 {
+        None
+    } else {
+        let mut target = random_subset(&sample.points, n_target, rng);
+        if let Some(a) = angle {
+            rotate_about_height(&mut target, a);
+        }
+        Some(target.into_iter().map(|p| sim.apply(p)).collect())
+    };
+    let whole = if n_whole == 0 {
+        None
+    } else {
+        let mut w = random_subset(&sample.points, n_whole, rng);
+        if let Some(a) = angle {
+            rotate_about_height(&mut w, a);
+        }
+        Some(normalize(&PointCloud::from_points(w), centering)?.0.points)
+    };
+    Ok(Augmented {
+        input: c.points,
+        target,
+        whole,
+    })
 }
 
 /// Flattens clouds of equal size into `[B * N * 3]`.
@@ -381,5 +428,56 @@ mod tests {
         // A subset target of another size is drawn from the same surface.
         let (_, t) = augmented_pair(&s, 64, 128, 0.0, Centering::CentroidMetric, &mut r1).unwrap();
         assert_eq!(t.unwrap().len(), 128);
+    }
+
+    /// The teacher's whole body: drawn after the pair (the pair is the
+    /// same with or without it), rotated like the input, and normalised on
+    /// its own: centred on the body's centroid even when the input is a
+    /// view off to one side.
+    #[test]
+    fn the_whole_body_follows_the_pair_and_is_centred_on_its_own() {
+        let mut s = sample();
+        s.views = vec![(0..100)
+            .map(|i| [0.3, 0.2, 1.0 + i as f32 / 200.0])
+            .collect()];
+        let c = Centering::CentroidMetric;
+        let mut r1 = rand_chacha::ChaCha8Rng::seed_from_u64(2);
+        let mut r2 = rand_chacha::ChaCha8Rng::seed_from_u64(2);
+        let plain = augmented_example(&s, 32, 64, 0, 30.0, c, &mut r1).unwrap();
+        let with = augmented_example(&s, 32, 64, 300, 30.0, c, &mut r2).unwrap();
+        assert_eq!(plain.input, with.input);
+        assert_eq!(plain.target, with.target);
+        assert!(plain.whole.is_none());
+        let w = with.whole.unwrap();
+        assert_eq!(w.len(), 300);
+        let mean = |k: usize| w.iter().map(|p| p[k] as f64).sum::<f64>() / w.len() as f64;
+        for k in 0..3 {
+            assert!(mean(k).abs() < 1e-5, "axis {k}: {}", mean(k));
+        }
+        // All 300 points, rotated about the height axis by the input's
+        // angle: heights and radii about the centroid are the body's own.
+        let m: Vec<f64> = (0..3)
+            .map(|k| s.points.iter().map(|p| p[k] as f64).sum::<f64>() / 300.0)
+            .collect();
+        let mut a: Vec<(f64, f64)> = s
+            .points
+            .iter()
+            .map(|p| {
+                let (x, y) = (p[0] as f64 - m[0], p[1] as f64 - m[1]);
+                (p[2] as f64 - m[2], x.hypot(y))
+            })
+            .collect();
+        let mut b: Vec<(f64, f64)> = w
+            .iter()
+            .map(|p| (p[2] as f64, (p[0] as f64).hypot(p[1] as f64)))
+            .collect();
+        a.sort_by(|u, v| u.0.total_cmp(&v.0));
+        b.sort_by(|u, v| u.0.total_cmp(&v.0));
+        for (u, v) in a.iter().zip(&b) {
+            assert!(
+                (u.0 - v.0).abs() < 1e-5 && (u.1 - v.1).abs() < 1e-5,
+                "{u:?} {v:?}"
+            );
+        }
     }
 }
