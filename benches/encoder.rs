@@ -34,8 +34,11 @@ fn cloud(n: usize, seed: u64) -> Vec<[f32; 3]> {
 }
 
 fn encoder(c: &mut Criterion) {
-    let enc =
-        Encoder::load(&Path::new(env!("CARGO_MANIFEST_DIR")).join("models/small-bodies")).unwrap();
+    // ENCODER_MODEL: another model folder (relative to the repository),
+    // e.g. the pipelines' default; benches/compare_onnxruntime.py takes the
+    // same folder as its argument.
+    let model = std::env::var("ENCODER_MODEL").unwrap_or_else(|_| "models/small-bodies".into());
+    let enc = Encoder::load(&Path::new(env!("CARGO_MANIFEST_DIR")).join(model)).unwrap();
     let mut g = c.benchmark_group("encoder_tract");
     for n in [256usize, 1024, 2048] {
         let one = cloud(n, 1);
