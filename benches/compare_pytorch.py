@@ -13,6 +13,11 @@ Installs nothing. The reference needs PyTorch (CPU is enough):
 
     python3 -m venv /tmp/torch && /tmp/torch/bin/pip install torch numpy
     /tmp/torch/bin/python benches/compare_pytorch.py [THREADS]     # default: all cores
+    /tmp/torch/bin/python benches/compare_pytorch.py 2 views-warm  # the pipelines' default network
+
+`views-warm`: configs/small-views-warm.toml's network, no T-net and
+X 256 (its spectral head and completion target are not part of the step,
+as in the burn bench with TRAIN_CONFIG=configs/small-views-warm.toml).
 """
 import os
 import statistics
@@ -25,7 +30,10 @@ from torch import nn
 threads = int(sys.argv[1]) if len(sys.argv) > 1 else os.cpu_count()
 torch.set_num_threads(threads)
 torch.manual_seed(1)
-B, N, OUT, LATENT = 32, 256, 512, 64
+ARCH = sys.argv[2] if len(sys.argv) > 2 else "small-metric"
+assert ARCH in ("small-metric", "views-warm"), ARCH
+TNET = ARCH == "small-metric"
+B, N, OUT, LATENT = 32, 256, 512, 64 if TNET else 256
 
 
 def dense(i, o):
@@ -50,7 +58,7 @@ class TNet(nn.Module):
 class AE(nn.Module):
     def __init__(self):
         super().__init__()
-        self.c1, self.tnet = dense(3, 32), TNet(32)
+        self.c1, self.tnet = dense(3, 32), TNet(32) if TNET else None
         self.rest = nn.Sequential(dense(32, 64), dense(64, 128), dense(128, 256))
         self.fc = dense(256, 256)
         self.x_head, self.r_head = nn.Linear(256, LATENT), nn.Linear(256, 4)
@@ -60,7 +68,8 @@ class AE(nn.Module):
     def forward(self, p):  # p [B, N, 3]
         b, n, _ = p.shape
         h = self.c1(p.reshape(b * n, 3))
-        h = (h.reshape(b, n, 32) @ self.tnet(h, b, n)).reshape(b * n, 32)
+        if self.tnet is not None:
+            h = (h.reshape(b, n, 32) @ self.tnet(h, b, n)).reshape(b * n, 32)
         f = self.fc(self.rest(h).reshape(b, n, -1).amax(1))
         x, q = self.x_head(f), self.r_head(f)
         q = q / torch.sqrt((q * q).sum(1, keepdim=True) + 1e-8)
@@ -116,7 +125,7 @@ def loss_only():
     (20.0 * lc.mean() + 0.1 * lh.mean()).backward()
 
 
-print(f"pytorch {torch.__version__}, {threads} thread(s)")
+print(f"pytorch {torch.__version__}, {threads} thread(s), network {ARCH}")
 ms = median_ms(train_step, 60)
 print(f"pytorch train_ae_step b{B}_n{N}_out{OUT}: median {ms:.2f} ms ({B / ms * 1e3:.1f} shapes/s)")
 ms = median_ms(loss_only, 200)

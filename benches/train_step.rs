@@ -12,6 +12,11 @@
 //! Hutchinson estimate (`bench_jacobian`).
 //!
 //!   cargo bench --bench train_step -- --measurement-time 10
+//!
+//! `TRAIN_CONFIG=configs/small-views-warm.toml` times the pipelines'
+//! default network instead (no T-net, |X| = 256; the same step: its
+//! spectral head and completion target are left out, as here);
+//! `compare_pytorch.py THREADS views-warm` is its PyTorch twin.
 
 #![allow(clippy::unwrap_used, clippy::expect_used)] // bench code
 
@@ -30,7 +35,8 @@ use scantag::train::nets::{Autoencoder, Gdvae};
 static ALLOCATOR: mimalloc::MiMalloc = mimalloc::MiMalloc;
 
 fn bench(c: &mut Criterion) {
-    let cfg = TrainConfig::load(Path::new("configs/small-metric.toml")).expect("config");
+    let path = std::env::var("TRAIN_CONFIG").unwrap_or_else(|_| "configs/small-metric.toml".into());
+    let cfg = TrainConfig::load(Path::new(&path)).expect("config");
     let (b, n) = (cfg.ae.batch, cfg.ae.input_points);
     let device = Device::flex().autodiff();
     device.seed(1);
