@@ -313,23 +313,27 @@ pub fn augmented_example<R: Rng>(
         None
     };
     let (c, sim) = normalize(&PointCloud::from_points(pts), centering)?;
-    let target = if n_target == 0 {
-        None
-    } else {
-        let mut target = random_subset(&sample.points, n_target, rng);
+    // Another subset of the whole body, turned by the input's angle.
+    let mut body_subset = |n: usize| {
+        let mut b = random_subset(&sample.points, n, rng);
         if let Some(a) = angle {
-            rotate_about_height(&mut target, a);
+            rotate_about_height(&mut b, a);
         }
-        Some(target.into_iter().map(|p| sim.apply(p)).collect())
+        b
     };
-    let whole = if n_whole == 0 {
-        None
-    } else {
-        let mut w = random_subset(&sample.points, n_whole, rng);
-        if let Some(a) = angle {
-            rotate_about_height(&mut w, a);
-        }
-        Some(normalize(&PointCloud::from_points(w), centering)?.0.points)
+    let target = (n_target > 0).then(|| {
+        body_subset(n_target)
+            .into_iter()
+            .map(|p| sim.apply(p))
+            .collect()
+    });
+    let whole = match n_whole {
+        0 => None,
+        n => Some(
+            normalize(&PointCloud::from_points(body_subset(n)), centering)?
+                .0
+                .points,
+        ),
     };
     Ok(Augmented {
         input: c.points,
