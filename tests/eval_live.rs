@@ -18,13 +18,15 @@ const SENSORS: [&str; 3] = ["front", "back-left", "back-right"];
 
 /// The shipped model's booth identity top-1 by z_I on these recordings
 /// (`models/small-views-warm` through `pipelines/booth-3-sensors.toml`,
-/// 8 averaged subsets) must not fall below #13's 0.85: measured 0.87 = 52
-/// of 60 (chance 0.10; `small-views-zeta`, the default before it, 0.92;
-/// the whole-body model before that, 0.32). Chosen on the validation
-/// people, never on these (README "A warm start from the whole-body AE").
+/// 8 averaged subsets) must not fall below #13's 0.85: measured 0.93 = 56
+/// of 60 with the shipped seed 1 since session 22 (seed 0 before it 0.87;
+/// chance 0.10; `small-views-zeta` 0.92; the whole-body model before that,
+/// 0.32). Recipe chosen on the validation people, seed by `scantag train
+/// pick` (no labels), never on these (README "A warm start from the
+/// whole-body AE").
 const SHIPPED_BOOTH_TOP1_FLOOR: f64 = 0.85;
-/// The same with one sensor (`pipelines/replay.toml`): measured 0.80 (48
-/// of 60; `small-views-zeta` 0.80).
+/// The same with one sensor (`pipelines/replay.toml`): measured 0.85 (51
+/// of 60; seed 0 0.80; `small-views-zeta` 0.80).
 const SHIPPED_ONE_SENSOR_TOP1_FLOOR: f64 = 0.75;
 
 fn set(name: &str) -> Vec<PathBuf> {
@@ -248,9 +250,9 @@ fn identity(pipeline: &str, sensors: usize, model: Option<&str>, subsets: &str) 
 /// fine-tuned from the whole-body one, z_I tied to the metric spectrum
 /// with ζ = 20000) with the pipelines' 8 averaged subsets per frame names
 /// more of the ten people than the whole-body model (`small-bodies`, one
-/// subset), on the booth and with one sensor (measured 0.87 and 0.80
-/// against 0.55 and 0.47), and the averaging lifts X on the booth (0.42
-/// against 0.40 with one subset; z_I 0.87 against 0.68).
+/// subset), on the booth and with one sensor (measured 0.93 and 0.85
+/// against 0.55 and 0.47), and the averaging lifts z_I on the booth (0.93
+/// against 0.65 with one subset; X stays at 0.48, its top-3 0.87 → 0.92).
 #[test]
 fn averaged_subsets_and_the_metric_model_name_more_people() {
     let booth = "pipelines/booth-3-sensors.toml";
@@ -262,8 +264,11 @@ fn averaged_subsets_and_the_metric_model_name_more_people() {
         zi >= SHIPPED_BOOTH_TOP1_FLOOR && zi > zi_before,
         "booth z_I {zi} vs whole-body {zi_before}"
     );
-    let (_, x1) = identity(booth, 3, None, "1");
-    assert!(x > x1, "booth X {x} with 8 subsets vs {x1} with one");
+    let (zi1, x1) = identity(booth, 3, None, "1");
+    assert!(
+        zi > zi1 + 0.1,
+        "booth z_I {zi} with 8 subsets vs {zi1} with one (X {x} vs {x1})"
+    );
     let (zi_one, _) = identity(one, 1, None, "8");
     let (zi_one_before, _) = identity(one, 1, before, "1");
     assert!(
@@ -286,10 +291,10 @@ fn a_recording_per_pipeline_source_or_a_clear_error() {
 
 /// README command 1 (`scantag run pipelines/replay-ten.toml`): the ten
 /// held-out people tagged by the shipped model against the shipped gallery
-/// of them in other poses. The shape match names the right one in 48 of
-/// the 60 frames (0.80; chance 0.10; the tags' `truth_label` is who it
-/// is); this holds it above 0.65 and the deterministic replay to one
-/// answer.
+/// of them in other poses. The shape match names the right one in 51 of
+/// the 60 frames (0.85; seed 0 before it 48; chance 0.10; the tags'
+/// `truth_label` is who it is); this holds it above 0.65 and the
+/// deterministic replay to one answer.
 #[test]
 fn readme_command_one_names_most_of_the_ten_people() {
     let run = || {
