@@ -2,9 +2,9 @@
 # Regenerates the shipped recordings with firmware-sim (deterministic: fixed
 # seeds, device clock). Run from the repository root:  bash recordings/make.sh
 # (`bash recordings/make.sh ten` makes only the ten-people eval set;
-# `bash recordings/make.sh val DIR` makes a validation set of ten other
-# people into DIR, not shipped: what settings are chosen on, so that
-# ten-* is only ever reported.)
+# `bash recordings/make.sh val DIR [SEED]` makes a validation set of ten
+# other people into DIR, not shipped: what settings are chosen on, so that
+# ten-* is only ever reported; SEED (default 2001) makes another such set.)
 set -euo pipefail
 cargo build -q --release -p firmware-sim -p scantag
 sim=target/release/firmware-sim
@@ -38,7 +38,7 @@ record front-640x400 40 --extrinsic "$front" --seed 8 --people 1 --hold 20 --wid
 # seed 70), 5 frames per pose; and the gallery pipelines/replay.toml queries,
 # encoded through that pipeline's own preprocessing.
 record enrol-3people 45 --extrinsic "$front" --seed 7 --pose-seed 70 --people 3 --hold 5
-"$scantag" gallery build --model models/small-views-warm --from recordings/enrol-3people.mcap \
+"$scantag" gallery build --model models/small-views-distill --from recordings/enrol-3people.mcap \
   --pipeline pipelines/replay.toml --out recordings/3people-enrolled.gallery
 echo "recordings/3people-enrolled.gallery: $(stat -c %s recordings/3people-enrolled.gallery) bytes"
 fi
@@ -60,14 +60,16 @@ booth() { # set pose-seed [people-seed]
   done
 }
 if [ "${1:-all}" = val ]; then
-  # Validation: ten other people (seed 2001), same layout and counts.
-  booth enrol 2002 2001
-  booth query 2003 2001
+  # Validation: ten other people (seed 2001, or make.sh val DIR SEED: people
+  # SEED, enrolment poses SEED+1, queries SEED+2), same layout and counts.
+  vs=${3:-2001}
+  booth enrol $((vs + 1)) "$vs"
+  booth query $((vs + 2)) "$vs"
   exit 0
 fi
 booth enrol 1002
 booth query 1003
 # README command 1's gallery: the ten enrolled through pipelines/replay-ten.toml.
-"$scantag" gallery build --model models/small-views-warm --from recordings/ten-enrol-front.mcap \
+"$scantag" gallery build --model models/small-views-distill --from recordings/ten-enrol-front.mcap \
   --pipeline pipelines/replay-ten.toml --out recordings/ten-enrolled.gallery
 echo "recordings/ten-enrolled.gallery: $(stat -c %s recordings/ten-enrolled.gallery) bytes"

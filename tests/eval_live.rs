@@ -17,16 +17,15 @@ const ROOT: &str = env!("CARGO_MANIFEST_DIR");
 const SENSORS: [&str; 3] = ["front", "back-left", "back-right"];
 
 /// The shipped model's booth identity top-1 by z_I on these recordings
-/// (`models/small-views-warm` through `pipelines/booth-3-sensors.toml`,
-/// 8 averaged subsets) must not fall below #13's 0.85: measured 0.93 = 56
-/// of 60 with the shipped seed 1 since session 22 (seed 0 before it 0.87;
-/// chance 0.10; `small-views-zeta` 0.92; the whole-body model before that,
-/// 0.32). Recipe chosen on the validation people, seed by `scantag train
-/// pick` (no labels), never on these (README "A warm start from the
-/// whole-body AE").
+/// (`models/small-views-distill` through `pipelines/booth-3-sensors.toml`,
+/// 8 averaged subsets) must not fall below #13's 0.85: measured 0.88 = 53
+/// of 60 (chance 0.10; `small-views-warm` seeds 1 and 0 before it 0.93,
+/// 0.87; `small-views-zeta` 0.92; the whole-body model 0.32). Recipe
+/// chosen on twenty validation people, seed by `scantag train pick` (no
+/// labels), never on these (README "Latent distillation").
 const SHIPPED_BOOTH_TOP1_FLOOR: f64 = 0.85;
-/// The same with one sensor (`pipelines/replay.toml`): measured 0.85 (51
-/// of 60; seed 0 0.80; `small-views-zeta` 0.80).
+/// The same with one sensor (`pipelines/replay.toml`): measured 0.88 (53
+/// of 60; `small-views-warm` 0.85 / 0.80; `small-views-zeta` 0.80).
 const SHIPPED_ONE_SENSOR_TOP1_FLOOR: f64 = 0.75;
 
 fn set(name: &str) -> Vec<PathBuf> {
@@ -246,13 +245,14 @@ fn identity(pipeline: &str, sensors: usize, model: Option<&str>, subsets: &str) 
     (of("z_i"), of("x"))
 }
 
-/// The shipped `models/small-views-warm` (#13: rendered views, its AE
-/// fine-tuned from the whole-body one, z_I tied to the metric spectrum
+/// The shipped `models/small-views-distill` (#13: rendered views, its AE
+/// fine-tuned from the whole-body one and distilled from its codes of
+/// whole bodies, z_I tied to the metric spectrum
 /// with ζ = 20000) with the pipelines' 8 averaged subsets per frame names
 /// more of the ten people than the whole-body model (`small-bodies`, one
-/// subset), on the booth and with one sensor (measured 0.93 and 0.85
-/// against 0.55 and 0.47), and the averaging lifts z_I on the booth (0.93
-/// against 0.65 with one subset; X stays at 0.48, its top-3 0.87 → 0.92).
+/// subset), on the booth and with one sensor (measured 0.88 and 0.88
+/// against 0.55 and 0.47), and the averaging lifts z_I on the booth (0.88
+/// against 0.63 with one subset; X 0.42 against 0.35).
 #[test]
 fn averaged_subsets_and_the_metric_model_name_more_people() {
     let booth = "pipelines/booth-3-sensors.toml";
@@ -291,9 +291,9 @@ fn a_recording_per_pipeline_source_or_a_clear_error() {
 
 /// README command 1 (`scantag run pipelines/replay-ten.toml`): the ten
 /// held-out people tagged by the shipped model against the shipped gallery
-/// of them in other poses. The shape match names the right one in 51 of
-/// the 60 frames (0.85; seed 0 before it 48; chance 0.10; the tags'
-/// `truth_label` is who it is); this holds it above 0.65 and the
+/// of them in other poses. The shape match names the right one in 53 of
+/// the 60 frames (0.88; `small-views-warm` 51 and 48; chance 0.10; the
+/// tags' `truth_label` is who it is); this holds it above 0.65 and the
 /// deterministic replay to one answer.
 #[test]
 fn readme_command_one_names_most_of_the_ten_people() {

@@ -24,7 +24,12 @@ fn shipped_with_nnef() -> Vec<PathBuf> {
         .filter(|p| p.join("encoder.nnef.tar").exists())
         .collect();
     v.sort();
-    for needed in ["small-bodies", "small-views-warm", "small-views-zeta"] {
+    for needed in [
+        "small-bodies",
+        "small-views-warm",
+        "small-views-distill",
+        "small-views-zeta",
+    ] {
         assert!(
             v.iter().any(|p| p.ends_with(needed)),
             "models/{needed} has no encoder.nnef.tar: `scantag model nnef models/{needed}`"

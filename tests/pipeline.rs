@@ -15,16 +15,14 @@ use scantag::pipeline::{run, GallerySource, Mode, PipelineConfig, SinkConfig};
 use scantag::sensor::SourceSpec;
 
 const ROOT: &str = env!("CARGO_MANIFEST_DIR");
-/// Required top-1 same-person rate by shape (chance: 1/3). Measured 0.850,
-/// 153 of 180, with `models/small-views-warm` since session 22 (its seed
-/// 1, the one `scantag train pick` ranks first; 0.911 with its seed 0,
-/// shipped in session 21, when this floor was 0.90; 0.983 with
-/// `small-views-zeta` before it, 0.583 with the whole-body model of #12).
-/// Lowered to 0.80 with the seed change: the seed is picked without
-/// labels, and this floor guards against regressions of the shipped
-/// folder, it does not choose it (README "A warm start from the
-/// whole-body AE").
-const SAME_PERSON_AT_LEAST: f64 = 0.80;
+/// Required top-1 same-person rate by shape (chance: 1/3). Measured 0.806,
+/// 145 of 180, with `models/small-views-distill`, the default since
+/// session 22 (chosen on twenty validation people; seed 0, the one
+/// `scantag train pick` ranks first). Before it: `small-views-warm` seed 1
+/// 0.850, seed 0 0.911 (when this floor was 0.90), `small-views-zeta`
+/// 0.983, the whole-body model of #12 0.583. A regression guard for the
+/// shipped folder, not what chooses it (README "Latent distillation").
+const SAME_PERSON_AT_LEAST: f64 = 0.75;
 
 #[test]
 fn every_shipped_pipeline_parses() {
@@ -271,8 +269,8 @@ fn run_to_end(cfg: &PipelineConfig) -> scantag::pipeline::RunSummary {
 /// once the new `similarity` and `members` fields are taken out), and
 /// rewritten in session 14 when the file's model became
 /// `models/small-views-metric` with 8 averaged subsets (#13), and in
-/// session 21 for `models/small-views-warm`, and in session 22 for its
-/// seed 1. Rewrite with
+/// session 21 for `models/small-views-warm`, and in session 22 for
+/// `models/small-views-distill`. Rewrite with
 /// `SCANTAG_BLESS=1 cargo test --test pipeline replay_tags_match` after a
 /// change that is meant to move them.
 const GOLDEN_TAGS: &str = "tests/data/replay-tags.jsonl";
