@@ -185,11 +185,7 @@ pub(crate) fn batch_tensor(
         .iter()
         .map(|s| augmented_input(s, n_s, max_deg, centering, rng))
         .collect::<Result<Vec<_>>>()?;
-    let n = clouds.first().map(|c| c.len()).unwrap_or(0);
-    Ok(Tensor::from_data(
-        TensorData::new(flatten(&clouds), [clouds.len(), n, 3]),
-        device,
-    ))
+    Ok(cloud_tensor(&clouds, device))
 }
 
 /// One step's batch ([`batch_with_target`]).
@@ -231,13 +227,20 @@ pub(crate) fn batch_with_target(
     let mut whole = Vec::new();
     for s in samples {
         let a = augmented_example(s, n_s, n_target, n_whole, max_deg, centering, rng)?;
-        targets.push(a.target.unwrap_or_else(|| a.input.clone()));
         inputs.push(a.input);
+        targets.extend(a.target);
         whole.extend(a.whole);
     }
+    let input = cloud_tensor(&inputs, device);
+    // n_target = 0: the input is its own target (the same tensor).
+    let target = if n_target == 0 {
+        input.clone()
+    } else {
+        cloud_tensor(&targets, device)
+    };
     Ok(Batch {
-        input: cloud_tensor(&inputs, device),
-        target: cloud_tensor(&targets, device),
+        input,
+        target,
         whole,
     })
 }
