@@ -331,3 +331,70 @@ fn readme_command_one_names_most_of_the_ten_people() {
     };
     assert_eq!(strip(&out), strip(&run()), "two replays, one answer");
 }
+
+/// `--frames-out` writes every scored frame, and the frames it writes are
+/// the ones scored: z_I identity top-1 recomputed here from the file (the
+/// nearest enrolled frame, L2, ties to the first) is the report's.
+#[test]
+fn the_frames_written_out_reproduce_the_reported_identity() {
+    let dir = tempfile::tempdir().unwrap();
+    let path = dir.path().join("frames.jsonl");
+    let o = eval_live_with(
+        "pipelines/replay.toml",
+        &set("enrol")[..1],
+        &set("query")[..1],
+        &["--frames-out", path.to_str().unwrap()],
+    );
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let r: serde_json::Value = serde_json::from_slice(&o.stdout).unwrap();
+    let lines: Vec<serde_json::Value> = std::fs::read_to_string(&path)
+        .unwrap()
+        .lines()
+        .map(|l| serde_json::from_str(l).unwrap())
+        .collect();
+    let of = |set: &str| -> Vec<(String, Vec<f64>)> {
+        lines
+            .iter()
+            .filter(|l| l["set"] == set)
+            .map(|l| {
+                let z = l["z_i"].as_array().unwrap();
+                (
+                    l["label"].as_str().unwrap().to_string(),
+                    z.iter().map(|v| v.as_f64().unwrap()).collect(),
+                )
+            })
+            .collect()
+    };
+    let (enrolled, queries) = (of("enrol"), of("query"));
+    assert_eq!(enrolled.len(), 60);
+    assert_eq!(queries.len(), 60);
+    assert!(lines
+        .iter()
+        .all(|l| l["x"].as_array().unwrap().len() > 8 && l["extent_z_m"].as_f64().unwrap() > 0.5));
+    let d = |a: &[f64], b: &[f64]| a.iter().zip(b).map(|(x, y)| (x - y).powi(2)).sum::<f64>();
+    let hits = queries
+        .iter()
+        .filter(|(label, z)| {
+            let mut best = (f64::INFINITY, "");
+            for (l, e) in &enrolled {
+                let dist = d(z, e);
+                if dist < best.0 {
+                    best = (dist, l);
+                }
+            }
+            best.1 == label
+        })
+        .count();
+    let reported = r["spaces"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .find(|x| x["space"] == "z_i")
+        .unwrap()["identity_top1"]
+        .as_f64()
+        .unwrap();
+    assert!(
+        (hits as f64 / 60.0 - reported).abs() < 1e-9,
+        "{hits} of 60 recomputed, {reported} reported"
+    );
+}

@@ -264,6 +264,11 @@ pub struct LiveEvalArgs {
     /// The Anny model file (for --true-spectrum).
     #[arg(long, default_value = scantag::body::DEFAULT_MODEL_PATH)]
     pub body_model: PathBuf,
+    /// Also write every scored frame (set, sensor, seq, label, phenotype,
+    /// height, codes) to this file, one JSON object per line, for an
+    /// analysis of one's own. Written atomically.
+    #[arg(long)]
+    pub frames_out: Option<PathBuf>,
 }
 
 fn run_live_eval(l: LiveEvalArgs) -> anyhow::Result<()> {
@@ -286,6 +291,10 @@ fn run_live_eval(l: LiveEvalArgs) -> anyhow::Result<()> {
         }
     }
     let r = live_eval::score(&enrolled, &queries, l.k)?;
+    if let Some(path) = &l.frames_out {
+        live_eval::write_frames(path, &enrolled, &queries)
+            .with_context(|| format!("writing {}", path.display()))?;
+    }
     if l.json {
         println!("{}", serde_json::to_string_pretty(&r)?);
         return Ok(());

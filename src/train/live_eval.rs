@@ -217,6 +217,56 @@ pub fn collect(
     Ok((frames, summary))
 }
 
+/// One line of `eval live --frames-out`.
+#[derive(Serialize)]
+struct FrameLine<'a> {
+    set: &'a str,
+    sensor: &'a str,
+    seq: u64,
+    label: &'a str,
+    phenotype: &'a Phenotype,
+    extent_z_m: f32,
+    x: &'a [f32],
+    z_r: &'a [f32],
+    z_e: &'a [f32],
+    z_i: &'a [f32],
+    logvar_i: &'a [f32],
+}
+
+/// Writes every frame of both sets to `path` atomically, one JSON object
+/// per line (`set` is `enrol` or `query`), in the order they were scored.
+///
+/// # Errors
+/// [`Error::Io`] naming `path`.
+pub fn write_frames(
+    path: &std::path::Path,
+    enrolled: &[LiveFrame],
+    queries: &[LiveFrame],
+) -> Result<()> {
+    crate::cloud::write_atomically(path, |w| {
+        for (set, frames) in [("enrol", enrolled), ("query", queries)] {
+            for f in frames {
+                let line = FrameLine {
+                    set,
+                    sensor: &f.sensor,
+                    seq: f.seq,
+                    label: &f.label,
+                    phenotype: &f.phenotype,
+                    extent_z_m: f.extent_z_m,
+                    x: &f.codes.x,
+                    z_r: &f.codes.z_r,
+                    z_e: &f.codes.z_e,
+                    z_i: &f.codes.z_i,
+                    logvar_i: &f.codes.logvar_i,
+                };
+                serde_json::to_writer(&mut *w, &line)?;
+                w.write_all(b"\n")?;
+            }
+        }
+        Ok(())
+    })
+}
+
 /// Figures of one latent space.
 #[derive(Debug, Clone, Serialize)]
 pub struct SpaceScore {
