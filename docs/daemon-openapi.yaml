@@ -31,7 +31,7 @@ paths:
     post:
       summary: Nearest gallery entries to a cloud, a code or a space vector.
       parameters:
-        - {name: space, in: query, schema: {type: string, enum: [pose, shape, full, ae]}, description: PLY bodies only}
+        - {name: space, in: query, schema: {type: string, enum: [pose, shape, full, ae, person]}, description: PLY bodies only}
         - {name: k, in: query, schema: {type: integer, minimum: 1, maximum: 1000}, description: PLY bodies only}
         - {name: seed, in: query, schema: {type: integer}, description: PLY bodies only}
       requestBody:
@@ -134,7 +134,7 @@ components:
       additionalProperties: false
       description: Exactly one of points, vector, codes.
       properties:
-        space: {type: string, enum: [pose, shape, full, ae], default: full}
+        space: {type: string, enum: [pose, shape, full, ae, person], default: full, description: "person: labels ranked by the mean z_I of their entries (a match's id is the label, metadata.entries how many were averaged)"}
         k: {type: integer, minimum: 1, maximum: 1000, default: 5}
         points: {type: array, items: {type: array, items: {type: number}, minItems: 3, maxItems: 3}}
         vector: {type: array, items: {type: number}, description: a vector of the space's width}

@@ -61,6 +61,46 @@ fn every_endpoint_over_http() {
         assert!(r["matches"][0]["distance"].as_f64().unwrap() < 1e-6);
         assert_eq!(r["matches"].as_array().unwrap().len(), 2);
     }
+    // People: a second entry of bob's, then the `person` space at the
+    // mean of bob's two z_I finds bob at distance 0, two entries averaged,
+    // and alice after him.
+    let (s, q3) = post(
+        &a,
+        &format!("{}/v1/query", srv.url),
+        &json!({"points": cloud(3, 300), "space": "shape", "k": 1}),
+        None,
+    );
+    assert_eq!(s, 200, "{q3}");
+    let (s, v) = post(
+        &a,
+        &format!("{}/v1/entries", srv.url),
+        &json!({"label": "bob", "codes": q3["codes"]}),
+        Some("s3cret"),
+    );
+    assert_eq!(s, 201, "{v}");
+    let mean: Vec<f64> = codes["z_i"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .zip(q3["codes"]["z_i"].as_array().unwrap())
+        .map(|(a, b)| (a.as_f64().unwrap() + b.as_f64().unwrap()) / 2.0)
+        .collect();
+    let (s, r) = post(
+        &a,
+        &format!("{}/v1/query", srv.url),
+        &json!({"vector": mean, "space": "person", "k": 5}),
+        None,
+    );
+    assert_eq!(s, 200, "{r}");
+    let people = r["matches"].as_array().unwrap();
+    assert_eq!(people.len(), 2, "{r}");
+    assert_eq!(
+        (people[0]["id"].as_str(), people[0]["label"].as_str()),
+        (Some("bob"), Some("bob"))
+    );
+    assert!(people[0]["distance"].as_f64().unwrap() < 1e-5, "{r}");
+    assert_eq!(people[0]["metadata"]["entries"], 2);
+    assert_eq!(people[1]["label"], "alice");
     // A PLY body, parameters in the query string; metadata comes back.
     let (s, r) = post_raw(
         &a,
@@ -106,7 +146,7 @@ fn every_endpoint_over_http() {
     assert_eq!(get(&a, &format!("{}/v1/entries/alice", srv.url)).0, 404);
     let (s, m) = get(&a, &format!("{}/metrics", srv.url));
     assert_eq!(s, 200);
-    assert!(m.contains("scantag_gallery_entries 1"), "{m}");
+    assert!(m.contains("scantag_gallery_entries 2"), "{m}");
     assert!(
         m.contains("scantag_requests_total{route=\"/v1/query\",status=\"200\"}"),
         "{m}"

@@ -291,9 +291,11 @@ fn a_recording_per_pipeline_source_or_a_clear_error() {
 
 /// README command 1 (`scantag run pipelines/replay-ten.toml`): the ten
 /// held-out people tagged by the shipped model against the shipped gallery
-/// of them in other poses. The shape match names the right one in 53 of
-/// the 60 frames (0.88; `small-views-warm` 51 and 48; chance 0.10; the
-/// tags' `truth_label` is who it is); this holds it above 0.65 and the
+/// of them in other poses. The person match (the nearest mean of a
+/// person's enrolled codes) names the right one in 51 of the 60 frames
+/// (0.85), the nearest shape entry in 53 (0.88; `small-views-warm` 51 and
+/// 48; chance 0.10; the tags' `truth_label` is who it is); this holds both
+/// above 0.65 and the
 /// deterministic replay to one answer.
 #[test]
 fn readme_command_one_names_most_of_the_ten_people() {
@@ -312,11 +314,13 @@ fn readme_command_one_names_most_of_the_ten_people() {
         .map(|l| serde_json::from_str(l).unwrap())
         .collect();
     assert_eq!(tags.len(), 60);
-    let right = tags
-        .iter()
-        .filter(|t| t["matches"]["shape"][0]["label"] == t["truth_label"])
-        .count();
-    assert!(right >= 39, "{right} of 60 named right");
+    for space in ["person", "shape"] {
+        let right = tags
+            .iter()
+            .filter(|t| t["matches"][space][0]["label"] == t["truth_label"])
+            .count();
+        assert!(right >= 39, "{space}: {right} of 60 named right");
+    }
     let people: std::collections::BTreeSet<_> =
         tags.iter().map(|t| t["truth_label"].to_string()).collect();
     assert_eq!(people.len(), 10);

@@ -8,6 +8,7 @@
 
 use proptest::prelude::*;
 use rand::{Rng, SeedableRng};
+use scantag::gallery::people::people_by_mean;
 use scantag::gallery::{brute_force, store, Dims, Entry, Gallery, Hit, Match, Space};
 use scantag::model::Codes;
 
@@ -68,6 +69,35 @@ fn same_distances(space: Space, got: &[Match], want: &[Hit]) -> Result<(), TestC
     Ok(())
 }
 
+/// The `person` space against the plain group-average-sort over `live`
+/// (in insertion order): the same distances in order, and each person
+/// named at the distance and entry count the plain computation gives them
+/// (ties may reorder labels).
+fn same_people(g: &Gallery, live: &[Entry], q: &[f32], k: usize) -> Result<(), TestCaseError> {
+    let got = g.query(Space::Person, q, k).unwrap();
+    let rows = || {
+        live.iter()
+            .map(|e| (e.label.as_str(), e.codes.z_i.as_slice()))
+    };
+    let want = people_by_mean(rows(), q, k);
+    let all = people_by_mean(rows(), q, usize::MAX);
+    prop_assert_eq!(got.len(), want.len());
+    for (a, b) in got.iter().zip(&want) {
+        let tol = 1e-4 * (1.0 + a.distance);
+        prop_assert!(
+            (a.distance - b.dist_sq.sqrt()).abs() <= tol,
+            "{} vs {}",
+            a.distance,
+            b.dist_sq.sqrt()
+        );
+        let same = all.iter().find(|p| p.label == a.label).unwrap();
+        prop_assert!((a.distance - same.dist_sq.sqrt()).abs() <= tol);
+        prop_assert_eq!(&a.id, &a.label);
+        prop_assert_eq!(a.metadata["entries"].as_u64(), Some(same.entries as u64));
+    }
+    Ok(())
+}
+
 proptest! {
     #![proptest_config(ProptestConfig::with_cases(24))]
     #[test]
@@ -82,6 +112,10 @@ proptest! {
                 let got = g.query(space, &q, k).unwrap();
                 same_distances(space, &got, &brute_force(&rows, &q, k))?;
             }
+        }
+        let live: Vec<Entry> = g.entries().cloned().collect();
+        for _ in 0..5 {
+            same_people(&g, &live, &codes(&mut rng, d, clustered).z_i, k)?;
         }
     }
 }
@@ -178,6 +212,10 @@ proptest! {
                                 prop_assert!(model.iter().any(|e| e.id == a.id), "a removed entry {} came back", a.id);
                             }
                         }
+                    }
+                    // People: several per label, some removed, some pending.
+                    for _ in 0..3 {
+                        same_people(&g, &model, &codes(&mut rng, d, true).z_i, k)?;
                     }
                     // A snapshot taken now answers the same later, whatever is written.
                     let snap = g.snapshot();

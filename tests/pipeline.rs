@@ -412,6 +412,16 @@ fn replay_is_deterministic_and_lossless() {
         assert_eq!(t["seq"].as_u64(), Some(i as u64), "in order, none lost");
         assert_eq!(t["z_i"].as_array().unwrap().len(), 5);
         assert_eq!(t["matches"]["shape"].as_array().unwrap().len(), 3);
+        // Three people enrolled: each once, nearest mean first.
+        let people = t["matches"]["person"].as_array().unwrap();
+        let named: std::collections::BTreeSet<_> = people
+            .iter()
+            .map(|p| p["label"].as_str().unwrap())
+            .collect();
+        assert_eq!(named.len(), 3);
+        assert!(people
+            .windows(2)
+            .all(|w| w[0]["distance"].as_f64() <= w[1]["distance"].as_f64()));
         assert!(t["truth_label"].as_str().unwrap().starts_with("person-"));
         assert!(t.get("timing").is_none());
     }
@@ -431,6 +441,14 @@ fn replay_is_deterministic_and_lossless() {
         rate >= SAME_PERSON_AT_LEAST,
         "same-person shape retrieval {rate:.3}, chance 0.333, required {SAME_PERSON_AT_LEAST}"
     );
+    // The person match (nearest mean of each person's 15 enrolled codes):
+    // 152 of 180 (0.84) with the shipped model, the same floor.
+    let by_mean = tags
+        .iter()
+        .filter(|t| t["matches"]["person"][0]["label"] == t["truth_label"])
+        .count() as f64
+        / tags.len() as f64;
+    assert!(by_mean >= SAME_PERSON_AT_LEAST, "person match {by_mean:.3}");
 }
 
 /// The MCAP sink writes each frame's camera-frame depth image, so it must

@@ -323,6 +323,16 @@ fn run_live_eval(l: LiveEvalArgs) -> anyhow::Result<()> {
         row(&|s| s.identity_top3),
         r.chance_top3
     );
+    println!(
+        "| identity top-1, person mean | {} | {:.2} |",
+        row(&|s| s.identity_mean_top1),
+        r.chance_top1
+    );
+    println!(
+        "| identity top-3, person mean | {} | {:.2} |",
+        row(&|s| s.identity_mean_top3),
+        r.chance_top3
+    );
     println!("| E_θ (top-{}) | {} | 1.00 |", r.k, row(&|s| s.e_theta));
     println!(
         "\nE_θ floor (the true poses' own top-{} neighbours among the enrolled frames): {:.2}",
@@ -356,7 +366,7 @@ fn run_live_eval(l: LiveEvalArgs) -> anyhow::Result<()> {
         );
     }
     eprintln!(
-        "{} query frames against {} enrolled frames of {} people; identity by the nearest enrolled frame per person; E_θ divided by its all-pairs mean",
+        "{} query frames against {} enrolled frames of {} people; identity by the nearest enrolled frame per person, and by the nearest mean of a person's enrolled frames; E_θ divided by its all-pairs mean",
         r.queries, r.enrolled, r.people
     );
     Ok(())

@@ -1,5 +1,6 @@
 //! The gallery: known shapes with their codes, searched exactly by pose
-//! (`z_E`), shape (`z_I`), both (`z`) or the AE code (`X`). Writes go to a
+//! (`z_E`), shape (`z_I`), both (`z`) or the AE code (`X`), and people by
+//! the mean `z_I` of their entries (`person`, [`people`]). Writes go to a
 //! small delta and tombstones beside an indexed segment (`segment.rs`) and
 //! are folded in by merges; readers hold cheap immutable [`Snapshot`]s.
 //! The store is one versioned, checksummed file written atomically
@@ -9,6 +10,7 @@ mod hit;
 mod index;
 mod kd;
 mod pca;
+pub mod people;
 mod segment;
 mod snapshot;
 pub mod store;
@@ -40,13 +42,17 @@ pub enum Space {
     /// The AE code `X`.
     #[serde(alias = "x")]
     Ae,
+    /// People: labels ranked by the mean `z_I` of their entries
+    /// ([`people`]); a match's id is the label.
+    Person,
 }
 
 impl Space {
-    /// Every space.
+    /// The spaces entries are stored and indexed in (`person` is derived
+    /// from `shape`).
     pub const ALL: [Space; 4] = [Space::Pose, Space::Shape, Space::Full, Space::Ae];
 
-    /// Parses `pose`, `shape`, `full`, `ae`.
+    /// Parses `pose`, `shape`, `full`, `ae`, `person`.
     ///
     /// # Errors
     /// [`Error::InvalidParameter`] for another name.
@@ -56,22 +62,25 @@ impl Space {
             "shape" => Space::Shape,
             "full" | "z" => Space::Full,
             "ae" | "x" => Space::Ae,
+            "person" => Space::Person,
             other => {
                 return Err(Error::invalid(
                     "space",
-                    format!("`{other}` (expected pose, shape, full or ae)"),
+                    format!("`{other}` (expected pose, shape, full, ae or person)"),
                 ))
             }
         })
     }
 
-    /// The space's name in files and tags: `pose`, `shape`, `full`, `ae`.
+    /// The space's name in files and tags: `pose`, `shape`, `full`, `ae`,
+    /// `person`.
     pub fn name(self) -> &'static str {
         match self {
             Space::Pose => "pose",
             Space::Shape => "shape",
             Space::Full => "full",
             Space::Ae => "ae",
+            Space::Person => "person",
         }
     }
 
@@ -79,7 +88,7 @@ impl Space {
     pub fn vector(self, c: &Codes) -> Vec<f32> {
         match self {
             Space::Pose => c.z_e.clone(),
-            Space::Shape => c.z_i.clone(),
+            Space::Shape | Space::Person => c.z_i.clone(),
             Space::Full => c.z(),
             Space::Ae => c.x.clone(),
         }
@@ -115,7 +124,7 @@ impl Dims {
     pub fn of(&self, s: Space) -> usize {
         match s {
             Space::Pose => self.z_e,
-            Space::Shape => self.z_i,
+            Space::Shape | Space::Person => self.z_i,
             Space::Full => self.z_r + self.z_e + self.z_i,
             Space::Ae => self.x,
         }

@@ -16,6 +16,7 @@ use std::collections::HashMap;
 use std::sync::Arc;
 
 use super::index::{scan_flat, Hit, SpaceIndex};
+use super::people::SegmentPeople;
 use super::{Dims, Entry, Space};
 
 /// Entries per delta chunk.
@@ -27,12 +28,13 @@ pub struct Segment {
     pub(super) entries: Vec<Arc<Entry>>,
     pub(super) by_id: HashMap<Arc<str>, usize>,
     indexes: Vec<SpaceIndex>,
+    pub(super) people: SegmentPeople,
 }
 
 fn space_slot(s: Space) -> usize {
     match s {
         Space::Pose => 0,
-        Space::Shape => 1,
+        Space::Shape | Space::Person => 1,
         Space::Full => 2,
         Space::Ae => 3,
     }
@@ -41,7 +43,7 @@ fn space_slot(s: Space) -> usize {
 fn push_row(flat: &mut Vec<f32>, space: Space, e: &Entry) {
     match space {
         Space::Pose => flat.extend_from_slice(&e.codes.z_e),
-        Space::Shape => flat.extend_from_slice(&e.codes.z_i),
+        Space::Shape | Space::Person => flat.extend_from_slice(&e.codes.z_i),
         Space::Full => {
             flat.extend_from_slice(&e.codes.z_r);
             flat.extend_from_slice(&e.codes.z_e);
@@ -95,11 +97,13 @@ impl Segment {
                 })
                 .collect()
         });
+        let people = SegmentPeople::build(&entries, dims.z_i);
         Segment {
             keys,
             entries,
             by_id,
             indexes,
+            people,
         }
     }
 

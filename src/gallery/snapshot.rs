@@ -6,10 +6,12 @@
 //! more neighbours until enough live ones are found, the delta is scanned,
 //! and the two lists are merged.
 
-use std::collections::HashSet;
+use std::collections::{HashMap, HashSet};
 use std::sync::Arc;
 
+use super::hit::dist_sq;
 use super::index::KD_MAX_DIM;
+use super::people::{rank, Person};
 use super::segment::{Delta, Segment};
 use super::{Dims, Entry, Match, Space};
 use crate::{Error, Result};
@@ -109,7 +111,14 @@ impl Snapshot {
         } else {
             n
         };
-        (self.delta.len() + kd).saturating_mul(dim)
+        // `person` also reads the tombstones (their labels' sums are
+        // corrected) and searches the means, fewer than the entries.
+        let dead = if space == Space::Person {
+            self.dead.len()
+        } else {
+            0
+        };
+        (self.delta.len() + dead + kd).saturating_mul(dim)
     }
 
     pub(super) fn check_query(&self, space: Space, q: &[f32], k: usize) -> Result<()> {
@@ -140,6 +149,18 @@ impl Snapshot {
     /// [`Error::InvalidParameter`] for a query of the wrong width or with NaN, or `k = 0`.
     pub fn query(&self, space: Space, q: &[f32], k: usize) -> Result<Vec<Match>> {
         self.check_query(space, q, k)?;
+        if space == Space::Person {
+            return Ok(self
+                .people_near(q, k)
+                .into_iter()
+                .map(|p| Match {
+                    id: p.label.clone(),
+                    label: p.label,
+                    distance: p.dist_sq.max(0.0).sqrt(),
+                    metadata: serde_json::json!({ "entries": p.entries }),
+                })
+                .collect());
+        }
         let index = self.base.index(space);
         // Ask the segment for more neighbours until k of them are live (or
         // it has no more): removed entries stay in its index until a merge.
@@ -174,5 +195,68 @@ impl Snapshot {
                 metadata: e.metadata.clone(),
             })
             .collect())
+    }
+
+    /// The `k` people whose live entries' mean `z_I` is nearest to `q`,
+    /// nearest first (see [`super::people`]; `q` already checked).
+    fn people_near(&self, q: &[f32], k: usize) -> Vec<Person> {
+        let dim = self.dims.z_i;
+        let seg = &self.base.people;
+        // People the pending writes touched: their sums are corrected here.
+        let mut touched: HashMap<&str, (Vec<f64>, usize)> = HashMap::new();
+        let entry_of = |label| {
+            seg.sum_of(label, dim)
+                .map_or((vec![0.0; dim], 0), |(s, n)| (s.to_vec(), n))
+        };
+        for key in self.dead.iter() {
+            let Ok(row) = self.base.keys.binary_search(key) else {
+                continue; // a delta entry: skipped below as not live
+            };
+            let e = &self.base.entries[row];
+            let t = touched
+                .entry(e.label.as_str())
+                .or_insert_with(|| entry_of(e.label.as_str()));
+            for (s, v) in t.0.iter_mut().zip(&e.codes.z_i) {
+                *s -= f64::from(*v);
+            }
+            t.1 -= 1;
+        }
+        for (key, e) in self.delta.iter() {
+            let t = touched
+                .entry(e.label.as_str())
+                .or_insert_with(|| entry_of(e.label.as_str()));
+            if self.is_live(key) {
+                for (s, v) in t.0.iter_mut().zip(&e.codes.z_i) {
+                    *s += f64::from(*v);
+                }
+                t.1 += 1;
+            }
+        }
+        let mut people: Vec<Person> = touched
+            .iter()
+            .filter(|(_, (_, n))| *n > 0)
+            .map(|(label, (sum, n))| {
+                let mean: Vec<f32> = sum.iter().map(|s| (s / *n as f64) as f32).collect();
+                Person {
+                    label: (*label).to_string(),
+                    dist_sq: dist_sq(q, &mean),
+                    entries: *n,
+                }
+            })
+            .collect();
+        // Every other person from the index of means: at most
+        // `touched.len()` of the nearest k + touched are skipped.
+        let want = (k + touched.len()).min(seg.len());
+        if want > 0 {
+            people.extend(seg.means.nearest(q, want).into_iter().filter_map(|h| {
+                let label = &seg.labels[h.row];
+                (!touched.contains_key(&**label)).then(|| Person {
+                    label: label.to_string(),
+                    dist_sq: h.dist_sq,
+                    entries: seg.counts[h.row],
+                })
+            }));
+        }
+        rank(people, k)
     }
 }

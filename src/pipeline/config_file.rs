@@ -122,7 +122,7 @@ pub(super) struct RawGallery {
 }
 
 pub(super) fn default_spaces() -> Vec<Space> {
-    vec![Space::Shape, Space::Pose]
+    vec![Space::Person, Space::Shape, Space::Pose]
 }
 
 pub(super) fn default_k() -> Spanned<usize> {

@@ -37,15 +37,6 @@ impl std::fmt::Debug for DaemonClient {
     }
 }
 
-fn space_name(s: Space) -> &'static str {
-    match s {
-        Space::Pose => "pose",
-        Space::Shape => "shape",
-        Space::Full => "full",
-        Space::Ae => "ae",
-    }
-}
-
 impl DaemonClient {
     /// A client of the daemon at `base` (`http://host:port`).
     pub fn new(base: &str, timeout_ms: u64, token: Option<String>) -> DaemonClient {
@@ -116,7 +107,7 @@ impl DaemonClient {
     /// [`Error::Remote`] when the daemon cannot be reached, refuses, or
     /// answers something that is not a match list.
     pub fn query(&self, space: Space, codes: &Codes, k: usize) -> Result<Vec<Match>> {
-        let body = json!({ "space": space_name(space), "k": k, "codes": codes });
+        let body = json!({ "space": space.name(), "k": k, "codes": codes });
         match self.post("/v1/query", &body)? {
             (200..=299, v) => v
                 .get("matches")

@@ -8,7 +8,9 @@
 //!
 //! - **identity** top-1 / top-3: people ranked by their nearest enrolled
 //!   frame (L2) in a space; a hit when the true label is among the first
-//!   1 / 3 people. Chance: 1/P and 3/P for P enrolled people.
+//!   1 / 3 people. Chance: 1/P and 3/P for P enrolled people. And the
+//!   same with people ranked by the **mean** of their enrolled frames (the
+//!   gallery's `person` space, [`crate::gallery::people`]).
 //! - **E_θ** of the top-k pose neighbours: the Table 2 pose error (mean over
 //!   joints of 1 − |⟨q, q'⟩| between joint quaternions), divided by its mean
 //!   over all query × enrolment pairs (1.0 = random retrieval).
@@ -38,6 +40,7 @@ use serde::Serialize;
 
 use crate::body::{Phenotype, PoseSpec, PHENOTYPE_LABELS};
 use crate::gallery::brute_force;
+use crate::gallery::people::people_by_mean;
 use crate::model::Codes;
 use crate::pipeline::sinks::{Sink, Written};
 use crate::pipeline::Capture;
@@ -277,6 +280,11 @@ pub struct SpaceScore {
     pub identity_top1: f64,
     /// Identity top-3 rate.
     pub identity_top3: f64,
+    /// Identity top-1 rate, people ranked by the mean of their enrolled
+    /// frames (the `person` space).
+    pub identity_mean_top1: f64,
+    /// The same, top-3.
+    pub identity_mean_top3: f64,
     /// Normalised E_θ of the top-k neighbours.
     pub e_theta: f64,
 }
@@ -388,7 +396,18 @@ pub fn score(enrolled: &[LiveFrame], queries: &[LiveFrame], k: usize) -> Result<
     {
         let g: Vec<Vec<f32>> = enrolled.iter().map(|f| space_of(f, name)).collect();
         let (mut top1, mut top3, mut et) = (0usize, 0usize, 0.0);
+        let (mut mean1, mut mean3) = (0usize, 0usize);
         for (qi, q) in queries.iter().enumerate() {
+            let by_mean = people_by_mean(
+                enrolled
+                    .iter()
+                    .zip(&g)
+                    .map(|(f, v)| (f.label.as_str(), v.as_slice())),
+                &space_of(q, name),
+                3,
+            );
+            mean1 += usize::from(by_mean.first().is_some_and(|p| p.label == q.label));
+            mean3 += usize::from(by_mean.iter().any(|p| p.label == q.label));
             // Every enrolled frame, nearest first (ties by index).
             let order: Vec<usize> = brute_force(&g, &space_of(q, name), g.len())
                 .into_iter()
@@ -417,6 +436,8 @@ pub fn score(enrolled: &[LiveFrame], queries: &[LiveFrame], k: usize) -> Result<
             space: name.to_string(),
             identity_top1: top1 as f64 / n,
             identity_top3: top3 as f64 / n,
+            identity_mean_top1: mean1 as f64 / n,
+            identity_mean_top3: mean3 as f64 / n,
             e_theta: if all_pairs > 0.0 {
                 et / n / all_pairs
             } else {
