@@ -313,26 +313,24 @@ fn run_live_eval(l: LiveEvalArgs) -> anyhow::Result<()> {
             .collect::<Vec<_>>()
             .join(" | ")
     };
-    println!(
-        "| identity top-1 | {} | {:.2} |",
-        row(&|s| s.identity_top1),
-        r.chance_top1
-    );
-    println!(
-        "| identity top-3 | {} | {:.2} |",
-        row(&|s| s.identity_top3),
-        r.chance_top3
-    );
-    println!(
-        "| identity top-1, person mean | {} | {:.2} |",
-        row(&|s| s.identity_mean_top1),
-        r.chance_top1
-    );
-    println!(
-        "| identity top-3, person mean | {} | {:.2} |",
-        row(&|s| s.identity_mean_top3),
-        r.chance_top3
-    );
+    type Rate = fn(&live_eval::SpaceScore) -> f64;
+    let identity_rows: [(&str, Rate, f64); 4] = [
+        ("identity top-1", |s| s.identity_top1, r.chance_top1),
+        ("identity top-3", |s| s.identity_top3, r.chance_top3),
+        (
+            "identity top-1, person mean",
+            |s| s.identity_mean_top1,
+            r.chance_top1,
+        ),
+        (
+            "identity top-3, person mean",
+            |s| s.identity_mean_top3,
+            r.chance_top3,
+        ),
+    ];
+    for (title, rate, chance) in identity_rows {
+        println!("| {title} | {} | {chance:.2} |", row(&rate));
+    }
     println!("| E_θ (top-{}) | {} | 1.00 |", r.k, row(&|s| s.e_theta));
     println!(
         "\nE_θ floor (the true poses' own top-{} neighbours among the enrolled frames): {:.2}",
