@@ -4,7 +4,8 @@
 //! gallery queries (k = 5) at 10k / 100k / 1M entries per space against
 //! brute force, and on codes shaped like real ones (`GALLERY_CODES`, #16
 //! item 3). `benches/compare_onnxruntime.py` times onnxruntime on the
-//! same file for the ratio in BENCHMARKS.md.
+//! same file for the ratio in BENCHMARKS.md. And the `person` space
+//! against its plain twin.
 
 #![allow(clippy::unwrap_used, clippy::expect_used)] // bench code
 
@@ -165,5 +166,76 @@ fn gallery_real_codes(c: &mut Criterion) {
     g.finish();
 }
 
-criterion_group!(benches, encoder, gallery, gallery_real_codes);
+/// The `person` space (labels by their entries' mean z_I): a gallery of n
+/// entries, ten per person, 5-d z_I, with 1,000 adds and 100 removes
+/// pending (as between two merges), against the plain group-average-sort
+/// over the same live entries (`people_by_mean`).
+fn gallery_people(c: &mut Criterion) {
+    use scantag::gallery::people::people_by_mean;
+    use scantag::gallery::{Dims, Entry, Gallery, Space};
+    use scantag::model::Codes;
+    let d = Dims {
+        x: 4,
+        z_r: 4,
+        z_e: 4,
+        z_i: 5,
+    };
+    let mut g = c.benchmark_group("gallery_person_k5");
+    g.sample_size(10);
+    for n in [100_000usize, 1_000_000] {
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(n as u64);
+        let mut entry = |i: usize| {
+            let mut v =
+                |k: usize| -> Vec<f32> { (0..k).map(|_| rng.random_range(-2.0..2.0)).collect() };
+            Entry {
+                id: format!("e{i}"),
+                label: format!("p{}", i / 10),
+                metadata: serde_json::Value::Null,
+                source: String::new(),
+                codes: Codes {
+                    r: [1.0, 0.0, 0.0, 0.0],
+                    x: v(4),
+                    z_r: v(4),
+                    z_e: v(4),
+                    z_i: v(5),
+                    logvar_r: Vec::new(),
+                    logvar_e: Vec::new(),
+                    logvar_i: Vec::new(),
+                },
+            }
+        };
+        let mut gal = Gallery::from_entries(d, (0..n).map(&mut entry)).unwrap();
+        gal.set_auto_merge(false);
+        for i in n..n + 1000 {
+            gal.add(entry(i)).unwrap();
+        }
+        for i in 0..100 {
+            gal.remove(&format!("e{}", i * 97)).unwrap();
+        }
+        let live: Vec<Entry> = gal.entries().cloned().collect();
+        let q: Vec<f32> = vec![0.1, -0.2, 0.3, 0.0, 0.5];
+        g.bench_function(BenchmarkId::new("index", n), |b| {
+            b.iter(|| gal.query(Space::Person, &q, 5).unwrap())
+        });
+        g.bench_function(BenchmarkId::new("plain", n), |b| {
+            b.iter(|| {
+                people_by_mean(
+                    live.iter()
+                        .map(|e| (e.label.as_str(), e.codes.z_i.as_slice())),
+                    &q,
+                    5,
+                )
+            })
+        });
+    }
+    g.finish();
+}
+
+criterion_group!(
+    benches,
+    encoder,
+    gallery,
+    gallery_real_codes,
+    gallery_people
+);
 criterion_main!(benches);
