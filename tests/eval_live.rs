@@ -17,12 +17,14 @@ const ROOT: &str = env!("CARGO_MANIFEST_DIR");
 const SENSORS: [&str; 3] = ["front", "back-left", "back-right"];
 
 /// The shipped model's booth identity top-1 by z_I on these recordings
-/// (`models/small-views-distill` through `pipelines/booth-3-sensors.toml`,
-/// 8 averaged subsets) must not fall below #13's 0.85: measured 0.88 = 53
-/// of 60 (chance 0.10; `small-views-warm` seeds 1 and 0 before it 0.93,
-/// 0.87; `small-views-zeta` 0.92; the whole-body model 0.32). Recipe
-/// chosen on twenty validation people, seed by `scantag train pick` (no
-/// labels), never on these (README "Latent distillation").
+/// (`models/small-views-sw10` through `pipelines/booth-3-sensors.toml`,
+/// 8 averaged subsets) must not fall below #13's 0.85: measured 0.90 = 54
+/// of 60 (chance 0.10; `small-views-distill` before it 0.88,
+/// `small-views-warm` seeds 1 and 0 0.93, 0.87; `small-views-zeta` 0.92;
+/// the whole-body model 0.32). Recipe chosen on forty validation people,
+/// seed by `scantag train pick` (no labels), the booth / one-sensor split
+/// on validation too, after these were seen (README "Ten times the AE's
+/// spectral weight").
 const SHIPPED_BOOTH_TOP1_FLOOR: f64 = 0.85;
 /// The same with one sensor (`pipelines/replay.toml`): measured 0.88 (53
 /// of 60; `small-views-warm` 0.85 / 0.80; `small-views-zeta` 0.80).
@@ -245,14 +247,15 @@ fn identity(pipeline: &str, sensors: usize, model: Option<&str>, subsets: &str) 
     (of("z_i"), of("x"))
 }
 
-/// The shipped `models/small-views-distill` (#13: rendered views, its AE
-/// fine-tuned from the whole-body one and distilled from its codes of
-/// whole bodies, z_I tied to the metric spectrum
-/// with ζ = 20000) with the pipelines' 8 averaged subsets per frame names
-/// more of the ten people than the whole-body model (`small-bodies`, one
-/// subset), on the booth and with one sensor (measured 0.88 and 0.88
-/// against 0.55 and 0.47), and the averaging lifts z_I on the booth (0.88
-/// against 0.63 with one subset; X 0.42 against 0.35).
+/// The shipped models (#13: rendered views, the AE fine-tuned from the
+/// whole-body one and distilled from its codes of whole bodies, z_I tied
+/// to the metric spectrum with ζ = 20000: `small-views-sw10` on the booth,
+/// `small-views-distill` with one sensor) with the pipelines' 8 averaged
+/// subsets per frame name more of the ten people than the whole-body
+/// model (`small-bodies`, one subset), on the booth and with one sensor
+/// (measured 0.90 and 0.88 against 0.55 and 0.47), and the averaging
+/// lifts z_I on the booth (0.90 against 0.67 with one subset; X 0.55
+/// against 0.43).
 #[test]
 fn averaged_subsets_and_the_metric_model_name_more_people() {
     let booth = "pipelines/booth-3-sensors.toml";
