@@ -6,16 +6,18 @@
 //! people more often than the nearest frame does (validation people,
 //! README "People, not frames": three seeds, both rules measured).
 //!
-//! A segment keeps, per label, its rows (in key order) and its mean, and
-//! indexes the means like any space (kd-tree or flat, [`SpaceIndex`]). A
-//! query recomputes exactly the people that the pending writes touched (a
-//! label with an entry in the delta or a tombstone) from their live
-//! entries, and takes every other person from the index of means: exact,
-//! with the cost of the touched people's entries on top of a segment query.
+//! A segment keeps, per label, the sum (f64, in key order) and count of
+//! its entries' `z_I`, and indexes the means like any space (kd-tree or
+//! flat, [`SpaceIndex`]). A query corrects the people the pending writes
+//! touched (a label with an entry in the delta or a tombstone): the
+//! segment's sum, less the tombstoned rows, plus the delta's live rows —
+//! O(pending), whatever the size of the person — and takes every other
+//! person from the index of means. Exact, as a gallery query is.
 //!
 //! [`people_by_mean`] is the slow, obvious twin: group, average, sort. It
-//! is the test oracle and what `eval live` scores frames with. Both sum a
-//! person's entries in key order in f64, so their means agree to the bit.
+//! is the test oracle and what `eval live` scores frames with. Both sum in
+//! key order in f64, so their means agree to the bit unless a tombstone
+//! was subtracted (then to f64 rounding).
 
 use std::collections::HashMap;
 use std::sync::Arc;

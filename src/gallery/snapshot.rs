@@ -219,7 +219,7 @@ impl Snapshot {
             for (s, v) in t.0.iter_mut().zip(&e.codes.z_i) {
                 *s -= f64::from(*v);
             }
-            t.1 -= 1;
+            t.1 = t.1.saturating_sub(1);
         }
         for (key, e) in self.delta.iter() {
             let t = touched
