@@ -119,7 +119,8 @@ pub struct QueryArgs {
     /// Model folder.
     #[arg(long)]
     pub model: PathBuf,
-    /// pose (z_E), shape (z_I), full (z) or ae (X).
+    /// pose (z_E), shape (z_I), full (z), ae (X), or person (labels by
+    /// the mean z_I of their entries).
     #[arg(long, default_value = "shape")]
     pub space: String,
     /// Neighbours.
