@@ -65,6 +65,38 @@ pub(super) fn rank(mut people: Vec<Person>, k: usize) -> Vec<Person> {
     people
 }
 
+/// Each label's mean of `rows` (label, vector `dim` wide; in key order)
+/// and how many rows it averages, in no particular order.
+pub fn person_means<'a>(
+    rows: impl IntoIterator<Item = (&'a str, &'a [f32])>,
+    dim: usize,
+) -> Vec<(&'a str, Vec<f32>, usize)> {
+    let mut by_label: HashMap<&str, Vec<&[f32]>> = HashMap::new();
+    for (label, v) in rows {
+        by_label.entry(label).or_default().push(v);
+    }
+    by_label
+        .into_iter()
+        .map(|(label, vs)| {
+            let (mean, n) = mean_of(vs, dim);
+            (label, mean, n)
+        })
+        .collect()
+}
+
+/// The `k` of `means` ([`person_means`]) nearest to `q`, nearest first.
+pub fn rank_means(means: &[(&str, Vec<f32>, usize)], q: &[f32], k: usize) -> Vec<Person> {
+    let people = means
+        .iter()
+        .map(|(label, mean, n)| Person {
+            label: (*label).to_string(),
+            dist_sq: dist_sq(q, mean),
+            entries: *n,
+        })
+        .collect();
+    rank(people, k)
+}
+
 /// The `k` people whose mean of `rows` (label, vector; in key order) is
 /// nearest to `q`, nearest first: the plain computation.
 pub fn people_by_mean<'a>(
@@ -72,22 +104,7 @@ pub fn people_by_mean<'a>(
     q: &[f32],
     k: usize,
 ) -> Vec<Person> {
-    let mut by_label: HashMap<&str, Vec<&[f32]>> = HashMap::new();
-    for (label, v) in rows {
-        by_label.entry(label).or_default().push(v);
-    }
-    let people = by_label
-        .into_iter()
-        .map(|(label, vs)| {
-            let (mean, n) = mean_of(vs, q.len());
-            Person {
-                label: label.to_string(),
-                dist_sq: dist_sq(q, &mean),
-                entries: n,
-            }
-        })
-        .collect();
-    rank(people, k)
+    rank_means(&person_means(rows, q.len()), q, k)
 }
 
 /// A segment's people: each label's sum and count of `z_I` (f64, summed

@@ -40,7 +40,7 @@ use serde::Serialize;
 
 use crate::body::{Phenotype, PoseSpec, PHENOTYPE_LABELS};
 use crate::gallery::brute_force;
-use crate::gallery::people::people_by_mean;
+use crate::gallery::people::{person_means, rank_means};
 use crate::model::Codes;
 use crate::pipeline::sinks::{Sink, Written};
 use crate::pipeline::Capture;
@@ -397,15 +397,16 @@ pub fn score(enrolled: &[LiveFrame], queries: &[LiveFrame], k: usize) -> Result<
         let g: Vec<Vec<f32>> = enrolled.iter().map(|f| space_of(f, name)).collect();
         let (mut top1, mut top3, mut et) = (0usize, 0usize, 0.0);
         let (mut mean1, mut mean3) = (0usize, 0usize);
+        // The people's means, once per space (the enrolment is not empty).
+        let means = person_means(
+            enrolled
+                .iter()
+                .zip(&g)
+                .map(|(f, v)| (f.label.as_str(), v.as_slice())),
+            g.first().map_or(0, Vec::len),
+        );
         for (qi, q) in queries.iter().enumerate() {
-            let by_mean = people_by_mean(
-                enrolled
-                    .iter()
-                    .zip(&g)
-                    .map(|(f, v)| (f.label.as_str(), v.as_slice())),
-                &space_of(q, name),
-                3,
-            );
+            let by_mean = rank_means(&means, &space_of(q, name), 3);
             mean1 += usize::from(by_mean.first().is_some_and(|p| p.label == q.label));
             mean3 += usize::from(by_mean.iter().any(|p| p.label == q.label));
             // Every enrolled frame, nearest first (ties by index).
