@@ -35,6 +35,9 @@ use scantag::train::nets::{Autoencoder, Gdvae};
 static ALLOCATOR: mimalloc::MiMalloc = mimalloc::MiMalloc;
 
 fn bench(c: &mut Criterion) {
+    // As `scantag train` does (src/cli/train.rs).
+    #[cfg(feature = "mimalloc")]
+    scantag::train::allocator::keep_freed_pages();
     let path = std::env::var("TRAIN_CONFIG").unwrap_or_else(|_| "configs/small-metric.toml".into());
     let cfg = TrainConfig::load(Path::new(&path)).expect("config");
     let (b, n) = (cfg.ae.batch, cfg.ae.input_points);

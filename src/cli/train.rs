@@ -129,6 +129,10 @@ fn stop_flag() -> Arc<AtomicBool> {
 }
 
 pub fn run_train(a: TrainArgs) -> anyhow::Result<()> {
+    // A training step frees and reallocates the same tensors every step:
+    // keep the pages rather than fault them in again (train::allocator).
+    #[cfg(feature = "mimalloc")]
+    scantag::train::allocator::keep_freed_pages();
     match a.level {
         TrainLevel::Pick(p) => {
             let ranked = scantag::train::pick::rank_runs(&p.runs)?;

@@ -11,6 +11,8 @@ pub mod spectrum;
 pub mod ae;
 #[cfg(feature = "train")]
 pub mod ae_spectrum;
+#[cfg(feature = "mimalloc")]
+pub mod allocator;
 #[cfg(feature = "train")]
 pub mod checkpoint;
 #[cfg(feature = "train")]
