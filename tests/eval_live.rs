@@ -404,4 +404,66 @@ fn the_frames_written_out_reproduce_the_reported_identity() {
         (hits as f64 / 60.0 - reported).abs() < 1e-9,
         "{hits} of 60 recomputed, {reported} reported"
     );
+
+    // E_θ of z_E recomputed from the file's quaternions: the mean over
+    // queries of the 3 nearest enrolled frames' pose error (ties to the
+    // first), over the mean of all query × enrolled pairs.
+    let field = |l: &serde_json::Value, k: &str| -> Vec<f64> {
+        l[k].as_array()
+            .unwrap()
+            .iter()
+            .map(|v| v.as_f64().unwrap())
+            .collect()
+    };
+    let pose = |l: &serde_json::Value| -> Vec<[f64; 4]> {
+        l["pose_q"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .map(|q| {
+                let q = q.as_array().unwrap();
+                std::array::from_fn(|i| q[i].as_f64().unwrap())
+            })
+            .collect()
+    };
+    let e_theta = |a: &[[f64; 4]], b: &[[f64; 4]]| -> f64 {
+        let d = |p: &[f64; 4], q: &[f64; 4]| (0..4).map(|i| p[i] * q[i]).sum::<f64>();
+        a.iter()
+            .zip(b)
+            .map(|(p, q)| 1.0 - d(p, q).abs())
+            .sum::<f64>()
+            / a.len() as f64
+    };
+    let en: Vec<_> = lines.iter().filter(|l| l["set"] == "enrol").collect();
+    let qu: Vec<_> = lines.iter().filter(|l| l["set"] == "query").collect();
+    assert!(pose(en[0]).len() > 5, "a quaternion per moving bone");
+    let (mut all, mut top) = (0.0, 0.0);
+    for q in &qu {
+        let (zq, pq) = (field(q, "z_e"), pose(q));
+        let mut near: Vec<(f64, usize)> = en
+            .iter()
+            .enumerate()
+            .map(|(i, e)| (d(&zq, &field(e, "z_e")), i))
+            .collect();
+        near.sort_by(|a, b| a.0.total_cmp(&b.0).then(a.1.cmp(&b.1)));
+        top += near[..3]
+            .iter()
+            .map(|&(_, i)| e_theta(&pq, &pose(en[i])))
+            .sum::<f64>()
+            / 3.0;
+        all += en.iter().map(|e| e_theta(&pq, &pose(e))).sum::<f64>() / en.len() as f64;
+    }
+    let reported_e = r["spaces"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .find(|x| x["space"] == "z_e")
+        .unwrap()["e_theta"]
+        .as_f64()
+        .unwrap();
+    assert!(
+        (top / all - reported_e).abs() < 1e-6,
+        "E_θ of z_E {} recomputed, {reported_e} reported",
+        top / all
+    );
 }

@@ -220,6 +220,18 @@ pub fn collect(
     Ok((frames, summary))
 }
 
+/// Every bone that moves in either set, sorted: the joints E_θ compares
+/// (a bone a frame does not name is at rest in it).
+fn posed_bones(enrolled: &[LiveFrame], queries: &[LiveFrame]) -> Vec<String> {
+    enrolled
+        .iter()
+        .chain(queries)
+        .flat_map(|f| f.pose.bones.keys().cloned())
+        .collect::<BTreeSet<_>>()
+        .into_iter()
+        .collect()
+}
+
 /// One line of `eval live --frames-out`.
 #[derive(Serialize)]
 struct FrameLine<'a> {
@@ -234,6 +246,10 @@ struct FrameLine<'a> {
     z_e: &'a [f32],
     z_i: &'a [f32],
     logvar_i: &'a [f32],
+    /// Joint rotations as unit quaternions `[w, x, y, z]`, one per bone of
+    /// [`posed_bones`] in that order: E_θ between two lines is the mean
+    /// of 1 − |⟨q, q'⟩| over them.
+    pose_q: Vec<[f64; 4]>,
 }
 
 /// Writes every frame of both sets to `path` atomically, one JSON object
@@ -246,6 +262,7 @@ pub fn write_frames(
     enrolled: &[LiveFrame],
     queries: &[LiveFrame],
 ) -> Result<()> {
+    let bones = posed_bones(enrolled, queries);
     crate::cloud::write_atomically(path, |w| {
         for (set, frames) in [("enrol", enrolled), ("query", queries)] {
             for f in frames {
@@ -261,6 +278,10 @@ pub fn write_frames(
                     z_e: &f.codes.z_e,
                     z_i: &f.codes.z_i,
                     logvar_i: &f.codes.logvar_i,
+                    pose_q: pose_quaternions(&f.pose, &bones)
+                        .iter()
+                        .map(|q| [q.w, q.i, q.j, q.k])
+                        .collect(),
                 };
                 serde_json::to_writer(&mut *w, &line)?;
                 w.write_all(b"\n")?;
@@ -349,13 +370,7 @@ pub fn score(enrolled: &[LiveFrame], queries: &[LiveFrame], k: usize) -> Result<
     }
     let people: BTreeSet<&str> = enrolled.iter().map(|f| f.label.as_str()).collect();
     let p = people.len() as f64;
-    let bones: Vec<String> = enrolled
-        .iter()
-        .chain(queries)
-        .flat_map(|f| f.pose.bones.keys().cloned())
-        .collect::<BTreeSet<_>>()
-        .into_iter()
-        .collect();
+    let bones = posed_bones(enrolled, queries);
     let gq: Vec<_> = enrolled
         .iter()
         .map(|f| pose_quaternions(&f.pose, &bones))
