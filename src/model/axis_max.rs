@@ -201,7 +201,9 @@ mod tests {
         let input = Tensor::from_shape(&[b, n, 3], &pts).unwrap();
         for model in ["small-bodies", "small-views-zeta"] {
             let path = root.join("models").join(model).join("encoder.nnef.tar");
-            let typed = tract_nnef::nnef().model_for_path(&path).unwrap();
+            let typed = crate::model::nnef_reader::nnef_reader()
+                .model_for_path(&path)
+                .unwrap();
             let plain = typed.clone().into_optimized().unwrap();
             let mut fast = plain.clone();
             assert_eq!(

@@ -12,6 +12,7 @@ pub mod decoder;
 pub mod decoder_weights;
 pub mod encoder;
 pub mod latent;
+pub mod nnef_reader;
 #[cfg(feature = "onnx")]
 pub mod onnx;
 pub mod plan;

@@ -2,7 +2,8 @@
 //! model folder carries: `STEM.onnx` (what training writes, read by tract's
 //! ONNX front end behind the `onnx` feature) and `STEM.nnef.tar` (the same
 //! graph in tract's NNEF form, written from the ONNX one by
-//! [`write_nnef`], read by `tract-nnef` alone). A build without the `onnx`
+//! [`write_nnef`], read by `tract-nnef` alone, through the two-primitive
+//! reader of [`super::nnef_reader`]). A build without the `onnx`
 //! feature — the board build, #16 item 7 — carries no ONNX parser, no
 //! protobuf and no inference-level operators, and reads the NNEF form only.
 //!
@@ -90,7 +91,7 @@ pub fn load_plan(
     let typed = if path.extension().is_some_and(|e| e == "onnx") {
         read_onnx(&path)?
     } else {
-        tract_nnef::nnef()
+        super::nnef_reader::nnef_reader()
             .model_for_path(&path)
             .map_err(|e| model_err(&path, format!("not a loadable NNEF model: {e}")))?
     };
