@@ -1,29 +1,76 @@
-//! The NNEF framework scantag reads its graphs with: the NNEF stdlib
-//! (matmul, add, max, reshape, the reductions, ...) and, of tract's own
-//! `tract_core` extension, only the two primitives our exported graphs
-//! use — `tract_core_external` (the input) and `tract_core_cast` (in the
-//! properties fragment tract writes).
+//! The NNEF framework scantag reads its graphs with: of the NNEF stdlib,
+//! only the operators our exported graphs use (`variable`, `reshape`,
+//! `transpose`, `squeeze`, `matmul`, `sum_reduce`, `max_reduce`, `add`,
+//! `mul`, `max`, `square`, `rsqrt`), and of tract's own `tract_core`
+//! extension only `tract_core_external` (the input) and `tract_core_cast`
+//! (in the properties fragment tract writes).
 //!
-//! Why not `tract_nnef::nnef()`: it carries the whole `tract_core`
-//! registry, every deserialiser with the operators it builds (FFT and all
-//! of `rustfft`, LSTM-like scans, einsum, quantised ops), about 3 MB of a
-//! board binary (#16 item 7; with the patch of
-//! `vendor/tract-nnef/VENDORED.md`, which stops tract linking that registry
-//! on its own). A graph with any other `tract_core_*` operator fails to
-//! load here with tract's "unknown" error naming it; `tests/model_forms.rs`
-//! loads every shipped model through this reader.
+//! Why not `tract_nnef::nnef()`: its registries deserialise every operator
+//! tract has — convolutions and pools, FFT (with all of `rustfft`),
+//! LSTM-like scans, einsum forms, quantised ops — and a deserialiser links
+//! the operator it builds: 3.0 + 0.2 MB of the board binary, more than the
+//! rest of scantag (#16 item 7, BENCHMARKS.md "Embedded binary size").
+//! The patch of `vendor/tract-nnef/VENDORED.md` stops tract linking those
+//! registries on its own. A graph with any other operator fails to load
+//! here with tract's "No definition for operator" naming it;
+//! `tests/model_forms.rs` loads every shipped model through this reader
+//! and holds its codes to the ONNX form's. A model exported with a new
+//! operator adds it to [`STDLIB_PRIMITIVES`] or the lists below.
 //!
-//! The two loaders follow tract-nnef 0.23.10's own (`ops/core/source.rs`,
-//! `ops/core/cast.rs`), without their quantisation-file branches: our
-//! graphs carry no `graph.quant`.
+//! The registrations are tract-nnef 0.23.10's own (`ops/nnef/mod.rs`,
+//! `ops/core/source.rs`, `ops/core/cast.rs`), the two `tract_core` loaders
+//! without their quantisation-file branches: our graphs carry no
+//! `graph.quant`.
 
-use tract_nnef::framework::Nnef;
+use tract_nnef::framework::{stdlib, Nnef};
 use tract_nnef::internal::*;
+use tract_nnef::ops::nnef::deser;
 use tract_nnef::tract_core::ops::cast::Cast;
+use tract_nnef::tract_core::ops::math;
 
-/// The reader: NNEF stdlib, the `tract_nnef` registry, and a `tract_core`
-/// registry of two primitives.
+/// The stdlib primitives our graphs use, with tract's loaders.
+const STDLIB_PRIMITIVES: [(&str, ToTract); 8] = [
+    ("variable", deser::variable),
+    ("reshape", deser::reshape),
+    ("transpose", deser::transpose),
+    ("squeeze", deser::squeeze),
+    ("matmul", deser::matmul),
+    ("sum_reduce", deser::reduce),
+    ("max_reduce", deser::reduce),
+    ("external", deser::external),
+];
+
+/// The reader: the NNEF stdlib's declarations, a `tract_nnef` registry of
+/// the operators above, and a `tract_core` registry of two primitives.
 pub fn nnef_reader() -> Nnef {
+    Nnef {
+        registries: vec![stdlib_registry(), core_registry()],
+        ..Nnef::lean()
+    }
+}
+
+/// What `tract_nnef::ops::tract_nnef()` registers, for our operators only.
+fn stdlib_registry() -> Registry {
+    let mut reg = Registry::new("tract_nnef");
+    let decls = stdlib();
+    for (id, load) in STDLIB_PRIMITIVES {
+        // Every id above is declared in tract's stdlib.nnef (a unit test
+        // says so); were one not, it is skipped, and a graph using it
+        // fails to load with the operator named.
+        if let Some(d) = decls.iter().find(|f| f.decl.id.0 == id) {
+            reg.register_primitive(id, &d.decl.parameters, &d.decl.results, load);
+        }
+    }
+    reg.register_binary("add", &math::Add {});
+    reg.register_binary("mul", &math::Mul {});
+    reg.register_binary("max", &math::Max {});
+    reg.register_unit_element_wise("square", &math::Square {});
+    reg.register_unit_element_wise("rsqrt", &math::Rsqrt {});
+    reg
+}
+
+/// `tract_core_external` and `tract_core_cast`.
+fn core_registry() -> Registry {
     let mut core = Registry::new("tract_core");
     core.register_primitive(
         "tract_core_external",
@@ -43,10 +90,7 @@ pub fn nnef_reader() -> Nnef {
         &[("output", TypeName::Scalar.tensor())],
         cast_load,
     );
-    Nnef {
-        registries: vec![tract_nnef::ops::tract_nnef(), core],
-        ..Nnef::lean()
-    }
+    core
 }
 
 /// A graph input of the named datum type and (symbolic) shape.
@@ -85,24 +129,58 @@ mod tests {
     }
 
     #[test]
-    fn reads_a_graph_of_stdlib_operators_and_runs_it() {
-        let dir = graph_dir("  y = sum_reduce(x, axes = [1]);");
-        let plan = nnef_reader()
-            .model_for_path(dir.path())
-            .unwrap()
-            .into_optimized()
-            .unwrap()
-            .into_runnable()
-            .unwrap();
-        let x = Tensor::from_shape(&[2, 3], &[1f32, 2., 3., 4., 5., 6.]).unwrap();
-        let y = plan.run(tvec!(x.into_tvalue())).unwrap();
-        let got: Vec<f32> = y[0]
-            .to_plain_array_view::<f32>()
-            .unwrap()
-            .iter()
-            .copied()
-            .collect();
-        assert_eq!(got, vec![6.0, 15.0]);
+    fn every_listed_primitive_is_declared_in_tracts_stdlib() {
+        let decls = stdlib();
+        for (id, _) in STDLIB_PRIMITIVES {
+            assert!(decls.iter().any(|f| f.decl.id.0 == id), "{id}");
+        }
+    }
+
+    /// Each operator of the reader but `variable` (weights files; the
+    /// shipped models load in `tests/model_forms.rs`), against values
+    /// worked by hand for x = [[1, 2, 3], [4, 5, 6]].
+    #[test]
+    fn reads_a_graph_of_its_operators_and_runs_it() {
+        let outputs = |body: &str, outs: &str| {
+            let dir = tempfile::tempdir().unwrap();
+            let text = format!(
+                "version 1.0;\nextension tract_registry tract_core;\n\
+                 graph network(x) -> ({outs}) {{\n  x = tract_core_external(shape = [2, 3], datum_type = \"F32\");\n{body}\n}}\n"
+            );
+            std::fs::write(dir.path().join("graph.nnef"), text).unwrap();
+            let plan = nnef_reader()
+                .model_for_path(dir.path())
+                .unwrap()
+                .into_optimized()
+                .unwrap()
+                .into_runnable()
+                .unwrap();
+            let x = Tensor::from_shape(&[2, 3], &[1f32, 2., 3., 4., 5., 6.]).unwrap();
+            plan.run(tvec!(x.into_tvalue()))
+                .unwrap()
+                .iter()
+                .map(|t| {
+                    t.to_plain_array_view::<f32>()
+                        .unwrap()
+                        .iter()
+                        .copied()
+                        .collect()
+                })
+                .collect::<Vec<Vec<f32>>>()
+        };
+        let got = outputs(
+            "  t = transpose(x, axes = [1, 0]);\n  m = matmul(x, t, transposeA = false, transposeB = false);\n\
+             \x20 s = sum_reduce(m, axes = [1]);\n  a = squeeze(s, axes = [1]);\n\
+             \x20 r = reshape(x, shape = [3, 2]);\n  mr = max_reduce(r, axes = [0]);\n  b = squeeze(mr, axes = [0]);\n\
+             \x20 c = rsqrt(square(max(mul(x, 2.0), add(x, 3.0))));",
+            "a, b, c",
+        );
+        assert_eq!(got[0], vec![46.0, 109.0], "x xᵀ summed over rows");
+        assert_eq!(got[1], vec![5.0, 6.0], "max over the rows of x as 3 × 2");
+        let want = [0.25, 0.2, 1.0 / 6.0, 0.125, 0.1, 1.0 / 12.0];
+        for (g, w) in got[2].iter().zip(want) {
+            assert!((g - w).abs() < 1e-6, "{:?} against {want:?}", got[2]);
+        }
     }
 
     #[test]
