@@ -15,7 +15,7 @@
 //! here with tract's "No definition for operator" naming it;
 //! `tests/model_forms.rs` loads every shipped model through this reader
 //! and holds its codes to the ONNX form's. A model exported with a new
-//! operator adds it to [`STDLIB_PRIMITIVES`] or the lists below.
+//! operator adds it to `STDLIB_PRIMITIVES` or the lists below.
 //!
 //! The registrations are tract-nnef 0.23.10's own (`ops/nnef/mod.rs`,
 //! `ops/core/source.rs`, `ops/core/cast.rs`), the two `tract_core` loaders
