@@ -17,14 +17,14 @@ const ROOT: &str = env!("CARGO_MANIFEST_DIR");
 const SENSORS: [&str; 3] = ["front", "back-left", "back-right"];
 
 /// The shipped model's booth identity top-1 by z_I on these recordings
-/// (`models/small-views-sw10` through `pipelines/booth-3-sensors.toml`,
+/// (`models/small-views-sw30` through `pipelines/booth-3-sensors.toml`,
 /// 8 averaged subsets) must not fall below #13's 0.85: measured 0.90 = 54
-/// of 60 (chance 0.10; `small-views-distill` before it 0.88,
-/// `small-views-warm` seeds 1 and 0 0.93, 0.87; `small-views-zeta` 0.92;
-/// the whole-body model 0.32). Recipe chosen on forty validation people,
-/// seed by `scantag train pick` (no labels), the booth / one-sensor split
-/// on validation too, after these were seen (README "Ten times the AE's
-/// spectral weight").
+/// of 60 (chance 0.10; `small-views-sw10` before it 0.90,
+/// `small-views-distill` 0.88, `small-views-warm` seeds 1 and 0 0.93,
+/// 0.87; `small-views-zeta` 0.92; the whole-body model 0.32). Recipe
+/// chosen on forty validation people by a rule written before it ran, seed
+/// 0 by convention (README "Thirty times the AE's spectral weight"), the
+/// booth / one-sensor split on validation too.
 const SHIPPED_BOOTH_TOP1_FLOOR: f64 = 0.85;
 /// The same with one sensor (`pipelines/replay.toml`): measured 0.88 (53
 /// of 60; `small-views-warm` 0.85 / 0.80; `small-views-zeta` 0.80).
@@ -249,13 +249,13 @@ fn identity(pipeline: &str, sensors: usize, model: Option<&str>, subsets: &str) 
 
 /// The shipped models (#13: rendered views, the AE fine-tuned from the
 /// whole-body one and distilled from its codes of whole bodies, z_I tied
-/// to the metric spectrum with ζ = 20000: `small-views-sw10` on the booth,
+/// to the metric spectrum with ζ = 20000: `small-views-sw30` on the booth,
 /// `small-views-distill` with one sensor) with the pipelines' 8 averaged
 /// subsets per frame name more of the ten people than the whole-body
 /// model (`small-bodies`, one subset), on the booth and with one sensor
 /// (measured 0.90 and 0.88 against 0.55 and 0.47), and the averaging
-/// lifts z_I on the booth (0.90 against 0.67 with one subset; X 0.55
-/// against 0.43).
+/// lifts z_I on the booth (0.90 against 0.67 with one subset; X 0.62
+/// against 0.60).
 #[test]
 fn averaged_subsets_and_the_metric_model_name_more_people() {
     let booth = "pipelines/booth-3-sensors.toml";
