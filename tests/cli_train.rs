@@ -443,3 +443,74 @@ fn every_shipped_config_loads_and_bad_keys_name_their_line() {
         "{e}"
     );
 }
+
+/// Differently seeded runs validate on one set (`samples::VALIDATION_SEED`,
+/// #13, session 24): the validation shapes' rendered views are the same
+/// whatever the config's seed, while the training shapes' views follow it.
+/// (Before, both followed it, and `train pick` compared validation sets.)
+#[test]
+fn the_validation_views_are_the_same_for_every_seed() {
+    use scantag::train::config::TrainConfig;
+    use scantag::train::dataset::{Dataset, Split};
+    use scantag::train::samples::{load_samples, validation_samples, TrainingSplit};
+
+    let d = tempfile::tempdir().unwrap();
+    let data = Dataset::open(Path::new(&tiny_bodies(d.path()))).unwrap();
+    let mut cfg = TrainConfig::load(Path::new(&tiny_config(d.path(), 1))).unwrap();
+    cfg.views = Some(toml::from_str("per_body = 1").unwrap());
+    let split =
+        TrainingSplit::of_dataset(&data, cfg.ae.max_shapes, cfg.vae.validation_shapes).unwrap();
+    assert!(split.validation > 0);
+    let views = cfg.views.as_ref();
+    let val = validation_samples(&data, &split, 64, views).unwrap();
+    let val_again = validation_samples(&data, &split, 64, views).unwrap();
+    assert!(val
+        .iter()
+        .all(|s| !s.views.is_empty() && !s.views[0].is_empty()));
+    assert_eq!(
+        val.iter().map(|s| &s.views).collect::<Vec<_>>(),
+        val_again.iter().map(|s| &s.views).collect::<Vec<_>>()
+    );
+    let train_views = |seed: u64| -> Vec<Vec<Vec<[f32; 3]>>> {
+        load_samples(
+            &data,
+            Split::Train,
+            64,
+            0,
+            Some(4),
+            views.map(|v| (v, seed)),
+            false,
+        )
+        .unwrap()
+        .into_iter()
+        .map(|s| s.views)
+        .collect()
+    };
+    assert_ne!(
+        train_views(0),
+        train_views(7),
+        "training views follow the seed"
+    );
+    // What the validation set would be if it followed the seed, as it did:
+    // it differs from one seed to the next, and the shipped rule's set is
+    // neither.
+    let seeded = |seed: u64| -> Vec<Vec<Vec<[f32; 3]>>> {
+        load_samples(
+            &data,
+            Split::Train,
+            64,
+            split.train,
+            Some(split.validation),
+            views.map(|v| (v, seed)),
+            false,
+        )
+        .unwrap()
+        .into_iter()
+        .map(|s| s.views)
+        .collect()
+    };
+    let fixed: Vec<_> = val.into_iter().map(|s| s.views).collect();
+    assert_ne!(seeded(0), seeded(7));
+    assert_ne!(fixed, seeded(0));
+    assert_ne!(fixed, seeded(7));
+}

@@ -24,7 +24,8 @@ use crate::train::eval::RetrievalTruth;
 use crate::train::losses::chamfer_hausdorff;
 use crate::train::nets::Autoencoder;
 use crate::train::samples::{
-    augmented_example, augmented_input, flatten, load_samples, Points, Sample, TrainingSplit,
+    augmented_example, augmented_input, flatten, load_samples, validation_samples, Points, Sample,
+    TrainingSplit, VALIDATION_SEED,
 };
 
 /// Options of one `scantag train ae` run.
@@ -287,7 +288,7 @@ pub(crate) fn evaluate(
     let mut xs: Vec<Vec<f32>> = Vec::with_capacity(test.len());
     let plain = device.clone().inner();
     let valid = model.valid();
-    let mut rng = ChaCha8Rng::seed_from_u64(cfg.seed ^ 0x7e57);
+    let mut rng = ChaCha8Rng::seed_from_u64(VALIDATION_SEED ^ 0x7e57);
     let (mut c, mut h, mut sp) = (0.0, 0.0, 0.0);
     for chunk in test.chunks(cfg.ae.batch) {
         let refs: Vec<&Sample> = chunk.iter().collect();
@@ -356,15 +357,7 @@ pub fn train_ae(run: &AeRun) -> Result<AeSummary> {
     )?;
     // Held out of the training split (the GDVAE's validation bodies too),
     // never the test split: these figures may select settings.
-    let val = load_samples(
-        &data,
-        Split::Train,
-        cfg.ae.surface_points,
-        split.train,
-        Some(split.validation),
-        views,
-        false,
-    )?;
+    let val = validation_samples(&data, &split, cfg.ae.surface_points, cfg.views.as_ref())?;
     if train.len() < cfg.ae.batch {
         return Err(Error::invalid(
             "data",

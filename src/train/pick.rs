@@ -73,6 +73,11 @@ pub struct Candidate {
 struct Comparable {
     weights: ObjectiveWeights,
     validation_shapes: u64,
+    /// What the validation set's views, subsets and noise were drawn with:
+    /// `metrics.validation_seed` (`samples::VALIDATION_SEED` since session
+    /// 24), else the run's own seed — what runs before then used, so
+    /// differently seeded ones were scored on different sets.
+    validation_seed: u64,
     ablation: serde_json::Value,
 }
 
@@ -128,6 +133,7 @@ fn read_candidate(dir: &Path) -> Result<(Candidate, Comparable)> {
         Comparable {
             weights,
             validation_shapes: metrics["validation_shapes"].as_u64().unwrap_or(0),
+            validation_seed: metrics["validation_seed"].as_u64().unwrap_or(cfg.seed),
             ablation: metrics["ablation"].clone(),
         },
     ))
@@ -179,15 +185,22 @@ pub fn rank_runs(dirs: &[PathBuf]) -> Result<Vec<Candidate>> {
                 return Err(Error::invalid(
                     "runs",
                     format!(
-                        "{} and {} do not share one objective (weights {:?} vs {:?}, validation shapes {} vs {}, ablation {} vs {}): their held-out objectives are not comparable",
+                        "{} and {} do not share one objective (weights {:?} vs {:?}, validation shapes {} vs {}, validation set seeded by {:#x} vs {:#x}, ablation {} vs {}): their held-out objectives are not comparable{}",
                         d0.display(),
                         d.display(),
                         c0.weights,
                         cmp.weights,
                         c0.validation_shapes,
                         cmp.validation_shapes,
+                        c0.validation_seed,
+                        cmp.validation_seed,
                         c0.ablation,
-                        cmp.ablation
+                        cmp.ablation,
+                        if c0.validation_seed != cmp.validation_seed {
+                            " (runs trained before session 24 drew their validation views with their own seed; retrain them to rank them)"
+                        } else {
+                            ""
+                        }
                     ),
                 ))
             }
@@ -216,6 +229,7 @@ mod tests {
         std::fs::write(d.join("config.toml"), cfg).unwrap();
         let card = serde_json::json!({"metrics": {
             "selected_epoch": 40, "validation_shapes": shapes,
+            "validation_seed": crate::train::samples::VALIDATION_SEED,
             "ablation": {"no_covariance": false, "no_jacobian": false},
             "vae": {"val_l_v": t.l_v, "val_tc_intra": t.hf[0], "val_kl_dim": t.hf[1],
                     "val_mutual_info": t.hf[2], "val_tc_inter": t.hf[3], "val_spectral": t.spectral,
@@ -251,6 +265,37 @@ mod tests {
         }
         assert_eq!(r[0].dir, b);
         assert_eq!(r[0].epoch, 40);
+    }
+
+    /// Runs from before session 24 (no `validation_seed` in the card) drew
+    /// their validation views with their own seed: two of them with
+    /// different seeds, or one beside a newer run, are refused; a newer
+    /// pair is ranked.
+    #[test]
+    fn runs_scored_on_different_validation_sets_are_refused() {
+        let tmp = tempfile::tempdir().unwrap();
+        let old = |name: &str, seed: u64| {
+            let d = folder(tmp.path(), name, seed, &terms(0.39, 0.25, 1.5), 500);
+            let card = std::fs::read_to_string(d.join("model.json")).unwrap();
+            let mut v: serde_json::Value = serde_json::from_str(&card).unwrap();
+            v["metrics"]
+                .as_object_mut()
+                .unwrap()
+                .remove("validation_seed");
+            std::fs::write(d.join("model.json"), v.to_string()).unwrap();
+            d
+        };
+        let (o0, o1) = (old("o0", 0), old("o1", 1));
+        let e = rank_runs(&[o0.clone(), o1]).unwrap_err().to_string();
+        assert!(
+            e.contains("validation set seeded by 0x0 vs 0x1") && e.contains("before session 24"),
+            "{e}"
+        );
+        let n1 = folder(tmp.path(), "n1", 1, &terms(0.46, 0.23, 1.8), 500);
+        let e = rank_runs(&[o0, n1.clone()]).unwrap_err().to_string();
+        assert!(e.contains("not comparable"), "{e}");
+        let n2 = folder(tmp.path(), "n2", 2, &terms(0.20, 0.26, 1.0), 500);
+        assert_eq!(rank_runs(&[n1.clone(), n2]).unwrap()[0].dir, n1);
     }
 
     #[test]

@@ -28,6 +28,41 @@ pub struct Sample {
     pub views: Vec<Vec<[f32; 3]>>,
 }
 
+/// The seed of everything random about the held-out validation set — its
+/// rendered views, the input subsets and rotations its codes are drawn
+/// with, the noise of the exact HFVAE terms — the same for every run and
+/// every `seed`, so that held-out figures of differently seeded runs are
+/// measured on one set and `scantag train pick` compares models, not
+/// validation sets. (Until session 24 these were seeded by the run's own
+/// seed: each seed had its own validation set, the same in every recipe,
+/// and `pick` ranked seeds 0, 1, 2 in that order for four recipes running.)
+/// The model card records it (`metrics.validation_seed`).
+pub const VALIDATION_SEED: u64 = 0x5641_4c49_4441_5445;
+
+/// The held-out validation shapes of `split` (those after its training
+/// shapes) with `n_t` surface points each, their views (when the run
+/// trains on views) drawn with [`VALIDATION_SEED`], whatever the run's
+/// own seed: both levels validate on exactly these.
+///
+/// # Errors
+/// As [`load_samples`].
+pub fn validation_samples(
+    data: &Dataset,
+    split: &TrainingSplit,
+    n_t: usize,
+    views: Option<&ViewsConfig>,
+) -> Result<Vec<Sample>> {
+    load_samples(
+        data,
+        Split::Train,
+        n_t,
+        split.train,
+        Some(split.validation),
+        views.map(|v| (v, VALIDATION_SEED)),
+        false,
+    )
+}
+
 /// Which shapes of a dataset's training split each level uses: the first
 /// `train` are trained on (both levels), the next `validation` are held
 /// out for per-epoch validation (the AE's held-out Chamfer and spectral

@@ -27,7 +27,7 @@ use crate::train::losses::{
     vae_reconstruction,
 };
 use crate::train::nets::Gdvae;
-use crate::train::samples::{load_samples, TrainingSplit};
+use crate::train::samples::{load_samples, validation_samples, TrainingSplit, VALIDATION_SEED};
 use crate::train::validation::{Validation, VALIDATION_COLUMNS};
 
 /// Options of one `scantag train vae` run.
@@ -179,18 +179,19 @@ pub fn train_vae(run: &VaeRun) -> Result<VaeSummary> {
     let data = Dataset::open(&run.data)?;
     let split = TrainingSplit::of_dataset(&data, cfg.ae.max_shapes, cfg.vae.validation_shapes)?;
     let n_val = split.validation;
-    let mut train = load_samples(
+    let train = load_samples(
         &data,
         Split::Train,
         cfg.ae.surface_points,
         0,
-        Some(split.train + n_val),
+        Some(split.train),
         cfg.views.as_ref().map(|v| (v, cfg.seed)),
         run.progress,
     )?;
     // The validation shapes come after the AE's training shapes: neither
-    // level trains on them.
-    let val = train.split_off(split.train.min(train.len()));
+    // level trains on them. Their views are the same for every seed
+    // (VALIDATION_SEED), so seeded runs are scored on one set.
+    let val = validation_samples(&data, &split, cfg.ae.surface_points, cfg.views.as_ref())?;
     let val_truth = if val.is_empty() || val.iter().any(|s| s.record.phenotype.is_none()) {
         None
     } else {
@@ -216,7 +217,7 @@ pub fn train_vae(run: &VaeRun) -> Result<VaeSummary> {
         )
     };
     let mut codes = encode_epoch(0)?;
-    let mut val_codes = encode_codes(&ae, &val, cfg, 1, 0.0, cfg.seed ^ 0x7e57, &device)?;
+    let mut val_codes = encode_codes(&ae, &val, cfg, 1, 0.0, VALIDATION_SEED ^ 0x7e57, &device)?;
     // The GDVAE works on standardised X (folded back into the graphs on export).
     let x_norm = XNorm::of(&codes.x, cfg.arch.latent);
     x_norm.apply(&mut codes.x);
@@ -383,6 +384,7 @@ pub fn train_vae(run: &VaeRun) -> Result<VaeSummary> {
             "selected_epoch": selected,
             "select": cfg.vae.select,
             "validation_shapes": n_val,
+            "validation_seed": VALIDATION_SEED,
             "vae": log.rows.iter().find(|(e, _)| *e == selected).map(|(e, v)| {
                 let mut m = serde_json::Map::new();
                 m.insert("epoch".into(), (*e).into());

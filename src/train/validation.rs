@@ -156,7 +156,7 @@ impl Validation {
             post.mu().narrow(0, 0, n),
             post.logvar().narrow(0, 0, n),
             &[a.z_r, a.z_e, a.z_i],
-            cfg.seed,
+            crate::train::samples::VALIDATION_SEED,
         )?;
         let mut row = ValidationRow {
             l_v,
