@@ -471,13 +471,14 @@ fn the_validation_views_are_the_same_for_every_seed() {
         val.iter().map(|s| &s.views).collect::<Vec<_>>(),
         val_again.iter().map(|s| &s.views).collect::<Vec<_>>()
     );
-    let train_views = |seed: u64| -> Vec<Vec<Vec<[f32; 3]>>> {
+    // The views of `n` training-split shapes from `skip` on, drawn with `seed`.
+    let views_of = |skip: usize, n: usize, seed: u64| -> Vec<Vec<Vec<[f32; 3]>>> {
         load_samples(
             &data,
             Split::Train,
             64,
-            0,
-            Some(4),
+            skip,
+            Some(n),
             views.map(|v| (v, seed)),
             false,
         )
@@ -487,28 +488,14 @@ fn the_validation_views_are_the_same_for_every_seed() {
         .collect()
     };
     assert_ne!(
-        train_views(0),
-        train_views(7),
+        views_of(0, 4, 0),
+        views_of(0, 4, 7),
         "training views follow the seed"
     );
     // What the validation set would be if it followed the seed, as it did:
     // it differs from one seed to the next, and the shipped rule's set is
     // neither.
-    let seeded = |seed: u64| -> Vec<Vec<Vec<[f32; 3]>>> {
-        load_samples(
-            &data,
-            Split::Train,
-            64,
-            split.train,
-            Some(split.validation),
-            views.map(|v| (v, seed)),
-            false,
-        )
-        .unwrap()
-        .into_iter()
-        .map(|s| s.views)
-        .collect()
-    };
+    let seeded = |seed: u64| views_of(split.train, split.validation, seed);
     let fixed: Vec<_> = val.into_iter().map(|s| s.views).collect();
     assert_ne!(seeded(0), seeded(7));
     assert_ne!(fixed, seeded(0));
