@@ -8,7 +8,7 @@
 //! Why not `tract_nnef::nnef()`: its registries deserialise every operator
 //! tract has — convolutions and pools, FFT (with all of `rustfft`),
 //! LSTM-like scans, einsum forms, quantised ops — and a deserialiser links
-//! the operator it builds: 3.0 + 0.2 MB of the board binary, more than the
+//! the operator it builds: 4.2 of the board binary's 15.2 MB, nearly as much as the
 //! rest of scantag (#16 item 7, BENCHMARKS.md "Embedded binary size").
 //! The patch of `vendor/tract-nnef/VENDORED.md` stops tract linking those
 //! registries on its own. A graph with any other operator fails to load
