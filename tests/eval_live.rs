@@ -22,8 +22,9 @@ const SENSORS: [&str; 3] = ["front", "back-left", "back-right"];
 /// of 60 (chance 0.10; `small-views-sw10` before it 0.90,
 /// `small-views-distill` 0.88, `small-views-warm` seeds 1 and 0 0.93,
 /// 0.87; `small-views-zeta` 0.92; the whole-body model 0.32). Recipe
-/// chosen on forty validation people by a rule written before it ran, seed
-/// 0 by convention (README "Thirty times the AE's spectral weight"), the
+/// (spectral weight 30, 24 GDVAE epochs) chosen on forty validation people
+/// by rules written before each step ran, seed 0 by convention (README
+/// "Thirty times the AE's spectral weight", "Twice the GDVAE epochs"), the
 /// booth / one-sensor split on validation too.
 const SHIPPED_BOOTH_TOP1_FLOOR: f64 = 0.85;
 /// The same with one sensor (`pipelines/replay.toml`): measured 0.88 (53
@@ -254,7 +255,7 @@ fn identity(pipeline: &str, sensors: usize, model: Option<&str>, subsets: &str) 
 /// subsets per frame name more of the ten people than the whole-body
 /// model (`small-bodies`, one subset), on the booth and with one sensor
 /// (measured 0.90 and 0.88 against 0.55 and 0.47), and the averaging
-/// lifts z_I on the booth (0.90 against 0.67 with one subset; X 0.62
+/// lifts z_I on the booth (0.90 against 0.60 with one subset; X 0.62
 /// against 0.60).
 #[test]
 fn averaged_subsets_and_the_metric_model_name_more_people() {
