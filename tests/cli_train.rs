@@ -452,7 +452,9 @@ fn every_shipped_config_loads_and_bad_keys_name_their_line() {
 fn the_validation_views_are_the_same_for_every_seed() {
     use scantag::train::config::TrainConfig;
     use scantag::train::dataset::{Dataset, Split};
-    use scantag::train::samples::{load_samples, validation_samples, TrainingSplit};
+    use scantag::train::samples::{
+        load_samples, validation_samples, TrainingSplit, VALIDATION_SEED,
+    };
 
     let d = tempfile::tempdir().unwrap();
     let data = Dataset::open(Path::new(&tiny_bodies(d.path()))).unwrap();
@@ -463,14 +465,9 @@ fn the_validation_views_are_the_same_for_every_seed() {
     assert!(split.validation > 0);
     let views = cfg.views.as_ref();
     let val = validation_samples(&data, &split, 64, views).unwrap();
-    let val_again = validation_samples(&data, &split, 64, views).unwrap();
     assert!(val
         .iter()
         .all(|s| !s.views.is_empty() && !s.views[0].is_empty()));
-    assert_eq!(
-        val.iter().map(|s| &s.views).collect::<Vec<_>>(),
-        val_again.iter().map(|s| &s.views).collect::<Vec<_>>()
-    );
     // The views of `n` training-split shapes from `skip` on, drawn with `seed`.
     let views_of = |skip: usize, n: usize, seed: u64| -> Vec<Vec<Vec<[f32; 3]>>> {
         load_samples(
@@ -497,6 +494,7 @@ fn the_validation_views_are_the_same_for_every_seed() {
     // neither.
     let seeded = |seed: u64| views_of(split.train, split.validation, seed);
     let fixed: Vec<_> = val.into_iter().map(|s| s.views).collect();
+    assert_eq!(fixed, seeded(VALIDATION_SEED), "drawn with VALIDATION_SEED");
     assert_ne!(seeded(0), seeded(7));
     assert_ne!(fixed, seeded(0));
     assert_ne!(fixed, seeded(7));

@@ -360,17 +360,29 @@ fn the_frames_written_out_reproduce_the_reported_identity() {
         .lines()
         .map(|l| serde_json::from_str(l).unwrap())
         .collect();
+    // A numeric array field of a line, and a figure of the report.
+    let field = |l: &serde_json::Value, k: &str| -> Vec<f64> {
+        l[k].as_array()
+            .unwrap()
+            .iter()
+            .map(|v| v.as_f64().unwrap())
+            .collect()
+    };
+    let reported = |space: &str, figure: &str| -> f64 {
+        r["spaces"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .find(|x| x["space"] == space)
+            .unwrap()[figure]
+            .as_f64()
+            .unwrap()
+    };
     let of = |set: &str| -> Vec<(String, Vec<f64>)> {
         lines
             .iter()
             .filter(|l| l["set"] == set)
-            .map(|l| {
-                let z = l["z_i"].as_array().unwrap();
-                (
-                    l["label"].as_str().unwrap().to_string(),
-                    z.iter().map(|v| v.as_f64().unwrap()).collect(),
-                )
-            })
+            .map(|l| (l["label"].as_str().unwrap().to_string(), field(l, "z_i")))
             .collect()
     };
     let (enrolled, queries) = (of("enrol"), of("query"));
@@ -393,29 +405,15 @@ fn the_frames_written_out_reproduce_the_reported_identity() {
             best.1 == label
         })
         .count();
-    let reported = r["spaces"]
-        .as_array()
-        .unwrap()
-        .iter()
-        .find(|x| x["space"] == "z_i")
-        .unwrap()["identity_top1"]
-        .as_f64()
-        .unwrap();
+    let reported_id = reported("z_i", "identity_top1");
     assert!(
-        (hits as f64 / 60.0 - reported).abs() < 1e-9,
-        "{hits} of 60 recomputed, {reported} reported"
+        (hits as f64 / 60.0 - reported_id).abs() < 1e-9,
+        "{hits} of 60 recomputed, {reported_id} reported"
     );
 
     // E_θ of z_E recomputed from the file's quaternions: the mean over
     // queries of the 3 nearest enrolled frames' pose error (ties to the
     // first), over the mean of all query × enrolled pairs.
-    let field = |l: &serde_json::Value, k: &str| -> Vec<f64> {
-        l[k].as_array()
-            .unwrap()
-            .iter()
-            .map(|v| v.as_f64().unwrap())
-            .collect()
-    };
     let pose = |l: &serde_json::Value| -> Vec<[f64; 4]> {
         l["pose_q"]
             .as_array()
@@ -454,14 +452,7 @@ fn the_frames_written_out_reproduce_the_reported_identity() {
             / 3.0;
         all += en.iter().map(|e| e_theta(&pq, &pose(e))).sum::<f64>() / en.len() as f64;
     }
-    let reported_e = r["spaces"]
-        .as_array()
-        .unwrap()
-        .iter()
-        .find(|x| x["space"] == "z_e")
-        .unwrap()["e_theta"]
-        .as_f64()
-        .unwrap();
+    let reported_e = reported("z_e", "e_theta");
     assert!(
         (top / all - reported_e).abs() < 1e-6,
         "E_θ of z_E {} recomputed, {reported_e} reported",

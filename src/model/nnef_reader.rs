@@ -117,12 +117,13 @@ fn cast_load(builder: &mut ModelBuilder, invocation: &ResolvedInvocation) -> Tra
 mod tests {
     use super::*;
 
-    /// A graph folder (`graph.nnef` alone: no weights) in a temporary dir.
-    fn graph_dir(body: &str) -> tempfile::TempDir {
+    /// A graph folder (`graph.nnef` alone: no weights) in a temporary dir:
+    /// input `x` [2, 3], `body`, outputs `outs`.
+    fn graph_dir(body: &str, outs: &str) -> tempfile::TempDir {
         let dir = tempfile::tempdir().unwrap();
         let text = format!(
             "version 1.0;\nextension tract_registry tract_core;\n\
-             graph network(x) -> (y) {{\n  x = tract_core_external(shape = [2, 3], datum_type = \"F32\");\n{body}\n}}\n"
+             graph network(x) -> ({outs}) {{\n  x = tract_core_external(shape = [2, 3], datum_type = \"F32\");\n{body}\n}}\n"
         );
         std::fs::write(dir.path().join("graph.nnef"), text).unwrap();
         dir
@@ -142,12 +143,7 @@ mod tests {
     #[test]
     fn reads_a_graph_of_its_operators_and_runs_it() {
         let outputs = |body: &str, outs: &str| {
-            let dir = tempfile::tempdir().unwrap();
-            let text = format!(
-                "version 1.0;\nextension tract_registry tract_core;\n\
-                 graph network(x) -> ({outs}) {{\n  x = tract_core_external(shape = [2, 3], datum_type = \"F32\");\n{body}\n}}\n"
-            );
-            std::fs::write(dir.path().join("graph.nnef"), text).unwrap();
+            let dir = graph_dir(body, outs);
             let plan = nnef_reader()
                 .model_for_path(dir.path())
                 .unwrap()
@@ -185,7 +181,7 @@ mod tests {
 
     #[test]
     fn a_tract_core_operator_it_does_not_carry_is_named_in_the_error() {
-        let dir = graph_dir("  y = tract_core_fft(x, axis = 1, inverse = false);");
+        let dir = graph_dir("  y = tract_core_fft(x, axis = 1, inverse = false);", "y");
         let lean = format!(
             "{:#}",
             nnef_reader().model_for_path(dir.path()).unwrap_err()
