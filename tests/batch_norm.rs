@@ -27,27 +27,43 @@ fn values<const D: usize>(t: Tensor<D>) -> Vec<f32> {
     t.into_data().try_to_vec::<f32>().unwrap_or_default()
 }
 
-/// `γ (x − μ) / √(σ² + ε) + β` over dim 1 of `x`, statistics over every
-/// other dim, in plain tensor ops: the reference.
+/// The mean over every dim but 1 of `x`, one value per channel.
+fn channel_means<const D: usize>(x: Tensor<D>) -> Tensor<1> {
+    let c = x.dims()[1];
+    x.swap_dims(0, 1)
+        .reshape([c as i64, -1])
+        .mean_dim(1)
+        .reshape([c])
+}
+
+/// `γ (x − μ) / √(σ² + ε) + β` with per-channel `μ, σ², γ, β` broadcast
+/// along dim 1 of `x`.
+fn normalised<const D: usize>(
+    x: Tensor<D>,
+    [mean, var, gamma, beta]: [Tensor<1>; 4],
+    eps: f64,
+) -> Tensor<D> {
+    let mut per_channel = [1usize; D];
+    per_channel[1] = x.dims()[1];
+    (x - mean.reshape(per_channel)) / (var.reshape(per_channel) + eps).sqrt()
+        * gamma.reshape(per_channel)
+        + beta.reshape(per_channel)
+}
+
+/// The reference: batch statistics over every dim but 1 (the biased
+/// variance of the centred values), then [`normalised`], in plain tensor ops.
 fn reference<const D: usize>(
     x: Tensor<D>,
     gamma: Tensor<1>,
     beta: Tensor<1>,
     eps: f64,
 ) -> Tensor<D> {
-    let dims = x.dims();
-    let c = dims[1];
+    let mean = channel_means(x.clone());
     let mut per_channel = [1usize; D];
-    per_channel[1] = c;
-    let moved = x.clone().swap_dims(0, 1).reshape([c as i64, -1]);
-    let mean = moved.clone().mean_dim(1).reshape(per_channel);
-    let centred = x - mean;
-    let var = (centred.clone() * centred.clone())
-        .swap_dims(0, 1)
-        .reshape([c as i64, -1])
-        .mean_dim(1)
-        .reshape(per_channel);
-    centred / (var + eps).sqrt() * gamma.reshape(per_channel) + beta.reshape(per_channel)
+    per_channel[1] = x.dims()[1];
+    let centred = x.clone() - mean.clone().reshape(per_channel);
+    let var = channel_means(centred.clone() * centred);
+    normalised(x, [mean, var, gamma, beta], eps)
 }
 
 fn check<const D: usize>(shape: [usize; D], offset: f64) {
@@ -103,8 +119,7 @@ fn check<const D: usize>(shape: [usize; D], offset: f64) {
     // inference with them is the reference formula with those statistics.
     let mean = bn.running_mean.value_sync();
     let var = bn.running_var.value_sync();
-    let moved = x0.clone().swap_dims(0, 1).reshape([c as i64, -1]);
-    let batch_mean = moved.clone().mean_dim(1).reshape([c]);
+    let batch_mean = channel_means(x0.clone());
     let d = max_rel_diff(&values(mean.clone()), &values(batch_mean.mul_scalar(0.1)));
     assert!(d < 2e-5, "{shape:?}: running mean differs by {d:e}");
     let plain = device.clone().inner();
@@ -112,12 +127,7 @@ fn check<const D: usize>(shape: [usize; D], offset: f64) {
     let bn = bn.valid();
     let xi = Tensor::<D>::from_data(x0.to_data(), &plain);
     let got = values(bn.forward(xi.clone()));
-    let mut per_channel = [1usize; D];
-    per_channel[1] = c;
-    let want = (xi - on_plain(mean).reshape(per_channel))
-        / (on_plain(var).reshape(per_channel) + eps).sqrt()
-        * on_plain(g0).reshape(per_channel)
-        + on_plain(b0).reshape(per_channel);
+    let want = normalised(xi, [mean, var, g0, b0].map(on_plain), eps);
     let d = max_rel_diff(&got, &values(want));
     assert!(d < 2e-5, "{shape:?}: inference differs by {d:e}");
 }
