@@ -499,3 +499,89 @@ fn the_validation_views_are_the_same_for_every_seed() {
     assert_ne!(fixed, seeded(0));
     assert_ne!(fixed, seeded(7));
 }
+
+/// A shipped config with its network kept and its training cut to the
+/// tiny dataset (one epoch on 32 bodies, 256 surface points).
+fn shrunk_shipped_config(dir: &Path, name: &str) -> String {
+    let text = std::fs::read_to_string(
+        Path::new(env!("CARGO_MANIFEST_DIR"))
+            .join("configs")
+            .join(name),
+    )
+    .unwrap();
+    let mut cfg: toml::Table = toml::from_str(&text).unwrap();
+    let ae = cfg["ae"].as_table_mut().unwrap();
+    ae.insert("surface_points".into(), 256.into());
+    ae.insert("input_points".into(), 64.into());
+    ae.insert("batch".into(), 8.into());
+    ae.insert("epochs".into(), 1.into());
+    ae.insert("max_shapes".into(), 32.into());
+    if ae.contains_key("target_points") {
+        ae.insert("target_points".into(), 64.into());
+    }
+    let vae = cfg["vae"].as_table_mut().unwrap();
+    vae.insert("spectrum_len".into(), 10.into());
+    vae.insert("validation_shapes".into(), 10.into());
+    if let Some(views) = cfg.get_mut("views").and_then(|v| v.as_table_mut()) {
+        views.insert("per_body".into(), 1.into());
+    }
+    let p = dir.join(name);
+    std::fs::write(&p, toml::to_string(&cfg).unwrap()).unwrap();
+    p.to_string_lossy().into_owned()
+}
+
+/// The views configs' own recipe, as their headers print it: the teacher
+/// command, then `--init runs/bodies-ae`. Session 26 found it failing from
+/// a clean clone (the teacher's T-net had trained since `a992b8a`, and
+/// `--init` drops only an identity T-net); this runs every config that
+/// names the teacher, on its real network, for one short epoch each.
+#[test]
+fn the_views_configs_start_from_the_teacher_they_name() {
+    let configs = Path::new(env!("CARGO_MANIFEST_DIR")).join("configs");
+    let teacher_line = |text: &str| -> Option<String> {
+        text.lines()
+            .find(|l| l.starts_with('#') && l.contains("--out runs/bodies-ae"))
+            .and_then(|l| l.split("--config configs/").nth(1))
+            .and_then(|r| r.split_whitespace().next())
+            .map(str::to_owned)
+    };
+    let mut students = Vec::new();
+    let mut teachers = std::collections::BTreeSet::new();
+    for e in std::fs::read_dir(&configs).unwrap() {
+        let p = e.unwrap().path();
+        let text = std::fs::read_to_string(&p).unwrap();
+        if text.contains("--init runs/bodies-ae") {
+            let t = teacher_line(&text)
+                .unwrap_or_else(|| panic!("{}: no teacher command", p.display()));
+            teachers.insert(t);
+            students.push(p.file_name().unwrap().to_string_lossy().into_owned());
+        }
+    }
+    students.sort();
+    assert!(students.len() >= 4, "{students:?}");
+    assert_eq!(teachers.len(), 1, "one teacher for all: {teachers:?}");
+    let teacher_cfg = teachers.into_iter().next().unwrap();
+
+    let d = tempfile::tempdir().unwrap();
+    let data_s = tiny_bodies(d.path());
+    let teacher = d.path().join("teacher").to_string_lossy().into_owned();
+    let cfg = shrunk_shipped_config(d.path(), &teacher_cfg);
+    let o = run(&[
+        "train", "ae", "--config", &cfg, "--data", &data_s, "--out", &teacher,
+    ]);
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    for s in &students {
+        let cfg = shrunk_shipped_config(d.path(), s);
+        let out = d.path().join(s.trim_end_matches(".toml"));
+        let out_s = out.to_string_lossy().into_owned();
+        let o = run(&[
+            "train", "ae", "--config", &cfg, "--data", &data_s, "--out", &out_s, "--init", &teacher,
+        ]);
+        assert!(
+            o.status.success(),
+            "{s} from {teacher_cfg}: {}",
+            String::from_utf8_lossy(&o.stderr)
+        );
+        assert_eq!(epochs_done(&out, "ae"), 1, "{s}");
+    }
+}
