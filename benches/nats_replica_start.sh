@@ -15,7 +15,7 @@ set -euo pipefail
 BIN=$(realpath "$1")
 LOAD=$(realpath "$2")
 ADDS=${3:-100000}
-MODEL=${MODEL:-models/small-views-distill}
+MODEL=${MODEL:-models/small-views-sw30}
 WORK=$(mktemp -d /tmp/nats-replica.XXXXXX)
 PIDS=()
 trap 'for p in "${PIDS[@]}"; do kill "$p" 2>/dev/null || true; done; rm -rf "$WORK"' EXIT

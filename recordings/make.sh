@@ -38,7 +38,7 @@ record front-640x400 40 --extrinsic "$front" --seed 8 --people 1 --hold 20 --wid
 # seed 70), 5 frames per pose; and the gallery pipelines/replay.toml queries,
 # encoded through that pipeline's own preprocessing.
 record enrol-3people 45 --extrinsic "$front" --seed 7 --pose-seed 70 --people 3 --hold 5
-"$scantag" gallery build --model models/small-views-distill --from recordings/enrol-3people.mcap \
+"$scantag" gallery build --model models/small-views-sw30 --from recordings/enrol-3people.mcap \
   --pipeline pipelines/replay.toml --out recordings/3people-enrolled.gallery
 echo "recordings/3people-enrolled.gallery: $(stat -c %s recordings/3people-enrolled.gallery) bytes"
 fi
@@ -70,6 +70,6 @@ fi
 booth enrol 1002
 booth query 1003
 # README command 1's gallery: the ten enrolled through pipelines/replay-ten.toml.
-"$scantag" gallery build --model models/small-views-distill --from recordings/ten-enrol-front.mcap \
+"$scantag" gallery build --model models/small-views-sw30 --from recordings/ten-enrol-front.mcap \
   --pipeline pipelines/replay-ten.toml --out recordings/ten-enrolled.gallery
 echo "recordings/ten-enrolled.gallery: $(stat -c %s recordings/ten-enrolled.gallery) bytes"

@@ -27,8 +27,9 @@ const SENSORS: [&str; 3] = ["front", "back-left", "back-right"];
 /// "Thirty times the AE's spectral weight", "Twice the GDVAE epochs"), the
 /// booth / one-sensor split on validation too.
 const SHIPPED_BOOTH_TOP1_FLOOR: f64 = 0.85;
-/// The same with one sensor (`pipelines/replay.toml`): measured 0.88 (53
-/// of 60; `small-views-warm` 0.85 / 0.80; `small-views-zeta` 0.80).
+/// The same with one sensor (`pipelines/replay.toml`, the same model since
+/// session 26): measured 0.78 (47 of 60; `small-views-distill` 0.88,
+/// `small-views-warm` 0.85 / 0.80; `small-views-zeta` 0.80).
 const SHIPPED_ONE_SENSOR_TOP1_FLOOR: f64 = 0.75;
 
 fn set(name: &str) -> Vec<PathBuf> {
@@ -250,11 +251,11 @@ fn identity(pipeline: &str, sensors: usize, model: Option<&str>, subsets: &str) 
 
 /// The shipped models (#13: rendered views, the AE fine-tuned from the
 /// whole-body one and distilled from its codes of whole bodies, z_I tied
-/// to the metric spectrum with ζ = 20000: `small-views-sw30` on the booth,
-/// `small-views-distill` with one sensor) with the pipelines' 8 averaged
+/// to the metric spectrum with ζ = 20000: `small-views-sw30`, on the booth
+/// and, since session 26, with one sensor) with the pipelines' 8 averaged
 /// subsets per frame name more of the ten people than the whole-body
 /// model (`small-bodies`, one subset), on the booth and with one sensor
-/// (measured 0.90 and 0.88 against 0.55 and 0.47), and the averaging
+/// (measured 0.90 and 0.78 against 0.55 and 0.47), and the averaging
 /// lifts z_I on the booth (0.90 against 0.60 with one subset; X 0.62
 /// against 0.60).
 #[test]
@@ -296,8 +297,9 @@ fn a_recording_per_pipeline_source_or_a_clear_error() {
 /// README command 1 (`scantag run pipelines/replay-ten.toml`): the ten
 /// held-out people tagged by the shipped model against the shipped gallery
 /// of them in other poses. The person match (the nearest mean of a
-/// person's enrolled codes) names the right one in 51 of the 60 frames
-/// (0.85), the nearest shape entry in 53 (0.88; `small-views-warm` 51 and
+/// person's enrolled codes) names the right one in 54 of the 60 frames
+/// (0.90, `small-views-sw30` since session 26), the nearest shape entry in
+/// 47 (0.78; `small-views-distill` 51 and 53, `small-views-warm` 51 and
 /// 48; chance 0.10; the tags' `truth_label` is who it is); this holds both
 /// above 0.65 and the
 /// deterministic replay to one answer.

@@ -463,7 +463,12 @@ fn issue_14_8_runs_that_tag_nothing_exit_non_zero() {
     let tags = String::from_utf8_lossy(&out.stdout).lines().count();
     assert!(tags > 100, "{tags} tags");
     // A gallery made for another model is refused before the run.
-    let text = base.replace("models/small-views-distill", "models/small-digits");
+    let model = "path = \"models/small-views-sw30\"";
+    assert!(
+        base.contains(model),
+        "replay.toml's model moved: update this test"
+    );
+    let text = base.replace(model, "path = \"models/small-digits\"");
     let p = write(d.path(), "mismatch.toml", text.as_bytes());
     assert_clean_error(&scantag_run(&p), "codes of sizes");
 }

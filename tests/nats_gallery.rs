@@ -422,7 +422,7 @@ fn replay_tags(dir: &Path, name: &str, gallery: &str) -> Vec<Value> {
         format!(
             "[[source]]\nurl = \"{root}/recordings/front-3people.mcap\"\n\
              [preprocess]\ncrop = {crop}\nvoxel = 0.01\noutliers = {{ neighbors = 20, std_ratio = 2.0 }}\n\
-             [model]\npath = \"{root}/models/small-views-distill\"\nsubsets = 8\n\
+             [model]\npath = \"{root}/models/small-views-sw30\"\nsubsets = 8\n\
              [gallery]\n{gallery}\nspaces = [\"shape\", \"pose\"]\nk = 3\n\
              [[sink]]\nkind = \"jsonl\"\npath = \"{}\"\nno_timing = true\n",
             out.display()
@@ -446,7 +446,7 @@ fn a_pipeline_asks_the_fleet_and_tags_as_with_the_file() {
     let url = gallery_url(&[&ns[0]], "three");
     let root = Path::new(env!("CARGO_MANIFEST_DIR"));
     let d = replica_of(
-        &root.join("models/small-views-distill"),
+        &root.join("models/small-views-sw30"),
         &url,
         "1",
         &tmp.path().join("d.log"),

@@ -15,10 +15,11 @@ use scantag::pipeline::{run, GallerySource, Mode, PipelineConfig, SinkConfig};
 use scantag::sensor::SourceSpec;
 
 const ROOT: &str = env!("CARGO_MANIFEST_DIR");
-/// Required top-1 same-person rate by shape (chance: 1/3). Measured 0.806,
-/// 145 of 180, with `models/small-views-distill`, the default since
-/// session 22 (chosen on twenty validation people; seed 0, the one
-/// `scantag train pick` ranks first). Before it: `small-views-warm` seed 1
+/// Required top-1 same-person rate by shape (chance: 1/3). Measured 0.817,
+/// 147 of 180, with `models/small-views-sw30`, the default of every
+/// pipeline since session 26 (chosen on forty validation people, README
+/// "One model for both layouts"). Before it: `small-views-distill` 0.806
+/// (session 22), `small-views-warm` seed 1
 /// 0.850, seed 0 0.911 (when this floor was 0.90), `small-views-zeta`
 /// 0.983, the whole-body model of #12 0.583. A regression guard for the
 /// shipped folder, not what chooses it (README "Latent distillation").
@@ -269,8 +270,9 @@ fn run_to_end(cfg: &PipelineConfig) -> scantag::pipeline::RunSummary {
 /// once the new `similarity` and `members` fields are taken out), and
 /// rewritten in session 14 when the file's model became
 /// `models/small-views-metric` with 8 averaged subsets (#13), and in
-/// session 21 for `models/small-views-warm`, and in session 22 for
-/// `models/small-views-distill`. Rewrite with
+/// session 21 for `models/small-views-warm`, in session 22 for
+/// `models/small-views-distill`, and in session 26 for
+/// `models/small-views-sw30`. Rewrite with
 /// `SCANTAG_BLESS=1 cargo test --test pipeline replay_tags_match` after a
 /// change that is meant to move them.
 const GOLDEN_TAGS: &str = "tests/data/replay-tags.jsonl";
@@ -442,7 +444,8 @@ fn replay_is_deterministic_and_lossless() {
         "same-person shape retrieval {rate:.3}, chance 0.333, required {SAME_PERSON_AT_LEAST}"
     );
     // The person match (nearest mean of each person's 15 enrolled codes):
-    // 152 of 180 (0.84) with the shipped model, the same floor.
+    // 148 of 180 (0.82) with the shipped model (`small-views-distill`
+    // 152), the same floor.
     let by_mean = tags
         .iter()
         .filter(|t| t["matches"]["person"][0]["label"] == t["truth_label"])
