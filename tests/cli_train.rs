@@ -37,6 +37,21 @@ fn tiny_config(dir: &Path, ae_epochs: usize) -> String {
         toml::Value::try_from(vec![32]).unwrap(),
     );
     arch.insert("out_points".into(), 64.into());
+    cut_training_to_tiny_bodies(&mut cfg, ae_epochs);
+    let vae = cfg["vae"].as_table_mut().unwrap();
+    vae.insert("batch".into(), 16.into());
+    vae.insert("epochs".into(), 2.into());
+    vae.insert("augment_copies".into(), 1.into());
+    let p = dir.join("tiny.toml");
+    std::fs::write(&p, toml::to_string(&cfg).unwrap()).unwrap();
+    p.to_string_lossy().into_owned()
+}
+
+/// The training settings of `cfg` cut to [`tiny_bodies`]: `ae_epochs` AE
+/// epochs on 32 bodies of 256 surface points (64 in), batches of 8, a
+/// 10-eigenvalue spectrum, and ten training-split bodies after the AE's
+/// 32 for the epoch selection.
+fn cut_training_to_tiny_bodies(cfg: &mut toml::Table, ae_epochs: usize) {
     let ae = cfg["ae"].as_table_mut().unwrap();
     ae.insert("surface_points".into(), 256.into());
     ae.insert("input_points".into(), 64.into());
@@ -44,15 +59,8 @@ fn tiny_config(dir: &Path, ae_epochs: usize) -> String {
     ae.insert("epochs".into(), (ae_epochs as i64).into());
     ae.insert("max_shapes".into(), 32.into());
     let vae = cfg["vae"].as_table_mut().unwrap();
-    vae.insert("batch".into(), 16.into());
-    vae.insert("epochs".into(), 2.into());
-    vae.insert("augment_copies".into(), 1.into());
     vae.insert("spectrum_len".into(), 10.into());
-    // Ten training-split bodies after the AE's 32, for the epoch selection.
     vae.insert("validation_shapes".into(), 10.into());
-    let p = dir.join("tiny.toml");
-    std::fs::write(&p, toml::to_string(&cfg).unwrap()).unwrap();
-    p.to_string_lossy().into_owned()
 }
 
 /// A 48-body dataset (512 surface points, 12 eigenvalues) in `dir/bodies`.
@@ -510,18 +518,11 @@ fn shrunk_shipped_config(dir: &Path, name: &str) -> String {
     )
     .unwrap();
     let mut cfg: toml::Table = toml::from_str(&text).unwrap();
+    cut_training_to_tiny_bodies(&mut cfg, 1);
     let ae = cfg["ae"].as_table_mut().unwrap();
-    ae.insert("surface_points".into(), 256.into());
-    ae.insert("input_points".into(), 64.into());
-    ae.insert("batch".into(), 8.into());
-    ae.insert("epochs".into(), 1.into());
-    ae.insert("max_shapes".into(), 32.into());
     if ae.contains_key("target_points") {
         ae.insert("target_points".into(), 64.into());
     }
-    let vae = cfg["vae"].as_table_mut().unwrap();
-    vae.insert("spectrum_len".into(), 10.into());
-    vae.insert("validation_shapes".into(), 10.into());
     if let Some(views) = cfg.get_mut("views").and_then(|v| v.as_table_mut()) {
         views.insert("per_body".into(), 1.into());
     }
