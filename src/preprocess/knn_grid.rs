@@ -11,7 +11,8 @@
 //! are sorted by cell (radix sort), each cell looks up the point ranges of
 //! its 3×3×3 block once (nine z-columns, each one contiguous slice of the
 //! sorted points, found through a dense table of column starts), and its
-//! points scan only those. A point whose k-th distance is not yet inside
+//! points scan only those (the distance loop itself, vectorised where the
+//! CPU allows, is `knn_kernel`). A point whose k-th distance is not yet inside
 //! the searched block widens its own search ring by ring, and past two
 //! rings (a point far from the rest) asks a kiddo kd-tree built on first
 //! need; so the result is exact for any cloud and the cell size only
@@ -26,6 +27,7 @@ use std::sync::OnceLock;
 
 use kiddo::{ImmutableKdTree, SquaredEuclidean};
 
+use super::knn_kernel::{Axes, Kernel, SLACK};
 use super::radix::radix_sort_pairs;
 
 type KdTree = ImmutableKdTree<f64, 3>;
@@ -37,6 +39,8 @@ struct Grid {
     dims: [i64; 3],
     /// Points in cell order, f64.
     points: Vec<[f64; 3]>,
+    /// The same points, one array per axis (what the distance kernel reads).
+    axes: [Vec<f64>; 3],
     /// Cell key of each sorted point (ascending).
     keys: Vec<u64>,
     /// First sorted position of each (x, y) column, plus one end entry.
@@ -66,6 +70,7 @@ impl Grid {
             cell,
             dims,
             points: Vec::new(),
+            axes: Default::default(),
             keys: Vec::new(),
             column_start: Vec::new(),
             order: Vec::new(),
@@ -80,10 +85,11 @@ impl Grid {
             .collect();
         let max_key = grid.key(dims[0] - 1, dims[1] - 1, dims[2] - 1);
         radix_sort_pairs(&mut pairs, max_key);
-        let points = pairs
+        let points: Vec<[f64; 3]> = pairs
             .iter()
             .map(|&(_, i)| input[i as usize].map(f64::from))
             .collect();
+        let axes = [0, 1, 2].map(|a| points.iter().map(|p| p[a]).collect());
         let columns = (dims[0] * dims[1]) as usize;
         let mut column_start = vec![0u32; columns + 1];
         for &(key, _) in &pairs {
@@ -94,6 +100,7 @@ impl Grid {
         }
         Grid {
             points,
+            axes,
             keys: pairs.iter().map(|p| p.0).collect(),
             column_start,
             order: pairs.iter().map(|p| p.1).collect(),
@@ -109,6 +116,15 @@ impl Grid {
 
     fn key(&self, x: i64, y: i64, z: i64) -> u64 {
         ((x * self.dims[1] + y) * self.dims[2] + z) as u64
+    }
+
+    /// The points at sorted positions `r`, as the kernel reads them.
+    fn axes(&self, r: std::ops::Range<usize>) -> Axes<'_> {
+        Axes {
+            x: &self.axes[0][r.clone()],
+            y: &self.axes[1][r.clone()],
+            z: &self.axes[2][r],
+        }
     }
 
     /// Sorted positions of the points in column (x, y), cells z0..=z1
@@ -158,6 +174,7 @@ struct Best {
     buf: Vec<u64>,
     len: usize,
     k: usize,
+    kernel: Kernel,
     /// A bound on the squared k-th distance: the k-th best after the last
     /// `settle`, or before that the bound the search started with.
     /// Candidates at or beyond it cannot enter.
@@ -165,11 +182,12 @@ struct Best {
 }
 
 impl Best {
-    fn new(k: usize) -> Best {
+    fn new(k: usize, kernel: Kernel) -> Best {
         Best {
             buf: vec![0; 4 * k],
             len: 0,
             k,
+            kernel,
             worst: f64::INFINITY,
         }
     }
@@ -184,20 +202,11 @@ impl Best {
         &self.buf[..self.len]
     }
 
-    fn offer_all(&mut self, q: &[f64; 3], points: &[[f64; 3]]) {
-        // Branch-free: every candidate is written, the length only moves
-        // past those inside the bound (a filter that rejects about half
-        // would otherwise mispredict half the time).
-        let mut len = self.len;
-        self.grow_to(len + points.len());
-        let (buf, worst) = (&mut self.buf[..len + points.len()], self.worst);
-        for p in points {
-            let (dx, dy, dz) = (q[0] - p[0], q[1] - p[1], q[2] - p[2]);
-            let d2 = dx * dx + dy * dy + dz * dz;
-            buf[len] = d2.to_bits();
-            len += usize::from(d2 < worst);
-        }
-        self.len = len;
+    fn offer_all(&mut self, q: &[f64; 3], points: Axes<'_>) {
+        self.grow_to(self.len + points.x.len() + SLACK);
+        self.len = self
+            .kernel
+            .offer(&mut self.buf, self.len, self.worst, q, points);
     }
 
     /// Makes `buf` at least `n` long (it never shrinks).
@@ -236,14 +245,12 @@ impl Best {
         self.len >= self.k && radius > 0.0 && self.worst <= radius * radius
     }
 
-    /// Mean of the distances. (Summed in selection order, not ascending as
-    /// Open3D's `std::accumulate` over a sorted result: the means differ in
-    /// the last bits at most — the tests hold them to 1e-12 of the kd-tree's.)
+    /// Mean of the distances. (Summed in eight lanes, `Kernel::sum_sqrt`,
+    /// not ascending as Open3D's `std::accumulate` over a sorted result:
+    /// the means differ in the last bits at most — the tests hold them to
+    /// 1e-12 of the kd-tree's.)
     fn mean(&self) -> f64 {
-        self.candidates()
-            .iter()
-            .fold(0.0f64, |acc, &d| acc + f64::from_bits(d).sqrt())
-            / self.len.max(1) as f64
+        self.kernel.sum_sqrt(self.candidates()) / self.len.max(1) as f64
     }
 }
 
@@ -294,6 +301,17 @@ fn estimate_cell(points: &[[f32; 3]], k: usize, lo: [f64; 3], hi: [f64; 3]) -> f
 /// included; `k` is clamped to the cloud size), exactly, in input order.
 /// Runs on `threads` threads. Points must be finite.
 pub(crate) fn mean_knn_distances(points: &[[f32; 3]], k: usize, threads: usize) -> Vec<f64> {
+    mean_knn_distances_on(points, k, threads, Kernel::detect())
+}
+
+/// [`mean_knn_distances`] with the distance kernel chosen by the caller
+/// (the tests run both).
+fn mean_knn_distances_on(
+    points: &[[f32; 3]],
+    k: usize,
+    threads: usize,
+    kernel: Kernel,
+) -> Vec<f64> {
     let n = points.len();
     if n == 0 {
         return Vec::new();
@@ -326,7 +344,7 @@ pub(crate) fn mean_knn_distances(points: &[[f32; 3]], k: usize, threads: usize) 
     if let [start, _] = bounds[..] {
         // One share: on the calling thread (no spawn; on a pinned core its
         // CPU time is the caller's).
-        scan_cells(&grid, &fallback, k, start, &mut sorted_out);
+        scan_cells(&grid, &fallback, k, kernel, start, &mut sorted_out);
     } else {
         std::thread::scope(|s| {
             let mut rest: &mut [f64] = &mut sorted_out;
@@ -334,7 +352,7 @@ pub(crate) fn mean_knn_distances(points: &[[f32; 3]], k: usize, threads: usize) 
                 let (mine, tail) = rest.split_at_mut(w[1] - w[0]);
                 rest = tail;
                 let (grid, fallback, start) = (&grid, &fallback, w[0]);
-                s.spawn(move || scan_cells(grid, fallback, k, start, mine));
+                s.spawn(move || scan_cells(grid, fallback, k, kernel, start, mine));
             }
         });
     }
@@ -369,8 +387,15 @@ fn nz(k: usize) -> NonZeroUsize {
 }
 
 /// Means for sorted positions `start..start + out.len()` (whole cells).
-fn scan_cells(grid: &Grid, fallback: &Fallback, k: usize, start: usize, out: &mut [f64]) {
-    let mut best = Best::new(k);
+fn scan_cells(
+    grid: &Grid,
+    fallback: &Fallback,
+    k: usize,
+    kernel: Kernel,
+    start: usize,
+    out: &mut [f64],
+) {
+    let mut best = Best::new(k, kernel);
     let mut ring1: Vec<std::ops::Range<usize>> = Vec::with_capacity(9);
     // The point before and its k-th distance: the k-th neighbour distance
     // is 1-Lipschitz, so d_k(q) ≤ d_k(prev) + |q − prev| bounds the search
@@ -403,7 +428,7 @@ fn scan_cells(grid: &Grid, fallback: &Fallback, k: usize, start: usize, out: &mu
             for first in [guess.min(bound), bound] {
                 best.start(first);
                 for r in &ring1 {
-                    best.offer_all(q, &grid.points[r.clone()]);
+                    best.offer_all(q, grid.axes(r.clone()));
                 }
                 if best.len >= k || first >= bound {
                     break;
@@ -465,11 +490,11 @@ fn offer_shell(grid: &Grid, best: &mut Best, q: &[f64; 3], c: &[i64; 3], r: i64)
                 continue;
             }
             if (x - c[0]).abs() == r || (y - c[1]).abs() == r {
-                best.offer_all(q, &grid.points[grid.column(x, y, c[2] - r, c[2] + r)]);
+                best.offer_all(q, grid.axes(grid.column(x, y, c[2] - r, c[2] + r)));
             } else {
                 for z in [c[2] - r, c[2] + r] {
                     if gxy + gap2(2, z) < best.worst {
-                        best.offer_all(q, &grid.points[grid.column(x, y, z, z)]);
+                        best.offer_all(q, grid.axes(grid.column(x, y, z, z)));
                     }
                 }
             }
@@ -500,6 +525,16 @@ mod tests {
 
     fn assert_same(points: &[[f32; 3]], k: usize, threads: usize) {
         let grid = mean_knn_distances(points, k, threads);
+        // The scalar kernel, the portable twin of the vector one, gives the
+        // same bits (knn_kernel.rs).
+        let scalar = mean_knn_distances_on(points, k, threads, Kernel::Scalar);
+        assert!(
+            grid.iter()
+                .zip(&scalar)
+                .all(|(a, b)| a.to_bits() == b.to_bits()),
+            "k={k}: the {:?} kernel's means differ from the scalar kernel's",
+            Kernel::detect()
+        );
         let tree = kiddo_means(points, k);
         for (i, (a, b)) in grid.iter().zip(&tree).enumerate() {
             assert!(

@@ -7,6 +7,7 @@
 mod crop;
 mod finite;
 mod knn_grid;
+mod knn_kernel;
 mod normalize;
 mod outliers;
 mod radix;
