@@ -445,9 +445,16 @@ fn scan_cells(
                     // the tree not build, the rings go on (slow, exact).
                     let tree = fallback.get_or_init(|| KdTree::new_from_slice(&grid.points).ok());
                     if let Some(tree) = tree {
+                        // `worst` bounds the squared k-th distance (the
+                        // k-th candidate so far, or with fewer than k the
+                        // squared Lipschitz bound): a radius the tree
+                        // prunes with from its first leaf. Inclusive, so
+                        // the k nearest are all inside it.
                         let nn = tree
                             .query(q)
                             .nearest_n::<SquaredEuclidean<f64>>(nz(k))
+                            .within(best.worst)
+                            .unsorted()
                             .execute();
                         best.replace(nn.iter().map(|r| r.distance.to_bits()));
                         best.settle();
