@@ -17,15 +17,15 @@ const ROOT: &str = env!("CARGO_MANIFEST_DIR");
 const SENSORS: [&str; 3] = ["front", "back-left", "back-right"];
 
 /// The shipped model's booth identity top-1 by z_I on these recordings
-/// (`models/small-views-sw30` through `pipelines/booth-3-sensors.toml`,
-/// 8 averaged subsets) must not fall below #13's 0.85: measured 0.90 = 54
-/// of 60 (chance 0.10; `small-views-sw10` before it 0.90,
-/// `small-views-distill` 0.88, `small-views-warm` seeds 1 and 0 0.93,
-/// 0.87; `small-views-zeta` 0.92; the whole-body model 0.32). Recipe
-/// (spectral weight 30, 24 GDVAE epochs) chosen on forty validation people
-/// by rules written before each step ran, seed 0 by convention (README
-/// "Thirty times the AE's spectral weight", "Twice the GDVAE epochs"), the
-/// booth / one-sensor split on validation too.
+/// (`models/small-views-booth` through `pipelines/booth-3-sensors.toml`,
+/// 8 averaged subsets) must not fall below #13's 0.85: measured 0.97 = 58
+/// of 60 (chance 0.10; `small-views-sw30` before it 0.90,
+/// `small-views-sw10` 0.90, `small-views-distill` 0.88,
+/// `small-views-warm` seeds 1 and 0 0.93, 0.87; `small-views-zeta` 0.92;
+/// the whole-body model 0.32). Recipe (every training view a booth fusion)
+/// chosen on forty validation people by a rule written before its seeds
+/// trained, three seeds against `small-views-sw30`'s on the same teacher,
+/// seed 0 shipped (README "Booth views only").
 const SHIPPED_BOOTH_TOP1_FLOOR: f64 = 0.85;
 /// The same with one sensor (`pipelines/replay.toml`, the same model since
 /// session 26): measured 0.78 (47 of 60; `small-views-distill` 0.88,
@@ -251,13 +251,13 @@ fn identity(pipeline: &str, sensors: usize, model: Option<&str>, subsets: &str) 
 
 /// The shipped models (#13: rendered views, the AE fine-tuned from the
 /// whole-body one and distilled from its codes of whole bodies, z_I tied
-/// to the metric spectrum with ζ = 20000: `small-views-sw30`, on the booth
-/// and, since session 26, with one sensor) with the pipelines' 8 averaged
-/// subsets per frame name more of the ten people than the whole-body
-/// model (`small-bodies`, one subset), on the booth and with one sensor
-/// (measured 0.90 and 0.78 against 0.55 and 0.47), and the averaging
-/// lifts z_I on the booth (0.90 against 0.60 with one subset; X 0.62
-/// against 0.60).
+/// to the metric spectrum with ζ = 20000: `small-views-booth` on the booth
+/// since session 27, `small-views-sw30` with one sensor) with the
+/// pipelines' 8 averaged subsets per frame name more of the ten people
+/// than the whole-body model (`small-bodies`, one subset), on the booth
+/// and with one sensor (measured 0.97 and 0.78 against 0.55 and 0.47), and
+/// the averaging lifts z_I on the booth (0.97 against 0.78 with one
+/// subset; X 0.67 against 0.65).
 #[test]
 fn averaged_subsets_and_the_metric_model_name_more_people() {
     let booth = "pipelines/booth-3-sensors.toml";

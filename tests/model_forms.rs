@@ -28,6 +28,7 @@ fn shipped_with_nnef() -> Vec<PathBuf> {
         "small-bodies",
         "small-views-warm",
         "small-views-distill",
+        "small-views-booth",
         "small-views-sw30",
         "small-views-zeta",
     ] {
