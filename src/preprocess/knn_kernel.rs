@@ -113,6 +113,17 @@ fn offer_scalar(buf: &mut [u64], mut len: usize, worst: f64, q: &[f64; 3], p: Ax
     len
 }
 
+/// The mask of the lanes of an 8-wide step at `i` that hold one of `n`
+/// elements: all 8, or the tail's.
+#[cfg(target_arch = "x86_64")]
+fn lanes_from(i: usize, n: usize) -> u8 {
+    if n - i >= 8 {
+        0xff
+    } else {
+        (1u8 << (n - i)) - 1
+    }
+}
+
 /// # Safety
 /// The CPU must have AVX-512F; `buf.len() >= len + p.x.len() + SLACK` and
 /// the three axes are equally long.
@@ -136,12 +147,7 @@ unsafe fn offer_avx512(
     let out = buf.as_mut_ptr().cast::<f64>();
     let mut i = 0;
     while i < n {
-        // The lanes that hold points: all 8, or the tail's.
-        let lanes: __mmask8 = if n - i >= 8 {
-            0xff
-        } else {
-            (1u8 << (n - i)) - 1
-        };
+        let lanes = lanes_from(i, n);
         // SAFETY: masked loads touch only lanes i..min(i + 8, n) of the
         // axes; the store writes buf[len..len + 8], and len ≤ len₀ + i.
         unsafe {
@@ -175,11 +181,7 @@ unsafe fn sqrt_lanes_avx512(d2s: &[u64]) -> [f64; 8] {
     let mut acc = _mm512_setzero_pd();
     let mut i = 0;
     while i < n {
-        let lanes: __mmask8 = if n - i >= 8 {
-            0xff
-        } else {
-            (1u8 << (n - i)) - 1
-        };
+        let lanes = lanes_from(i, n);
         // SAFETY: the masked load touches only d2s[i..min(i + 8, n)]; the
         // lanes past the end read as +0.0, whose root adds nothing.
         let d2 = unsafe { _mm512_maskz_loadu_pd(lanes, d2s.as_ptr().add(i).cast::<f64>()) };
