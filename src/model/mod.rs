@@ -11,6 +11,7 @@ pub mod axis_max;
 pub mod decoder;
 pub mod decoder_weights;
 pub mod encoder;
+mod kernels;
 pub mod latent;
 pub mod nnef_reader;
 #[cfg(feature = "onnx")]

@@ -104,6 +104,7 @@ pub fn load_plan(
 /// tract's optimised plan of `typed`, its max-pools run by
 /// [`AxisMax`](super::axis_max::AxisMax) (the same values, faster).
 fn optimised_plan(typed: TypedModel) -> TractResult<Arc<TypedRunnableModel>> {
+    super::kernels::choose_matmul_kernels();
     let mut optimised = typed.into_optimized()?;
     super::axis_max::use_axis_max(&mut optimised);
     optimised.into_runnable()
