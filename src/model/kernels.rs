@@ -34,11 +34,42 @@ pub(crate) fn choose_matmul_kernels() {
 /// Whether the CPU is AMD's (x86_64 Linux: `/proc/cpuinfo`'s vendor).
 fn is_amd() -> bool {
     cfg!(target_arch = "x86_64")
-        && std::fs::read_to_string("/proc/cpuinfo")
-            .map(|s| {
-                s.lines()
-                    .find(|l| l.starts_with("vendor_id"))
-                    .is_some_and(|l| l.contains("AuthenticAMD"))
-            })
-            .unwrap_or(false)
+        && std::fs::read_to_string("/proc/cpuinfo").is_ok_and(|s| names_amd(&s))
+}
+
+/// Whether a `/proc/cpuinfo` text names AMD as the vendor.
+fn names_amd(cpuinfo: &str) -> bool {
+    cpuinfo
+        .lines()
+        .find(|l| l.starts_with("vendor_id"))
+        .is_some_and(|l| l.contains("AuthenticAMD"))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn reads_the_vendor_line() {
+        assert!(names_amd(
+            "processor\t: 0\nvendor_id\t: AuthenticAMD\ncpu family\t: 25\n"
+        ));
+        assert!(!names_amd("processor\t: 0\nvendor_id\t: GenuineIntel\n"));
+        assert!(!names_amd("model name\t: AuthenticAMD lookalike\n"));
+        assert!(!names_amd(""));
+    }
+
+    /// After the choice tract's ISA knob says what the machine and the
+    /// environment call for: `-avx512f` on AMD with no `TRACT_CPU_ISA` set,
+    /// else whatever the environment says (nothing, on Intel).
+    #[test]
+    fn the_knob_follows_the_vendor_unless_the_user_set_it() {
+        choose_matmul_kernels();
+        let knob = tract_nnef::tract_core::tract_linalg::knobs::TRACT_CPU_ISA.get();
+        match std::env::var("TRACT_CPU_ISA") {
+            Ok(user) => assert_eq!(knob.as_deref(), Some(user.as_str())),
+            Err(_) if is_amd() => assert_eq!(knob.as_deref(), Some("-avx512f")),
+            Err(_) => assert_eq!(knob, None),
+        }
+    }
 }
