@@ -37,9 +37,8 @@ struct Grid {
     origin: [f64; 3],
     cell: f64,
     dims: [i64; 3],
-    /// Points in cell order, f64.
-    points: Vec<[f64; 3]>,
-    /// The same points, one array per axis (what the distance kernel reads).
+    /// Points in cell order, f64, one array per axis (what the distance
+    /// kernel reads; [`Grid::point`] gathers one).
     axes: [Vec<f64>; 3],
     /// Cell key of each sorted point (ascending).
     keys: Vec<u64>,
@@ -69,7 +68,6 @@ impl Grid {
             origin: lo,
             cell,
             dims,
-            points: Vec::new(),
             axes: Default::default(),
             keys: Vec::new(),
             column_start: Vec::new(),
@@ -85,11 +83,12 @@ impl Grid {
             .collect();
         let max_key = grid.key(dims[0] - 1, dims[1] - 1, dims[2] - 1);
         radix_sort_pairs(&mut pairs, max_key);
-        let points: Vec<[f64; 3]> = pairs
-            .iter()
-            .map(|&(_, i)| input[i as usize].map(f64::from))
-            .collect();
-        let axes = [0, 1, 2].map(|a| points.iter().map(|p| p[a]).collect());
+        let axes = [0, 1, 2].map(|a| {
+            pairs
+                .iter()
+                .map(|&(_, i)| f64::from(input[i as usize][a]))
+                .collect()
+        });
         let columns = (dims[0] * dims[1]) as usize;
         let mut column_start = vec![0u32; columns + 1];
         for &(key, _) in &pairs {
@@ -99,7 +98,6 @@ impl Grid {
             column_start[c + 1] += column_start[c];
         }
         Grid {
-            points,
             axes,
             keys: pairs.iter().map(|p| p.0).collect(),
             column_start,
@@ -116,6 +114,11 @@ impl Grid {
 
     fn key(&self, x: i64, y: i64, z: i64) -> u64 {
         ((x * self.dims[1] + y) * self.dims[2] + z) as u64
+    }
+
+    /// The point at sorted position `i`.
+    fn point(&self, i: usize) -> [f64; 3] {
+        [self.axes[0][i], self.axes[1][i], self.axes[2][i]]
     }
 
     /// The points at sorted positions `r`, as the kernel reads them.
@@ -405,7 +408,7 @@ fn scan_cells(
     let mut pos = start;
     while pos < end {
         let cell_end = pos + grid.keys[pos..end].partition_point(|&key| key == grid.keys[pos]);
-        let c = grid.cell_of(&grid.points[pos]);
+        let c = grid.cell_of(&grid.point(pos));
         ring1.clear();
         for x in c[0] - 1..=c[0] + 1 {
             for y in c[1] - 1..=c[1] + 1 {
@@ -413,7 +416,7 @@ fn scan_cells(
             }
         }
         for i in pos..cell_end {
-            let q = &grid.points[i];
+            let q = &grid.point(i);
             let (bound, guess) = prev.map_or((f64::INFINITY, f64::INFINITY), |(p, kth)| {
                 let step =
                     ((q[0] - p[0]).powi(2) + (q[1] - p[1]).powi(2) + (q[2] - p[2]).powi(2)).sqrt();
@@ -443,7 +446,11 @@ fn scan_cells(
                     // A point far from the rest (the outliers this is run
                     // to find): rings grow as r², a tree does not. Should
                     // the tree not build, the rings go on (slow, exact).
-                    let tree = fallback.get_or_init(|| KdTree::new_from_slice(&grid.points).ok());
+                    let tree = fallback.get_or_init(|| {
+                        let points: Vec<[f64; 3]> =
+                            (0..grid.keys.len()).map(|j| grid.point(j)).collect();
+                        KdTree::new_from_slice(&points).ok()
+                    });
                     if let Some(tree) = tree {
                         // `worst` bounds the squared k-th distance (the
                         // k-th candidate so far, or with fewer than k the

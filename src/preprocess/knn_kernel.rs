@@ -8,9 +8,9 @@
 //! The scalar loop's serial length update is what keeps the compiler from
 //! vectorising it; AVX-512's compress instruction does that step for 8
 //! lanes at once. Written here because no crate offers a "filter by a
-//! distance bound into a buffer" kernel, and the loop is a third of the
-//! outlier pass on a live frame (`perf`, BENCHMARKS.md "Pipeline on one
-//! core"). The sums are formed in the same order in both,
+//! distance bound into a buffer" kernel, and `knn_grid::scan_cells`,
+//! where this loop runs, was 35 % of a pinned live replay's samples
+//! (`perf`, BENCHMARKS.md "Pipeline on one core"). The sums are formed in the same order in both,
 //! `(dx² + dy²) + dz²`, with separate multiplies and adds (no fused
 //! multiply-add), so the two agree bit for bit; the tests hold them to
 //! that.
@@ -84,7 +84,7 @@ impl Kernel {
     /// (s3 + s7))`. (The outlier pass's mean of its k distances; a serial
     /// sum was a chain of k dependent adds.)
     pub(super) fn sum_sqrt(self, d2s: &[u64]) -> f64 {
-        let lanes = match self {
+        let s = match self {
             Kernel::Scalar => {
                 let mut lanes = [0.0f64; 8];
                 for (i, &d) in d2s.iter().enumerate() {
@@ -96,7 +96,6 @@ impl Kernel {
             #[cfg(target_arch = "x86_64")]
             Kernel::Avx512 => unsafe { sqrt_lanes_avx512(d2s) },
         };
-        let s = lanes;
         ((s[0] + s[4]) + (s[2] + s[6])) + ((s[1] + s[5]) + (s[3] + s[7]))
     }
 }
