@@ -22,7 +22,7 @@ const SENSORS: [&str; 3] = ["front", "back-left", "back-right"];
 /// of 60 (chance 0.10; `small-views-sw30` before it 0.90,
 /// `small-views-sw10` 0.90, `small-views-distill` 0.88,
 /// `small-views-warm` seeds 1 and 0 0.93, 0.87; `small-views-zeta` 0.92;
-/// the whole-body model 0.32). Recipe (every training view a booth fusion)
+/// today's whole-body `small-bodies` 0.63). Recipe (every training view a booth fusion)
 /// chosen on forty validation people by a rule written before its seeds
 /// trained, three seeds against `small-views-sw30`'s on the same teacher,
 /// seed 0 shipped (README "Booth views only").

@@ -7,8 +7,9 @@
 //! vs onnxruntime"): tract's default choice there, `avx512_mmm_f32_64x3`,
 //! took 1.28–1.30 ms a cloud and 10.0–10.4 ms a batch of 8; without the
 //! AVX-512 kernels 1.07–1.08 and 8.5–8.7 ms (onnxruntime 1.32–1.34 and
-//! 9.4–9.7). On the Xeon of sessions 17–24 the AVX-512 kernels were at or
-//! ahead of onnxruntime, so Intel keeps tract's choice.
+//! 9.4–9.7). On the Xeon of sessions 17–24 the AVX-512 kernels ran the
+//! shipped default in 0.88 / 0.94 of onnxruntime's time (session 22), so
+//! Intel keeps tract's choice.
 //!
 //! tract reads its instruction set once per process (`TRACT_CPU_ISA`
 //! edits it): [`choose_matmul_kernels`] runs before every plan is
