@@ -9,7 +9,9 @@
 use proptest::prelude::*;
 use rand::{Rng, SeedableRng};
 use scantag::gallery::people::people_by_mean;
-use scantag::gallery::{brute_force, store, Dims, Entry, Gallery, Hit, Match, Space};
+use scantag::gallery::{
+    brute_force, store, Dims, Entry, Gallery, Hit, Match, MergeKind, Space, MIN_MINOR_DELTA,
+};
 use scantag::model::Codes;
 
 fn codes<R: Rng>(rng: &mut R, d: Dims, clustered: bool) -> Codes {
@@ -127,8 +129,9 @@ enum Step {
     Add(usize),
     /// Remove the live entry at this position (mod the live count).
     Remove(usize),
-    /// Take a merge job now; it is installed at the next `Install`.
-    TakeMerge,
+    /// Take a merge job now (full or minor); it is installed at the next
+    /// `Install`.
+    TakeMerge(MergeKind),
     /// Install the job taken (if any), after whatever writes came between.
     Install,
     /// Merge inline.
@@ -141,7 +144,8 @@ fn step() -> impl Strategy<Value = Step> {
     prop_oneof![
         4 => (1usize..40).prop_map(Step::Add),
         3 => any::<usize>().prop_map(Step::Remove),
-        1 => Just(Step::TakeMerge),
+        1 => Just(Step::TakeMerge(MergeKind::Full)),
+        2 => Just(Step::TakeMerge(MergeKind::Minor)),
         1 => Just(Step::Install),
         1 => Just(Step::Build),
         2 => Just(Step::Query),
@@ -189,7 +193,7 @@ proptest! {
                         prop_assert_eq!(got, e);
                     }
                 }
-                Step::TakeMerge => job = Some(g.merge_job()),
+                Step::TakeMerge(kind) => job = Some(g.merge_job_of(*kind)),
                 Step::Install => {
                     if let Some(j) = job.take() {
                         g.install(j.run());
@@ -252,6 +256,82 @@ fn a_snapshot_does_not_see_later_writes() {
     assert_eq!(before.len(), 100);
     assert_ne!(g.query(Space::Pose, &q, 1).unwrap()[0].id, "e10");
     assert_eq!(g.len(), 99);
+}
+
+/// The daemon's order of merges: a full one, then minor ones folding the
+/// delta into the recent segment while removes land in all three tiers;
+/// the minor merge drops only the tombstones of entries after the base,
+/// and queries stay exact throughout.
+#[test]
+fn minor_merges_fold_the_delta_and_keep_base_tombstones() {
+    let d = Dims {
+        x: 6,
+        z_r: 4,
+        z_e: 3,
+        z_i: 2,
+    };
+    let mut g = gallery(2000, d, 8, false);
+    g.set_auto_merge(false);
+    g.build_indexes();
+    let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(3);
+    let mut model: Vec<Entry> = g.entries().cloned().collect();
+    let mut add = |g: &mut Gallery, model: &mut Vec<Entry>, n: usize, from: usize| {
+        for i in from..from + n {
+            let e = Entry {
+                id: format!("n{i}"),
+                label: format!("p{}", i % 7),
+                metadata: serde_json::Value::Null,
+                source: String::new(),
+                codes: codes(&mut rng, d, false),
+            };
+            g.add(e.clone()).unwrap();
+            model.push(e);
+        }
+    };
+    add(&mut g, &mut model, MIN_MINOR_DELTA, 0);
+    assert!(g.needs_merge());
+    let job = g.merge_job();
+    assert_eq!(job.kind(), MergeKind::Minor);
+    // A base entry and a delta entry removed while the job runs.
+    g.remove("e5").unwrap();
+    g.remove("n3").unwrap();
+    model.retain(|e| e.id != "e5" && e.id != "n3");
+    assert!(g.install(job.run()));
+    assert_eq!(g.pending(), MIN_MINOR_DELTA + 2, "recent + dead");
+    assert!(!g.needs_merge());
+    // Now in the recent segment: removed, then a second minor merge.
+    g.remove("n10").unwrap();
+    model.retain(|e| e.id != "n10");
+    add(&mut g, &mut model, MIN_MINOR_DELTA, 1000);
+    let job = g.merge_job();
+    assert_eq!(job.kind(), MergeKind::Minor);
+    assert!(g.install(job.run()));
+    // e5 stays dead (its row is still in the base's index); n3 and n10
+    // were dropped with the rebuilt recent segment.
+    assert_eq!(g.pending(), 2 * MIN_MINOR_DELTA - 2 + 1);
+    for space in Space::ALL {
+        let rows: Vec<Vec<f32>> = model.iter().map(|e| space.vector(&e.codes)).collect();
+        for t in 0..20 {
+            let q = space.vector(&codes(&mut rng, d, false));
+            let k = 1 + t % 7;
+            let got = g.query(space, &q, k).unwrap();
+            let want = brute_force(&rows, &q, k);
+            assert_eq!(got.len(), want.len());
+            for (a, b) in got.iter().zip(&want) {
+                assert_eq!(a.distance, b.dist_sq.sqrt(), "{space:?} query {t}");
+            }
+        }
+    }
+    assert_eq!(g.len(), model.len());
+    assert!(g.get("e5").is_none() && g.get("n10").is_none() && g.get("n11").is_some());
+    assert!(
+        g.entries().eq(model.iter()),
+        "entries out of insertion order"
+    );
+    // A full merge folds everything.
+    g.build_indexes();
+    assert_eq!(g.pending(), 0);
+    assert_eq!(g.len(), model.len());
 }
 
 #[test]

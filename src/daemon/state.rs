@@ -5,9 +5,10 @@
 //! gallery (`replica.rs`, feature `nats`) the log is a JetStream stream
 //! instead: a write is published, and applied — here as on every replica —
 //! when the stream delivers it back. A write costs O(log n)
-//! plus the fsync; folding the writes into the indexed segment (a merge)
-//! runs on its own thread, and its result is installed under the writer
-//! lock in O(pending writes).
+//! plus the fsync; folding the writes into an indexed segment (a merge:
+//! minor into the small recent segment, full into the base) runs on its
+//! own thread, and its result is installed under the writer lock in
+//! O(pending writes).
 
 use std::path::{Path, PathBuf};
 use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
@@ -111,6 +112,7 @@ impl Core {
             return;
         }
         let job = g.merge_job();
+        let kind = job.kind();
         let core = self.clone();
         let spawned = std::thread::Builder::new()
             .name("gallery-merge".into())
@@ -123,6 +125,7 @@ impl Core {
                         let installed = w.gallery.install(merged);
                         core.publish(&w.gallery);
                         tracing::debug!(
+                            ?kind,
                             entries = w.gallery.len(),
                             built_s,
                             installed,

@@ -298,30 +298,68 @@ pub struct Gallery {
 /// background merge pays: a 32nd of the segment, at least this many.
 pub const MIN_MERGE_PENDING: usize = 1024;
 
+/// Unindexed entries (the delta) before a *minor* merge folds them into
+/// the recent segment: a quarter of that segment, at least this many. The
+/// delta is scanned by every query, so it is kept to a few hundred rows
+/// where the base's 32nd would let it grow to 31,250 at 1M (#16: at 22k
+/// pending writes the scan, its heaps and sorts took 64 % of the daemon's
+/// samples under a lookup load).
+pub const MIN_MINOR_DELTA: usize = 256;
+
+/// What a merge folds, and into what.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum MergeKind {
+    /// Every live entry into a new base segment (the recent one emptied).
+    Full,
+    /// The recent segment's live entries and the delta into a new recent
+    /// segment: O(entries since the base), the base untouched.
+    Minor,
+}
+
 /// A merge captured from a gallery, to run anywhere ([`MergeJob::run`]) and
 /// hand back with [`Gallery::install`].
 pub struct MergeJob {
     snap: Snapshot,
     through: u64,
+    kind: MergeKind,
 }
 
 /// A finished merge.
 pub struct Merged {
     base_was: Arc<Segment>,
+    recent_was: Arc<Segment>,
     seg: Segment,
     through: u64,
+    kind: MergeKind,
     dead_at_start: Arc<HashSet<u64>>,
 }
 
 impl MergeJob {
-    /// Builds the segment of every entry live when the job was taken.
+    /// What this job folds.
+    pub fn kind(&self) -> MergeKind {
+        self.kind
+    }
+
+    /// Builds the segment of every entry the job folds that was live when
+    /// it was taken.
     pub fn run(self) -> Merged {
-        let items: Vec<(u64, Arc<Entry>)> =
-            self.snap.keyed().map(|(k, e)| (k, e.clone())).collect();
+        let items: Vec<(u64, Arc<Entry>)> = match self.kind {
+            MergeKind::Full => self.snap.keyed().map(|(k, e)| (k, e.clone())).collect(),
+            MergeKind::Minor => self
+                .snap
+                .recent
+                .keyed()
+                .chain(self.snap.delta.iter())
+                .filter(|(k, _)| self.snap.is_live(*k))
+                .map(|(k, e)| (k, e.clone()))
+                .collect(),
+        };
         Merged {
             base_was: self.snap.base.clone(),
+            recent_was: self.snap.recent.clone(),
             seg: Segment::build(self.snap.dims, items),
             through: self.through,
+            kind: self.kind,
             dead_at_start: self.snap.dead.clone(),
         }
     }
@@ -432,17 +470,29 @@ impl Gallery {
         self.snap.get(id)
     }
 
-    /// Writes not yet folded into the indexed segment (adds + removes).
+    /// Writes not yet folded into the base segment (adds + removes).
     pub fn pending(&self) -> usize {
-        self.snap.delta.len() + self.snap.dead.len()
+        self.snap.recent.len() + self.snap.delta.len() + self.snap.dead.len()
     }
 
-    /// Whether a background merge is worth starting: the pending writes
-    /// exceed a 32nd of the segment (at least [`MIN_MERGE_PENDING`]), which
-    /// bounds the delta a query scans while a merge of n entries runs once
-    /// per n/32 writes.
+    /// Whether a background merge is worth starting ([`Gallery::merge_job`]
+    /// then says which): a full one when the writes since the base exceed
+    /// a 32nd of it (at least [`MIN_MERGE_PENDING`]), so a merge of n
+    /// entries runs once per n/32 writes; a minor one when the unindexed
+    /// delta exceeds a quarter of the recent segment (at least
+    /// [`MIN_MINOR_DELTA`]), so a query scans at most that many rows and
+    /// the recent segment is rebuilt a bounded number of times per full
+    /// merge (each 1.25× the last: about five times its final size in all).
     pub fn needs_merge(&self) -> bool {
+        self.full_merge_due() || self.minor_merge_due()
+    }
+
+    fn full_merge_due(&self) -> bool {
         self.pending() >= MIN_MERGE_PENDING.max(self.snap.base.len() / 32)
+    }
+
+    fn minor_merge_due(&self) -> bool {
+        self.snap.delta.len() >= MIN_MINOR_DELTA.max(self.snap.recent.len() / 4)
     }
 
     /// Off: writes never merge inline; the owner runs [`Gallery::merge_job`]
@@ -452,29 +502,60 @@ impl Gallery {
         self.auto_merge = on;
     }
 
-    /// Captures a merge of the gallery as it is now.
+    /// Captures the merge due now: full when [`Gallery::needs_merge`]'s
+    /// full condition holds, else minor.
     pub fn merge_job(&self) -> MergeJob {
+        let kind = if self.full_merge_due() {
+            MergeKind::Full
+        } else {
+            MergeKind::Minor
+        };
+        self.merge_job_of(kind)
+    }
+
+    /// Captures a merge of this kind of the gallery as it is now.
+    pub fn merge_job_of(&self, kind: MergeKind) -> MergeJob {
         MergeJob {
             snap: self.snap.clone(),
             through: self.next_key,
+            kind,
         }
     }
 
-    /// Installs a finished merge: the new segment replaces the old, writes
-    /// made since the job was taken stay pending. Returns false (and
-    /// changes nothing) for a merge taken before another was installed.
+    /// Installs a finished merge: the new segment replaces the old (the
+    /// base, or the recent one), writes made since the job was taken stay
+    /// pending. Returns false (and changes nothing) for a merge taken
+    /// before another was installed.
     pub fn install(&mut self, m: Merged) -> bool {
-        if !Arc::ptr_eq(&m.base_was, &self.snap.base) {
+        if !Arc::ptr_eq(&m.base_was, &self.snap.base)
+            || !Arc::ptr_eq(&m.recent_was, &self.snap.recent)
+        {
             return false;
         }
-        self.snap.base = Arc::new(m.seg);
+        // Tombstones the merge dropped with their entries: all of them
+        // for a full merge; for a minor one, those of entries after the
+        // base (a base entry stays in the base's index, and dead).
+        let recent_from = self.snap.recent_from;
+        let dropped = |k: &u64| match m.kind {
+            MergeKind::Full => m.dead_at_start.contains(k),
+            MergeKind::Minor => *k >= recent_from && m.dead_at_start.contains(k),
+        };
+        let seg = Arc::new(m.seg);
+        match m.kind {
+            MergeKind::Full => {
+                self.snap.base = seg;
+                self.snap.recent = Arc::new(Segment::empty(self.snap.dims));
+                self.snap.recent_from = m.through;
+            }
+            MergeKind::Minor => self.snap.recent = seg,
+        }
         self.snap.delta = self.snap.delta.keys_from(m.through);
-        if !m.dead_at_start.is_empty() {
+        if self.snap.dead.iter().any(dropped) {
             let dead: HashSet<u64> = self
                 .snap
                 .dead
                 .iter()
-                .filter(|k| !m.dead_at_start.contains(k))
+                .filter(|k| !dropped(k))
                 .copied()
                 .collect();
             self.snap.dead = Arc::new(dead);
@@ -487,7 +568,7 @@ impl Gallery {
         if self.pending() == 0 {
             return;
         }
-        let m = self.merge_job().run();
+        let m = self.merge_job_of(MergeKind::Full).run();
         self.install(m);
     }
 

@@ -76,30 +76,7 @@ impl PcaIndex {
         }
         let step = n.div_ceil(COVARIANCE_SAMPLE).max(1);
         let sample: Vec<&[f32]> = flat.chunks_exact(dim).step_by(step).collect();
-        let s = sample.len() as f64;
-        let mut mean = vec![0.0f64; dim];
-        for r in &sample {
-            for (m, v) in mean.iter_mut().zip(*r) {
-                *m += f64::from(*v) / s;
-            }
-        }
-        let mut cov = DMatrix::<f64>::zeros(dim, dim);
-        let mut c = vec![0.0f64; dim];
-        for r in &sample {
-            for (j, v) in r.iter().enumerate() {
-                c[j] = f64::from(*v) - mean[j];
-            }
-            for a in 0..dim {
-                for b in a..dim {
-                    cov[(a, b)] += c[a] * c[b] / s;
-                }
-            }
-        }
-        for a in 0..dim {
-            for b in 0..a {
-                cov[(a, b)] = cov[(b, a)];
-            }
-        }
+        let (mean, cov) = mean_and_covariance(&sample, dim);
         let total: f64 = (0..dim).map(|j| cov[(j, j)]).sum();
         if total <= 0.0 || !total.is_finite() {
             return None;
@@ -235,6 +212,41 @@ impl PcaIndex {
     }
 }
 
+/// Rows of the covariance product taken at once (a block of 2,048 × 256
+/// f64 is 4 MiB).
+const COVARIANCE_BLOCK: usize = 2048;
+
+/// The mean and covariance (divided by the count) of `sample`'s rows, in
+/// f64. The covariance is summed as blocked products `BᵀB` of the centred
+/// rows (nalgebra's matrix product): at 100,000 rows of 256 it took 20 s
+/// of a 29 s daemon start as a triple loop (`perf record`, #16), and any
+/// symmetric estimate serves — exactness does not depend on the basis.
+fn mean_and_covariance(sample: &[&[f32]], dim: usize) -> (Vec<f64>, DMatrix<f64>) {
+    let s = sample.len() as f64;
+    let mut mean = vec![0.0f64; dim];
+    for r in sample {
+        for (m, v) in mean.iter_mut().zip(*r) {
+            *m += f64::from(*v);
+        }
+    }
+    for m in &mut mean {
+        *m /= s;
+    }
+    let mut cov = DMatrix::<f64>::zeros(dim, dim);
+    for block in sample.chunks(COVARIANCE_BLOCK) {
+        let b = DMatrix::<f64>::from_fn(block.len(), dim, |i, j| f64::from(block[i][j]) - mean[j]);
+        cov += b.tr_mul(&b);
+    }
+    cov /= s;
+    // Exactly symmetric for the eigen-solver.
+    for a in 0..dim {
+        for b in 0..a {
+            cov[(a, b)] = cov[(b, a)];
+        }
+    }
+    (mean, cov)
+}
+
 /// `(P(x − μ), ‖residual‖, ‖x − μ‖²)` of one row, in f64 then rounded.
 fn project(x: &[f32], mean: &[f64], basis: &[f64], m: usize) -> (Vec<f32>, f32, f64) {
     let c: Vec<f64> = x.iter().zip(mean).map(|(v, m)| f64::from(*v) - m).collect();
@@ -277,6 +289,31 @@ mod tests {
                     .collect()
             })
             .collect()
+    }
+
+    /// The blocked covariance equals the obvious pairwise sum (over more
+    /// rows than one block, so blocks are added) to 1e-12 relative.
+    #[test]
+    fn blocked_covariance_equals_the_pairwise_sum() {
+        let rows = low_rank(COVARIANCE_BLOCK * 2 + 37, 9, 3, 0.1, 4);
+        let sample: Vec<&[f32]> = rows.iter().map(Vec::as_slice).collect();
+        let (mean, cov) = mean_and_covariance(&sample, 9);
+        let n = rows.len() as f64;
+        for a in 0..9 {
+            let m: f64 = rows.iter().map(|r| f64::from(r[a])).sum::<f64>() / n;
+            assert!((m - mean[a]).abs() <= 1e-12 * m.abs().max(1.0), "mean {a}");
+            for b in 0..9 {
+                let mb: f64 = rows.iter().map(|r| f64::from(r[b])).sum::<f64>() / n;
+                let want: f64 = rows
+                    .iter()
+                    .map(|r| (f64::from(r[a]) - m) * (f64::from(r[b]) - mb))
+                    .sum::<f64>()
+                    / n;
+                let scale = (cov[(a, a)] * cov[(b, b)]).sqrt();
+                assert!((cov[(a, b)] - want).abs() <= 1e-12 * scale, "cov {a},{b}");
+                assert_eq!(cov[(a, b)].to_bits(), cov[(b, a)].to_bits());
+            }
+        }
     }
 
     /// Equal to the brute-force twin, hits and distances bit for bit, for

@@ -12,12 +12,33 @@
 //! key order is insertion order and a segment holds every key up to the
 //! point it was merged at.
 
-use std::collections::HashMap;
+use std::collections::{BinaryHeap, HashMap};
 use std::sync::Arc;
 
-use super::index::{scan_flat, Hit, SpaceIndex};
+use super::hit::dist_sq_within;
+use super::index::SpaceIndex;
 use super::people::SegmentPeople;
 use super::{Dims, Entry, Space};
+
+/// A delta row found by [`Delta::nearest`], ordered by distance then key.
+struct Near<'a>(f32, u64, &'a Arc<Entry>);
+
+impl PartialEq for Near<'_> {
+    fn eq(&self, o: &Self) -> bool {
+        self.cmp(o) == std::cmp::Ordering::Equal
+    }
+}
+impl Eq for Near<'_> {}
+impl PartialOrd for Near<'_> {
+    fn partial_cmp(&self, o: &Self) -> Option<std::cmp::Ordering> {
+        Some(self.cmp(o))
+    }
+}
+impl Ord for Near<'_> {
+    fn cmp(&self, o: &Self) -> std::cmp::Ordering {
+        self.0.total_cmp(&o.0).then(self.1.cmp(&o.1))
+    }
+}
 
 /// Entries per delta chunk.
 pub const CHUNK: usize = 64;
@@ -122,6 +143,11 @@ impl Segment {
         &self.indexes[space_slot(s)]
     }
 
+    /// Every entry with its key, in key order (dead ones included).
+    pub fn keyed(&self) -> impl Iterator<Item = (u64, &Arc<Entry>)> {
+        self.keys.iter().copied().zip(self.entries.iter())
+    }
+
     /// Key of the row holding `id`.
     pub fn find(&self, id: &str) -> Option<(u64, &Arc<Entry>)> {
         let row = *self.by_id.get(id)?;
@@ -192,8 +218,8 @@ impl Delta {
         })
     }
 
-    /// The `k` nearest live entries in `space`: `(hit, key, entry)`, with
-    /// `hit.row` meaningless outside this call.
+    /// The `k` nearest live entries in `space`: `(dist², key, entry)`,
+    /// nearest first, ties by key.
     pub fn nearest(
         &self,
         space: Space,
@@ -202,18 +228,37 @@ impl Delta {
         k: usize,
         live: impl Fn(u64) -> bool,
     ) -> Vec<(f32, u64, &Arc<Entry>)> {
-        let mut out: Vec<(f32, u64, &Arc<Entry>)> = Vec::new();
-        for c in &self.chunks {
-            let hits: Vec<Hit> =
-                scan_flat(&c.rows[space_slot(space)], dim, q, k, |r| live(c.keys[r]));
-            out.extend(
-                hits.into_iter()
-                    .map(|h| (h.dist_sq, c.keys[h.row], &c.entries[h.row])),
-            );
+        // One bounded max-heap over every chunk, so a chunk's rows are only
+        // kept when nearer than the worst of the k kept so far.
+        let mut best: BinaryHeap<Near<'_>> = BinaryHeap::with_capacity(k + 1);
+        if k == 0 || dim == 0 {
+            return Vec::new();
         }
-        out.sort_by(|a, b| a.0.total_cmp(&b.0).then(a.1.cmp(&b.1)));
-        out.truncate(k);
-        out
+        for c in &self.chunks {
+            let rows = &c.rows[space_slot(space)];
+            for (r, row) in rows.chunks_exact(dim).enumerate() {
+                let worst = if best.len() == k {
+                    best.peek().map_or(f32::INFINITY, |n| n.0)
+                } else {
+                    f32::INFINITY
+                };
+                // Keys ascend, so an equal distance loses the tie.
+                let Some(d) = dist_sq_within(row, q, worst) else {
+                    continue;
+                };
+                if !live(c.keys[r]) {
+                    continue;
+                }
+                best.push(Near(d, c.keys[r], &c.entries[r]));
+                if best.len() > k {
+                    best.pop();
+                }
+            }
+        }
+        best.into_sorted_vec()
+            .into_iter()
+            .map(|n| (n.0, n.1, n.2))
+            .collect()
     }
 
     /// The entries with keys from `key` on (what a merge of the keys

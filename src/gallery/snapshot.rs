@@ -1,10 +1,13 @@
-//! A gallery as readers see it: an indexed [`Segment`], the [`Delta`] of
-//! entries added since it was built, and the keys removed since (dead).
+//! A gallery as readers see it: two indexed [`Segment`]s — the base, and
+//! the *recent* segment of entries added since the base was built, small
+//! and rebuilt often — the [`Delta`] of entries added since the recent
+//! segment was built, and the keys removed since the base (dead).
 //! Cloning one is cheap (a few `Arc`s and the delta's chunk list), so the
 //! daemon publishes a fresh snapshot after every write and queries never
-//! wait for a writer. Queries are exact: the segment's index is asked for
+//! wait for a writer. Queries are exact: each segment's index is asked for
 //! more neighbours until enough live ones are found, the delta is scanned,
-//! and the two lists are merged.
+//! and the three lists are merged. Keys order the tiers: every base key is
+//! below `recent_from`, every recent key below every delta key.
 
 use std::collections::{HashMap, HashSet};
 use std::sync::Arc;
@@ -21,6 +24,10 @@ use crate::{Error, Result};
 pub struct Snapshot {
     pub(super) dims: Dims,
     pub(super) base: Arc<Segment>,
+    /// Entries added since the base, indexed (keys ≥ `recent_from`).
+    pub(super) recent: Arc<Segment>,
+    /// The first key not in the base (the base's merge point).
+    pub(super) recent_from: u64,
     pub(super) delta: Delta,
     pub(super) dead: Arc<HashSet<u64>>,
     pub(super) live: usize,
@@ -31,6 +38,8 @@ impl Snapshot {
         Snapshot {
             dims,
             base: Arc::new(Segment::empty(dims)),
+            recent: Arc::new(Segment::empty(dims)),
+            recent_from: 0,
             delta: Delta::default(),
             dead: Arc::default(),
             live: 0,
@@ -59,10 +68,8 @@ impl Snapshot {
     /// Live entries with their keys, in insertion order.
     pub(super) fn keyed(&self) -> impl Iterator<Item = (u64, &Arc<Entry>)> {
         self.base
-            .keys
-            .iter()
-            .copied()
-            .zip(self.base.entries.iter())
+            .keyed()
+            .chain(self.recent.keyed())
             .chain(self.delta.iter())
             .filter(|(k, _)| self.is_live(*k))
     }
@@ -74,9 +81,11 @@ impl Snapshot {
 
     /// The live entry with this id and its key.
     pub(super) fn find(&self, id: &str) -> Option<(u64, &Arc<Entry>)> {
-        if let Some((k, e)) = self.base.find(id) {
-            if self.is_live(k) {
-                return Some((k, e));
+        for seg in [&self.base, &self.recent] {
+            if let Some((k, e)) = seg.find(id) {
+                if self.is_live(k) {
+                    return Some((k, e));
+                }
             }
         }
         self.delta.find(id, |k| self.is_live(k))
@@ -102,15 +111,18 @@ impl Snapshot {
     /// other way round.
     pub fn scan_floats(&self, space: Space) -> usize {
         let dim = self.dims.of(space);
-        let n = self.base.len();
-        let kd = if self.base.index(space).uses_kd_tree() {
-            // Exact kd search visits a growing share of the leaves as the
-            // width grows (measured, random codes, 1M rows: 5-d 5.6 µs,
-            // 12-d 291 µs ≈ 1 % of a 25.6 ms scan): n^(1 − 4/d) rows.
-            (n as f64).powf((1.0 - 4.0 / dim as f64).max(0.0)) as usize
-        } else {
-            n
+        // Exact kd search visits a growing share of the leaves as the
+        // width grows (measured, random codes, 1M rows: 5-d 5.6 µs, 12-d
+        // 291 µs ≈ 1 % of a 25.6 ms scan): n^(1 − 4/d) rows.
+        let seg_rows = |seg: &Segment| {
+            let n = seg.len();
+            if seg.index(space).uses_kd_tree() {
+                (n as f64).powf((1.0 - 4.0 / dim as f64).max(0.0)) as usize
+            } else {
+                n
+            }
         };
+        let kd = seg_rows(&self.base) + seg_rows(&self.recent);
         // `person` also reads the tombstones (their labels' sums are
         // corrected) and searches the means, fewer than the entries.
         let dead = if space == Space::Person {
@@ -161,25 +173,8 @@ impl Snapshot {
                 })
                 .collect());
         }
-        let index = self.base.index(space);
-        // Ask the segment for more neighbours until k of them are live (or
-        // it has no more): removed entries stay in its index until a merge.
-        let mut want = k;
-        let mut found: Vec<(f32, u64, &Arc<Entry>)>;
-        loop {
-            let hits = index.nearest(q, want);
-            let exhausted = hits.len() < want || want >= index.len();
-            found = hits
-                .iter()
-                .map(|h| (h.dist_sq, self.base.keys[h.row], &self.base.entries[h.row]))
-                .filter(|(_, key, _)| self.is_live(*key))
-                .collect();
-            if found.len() >= k || exhausted {
-                break;
-            }
-            want = want.saturating_mul(2).min(index.len());
-        }
-        found.truncate(k);
+        let mut found = self.segment_nearest(&self.base, space, q, k);
+        found.extend(self.segment_nearest(&self.recent, space, q, k));
         found.extend(
             self.delta
                 .nearest(space, self.dims.of(space), q, k, |key| self.is_live(key)),
@@ -197,6 +192,34 @@ impl Snapshot {
             .collect())
     }
 
+    /// The `k` nearest live entries of one segment: `(dist², key, entry)`.
+    fn segment_nearest<'a>(
+        &self,
+        seg: &'a Segment,
+        space: Space,
+        q: &[f32],
+        k: usize,
+    ) -> Vec<(f32, u64, &'a Arc<Entry>)> {
+        let index = seg.index(space);
+        // Ask the segment for more neighbours until k of them are live (or
+        // it has no more): removed entries stay in its index until a merge.
+        let mut want = k;
+        loop {
+            let hits = index.nearest(q, want);
+            let exhausted = hits.len() < want || want >= index.len();
+            let mut found: Vec<(f32, u64, &Arc<Entry>)> = hits
+                .iter()
+                .map(|h| (h.dist_sq, seg.keys[h.row], &seg.entries[h.row]))
+                .filter(|(_, key, _)| self.is_live(*key))
+                .collect();
+            if found.len() >= k || exhausted {
+                found.truncate(k);
+                return found;
+            }
+            want = want.saturating_mul(2).min(index.len());
+        }
+    }
+
     /// The `k` people whose live entries' mean `z_I` is nearest to `q`,
     /// nearest first (see [`super::people`]; `q` already checked).
     fn people_near(&self, q: &[f32], k: usize) -> Vec<Person> {
@@ -210,7 +233,7 @@ impl Snapshot {
         };
         for key in self.dead.iter() {
             let Ok(row) = self.base.keys.binary_search(key) else {
-                continue; // a delta entry: skipped below as not live
+                continue; // a recent or delta entry: skipped below as not live
             };
             let e = &self.base.entries[row];
             let t = touched
@@ -221,7 +244,8 @@ impl Snapshot {
             }
             t.1 = t.1.saturating_sub(1);
         }
-        for (key, e) in self.delta.iter() {
+        // The recent segment's entries count as pending here: it is small.
+        for (key, e) in self.recent.keyed().chain(self.delta.iter()) {
             let t = touched
                 .entry(e.label.as_str())
                 .or_insert_with(|| entry_of(e.label.as_str()));

@@ -6,11 +6,18 @@
 //!     daemon_load adds URL N
 //!         one client adding N entries by codes, one request at a time: each
 //!         acknowledged (durable) before the next is sent; adds/s.
-//!     daemon_load mixed URL THREADS SECONDS WRITE_EVERY
+//!     daemon_load mixed URL THREADS SECONDS WRITE_EVERY [raw|ureq]
 //!         T clients, each sending WRITE_EVERY−1 queries (a random shape or
 //!         pose vector, k = 5) then one add by codes, back to back; query and
 //!         write p50/p99, writes/s; afterwards every acknowledged id is
 //!         fetched (`GET /v1/entries/{id}`) and the missing ones counted.
+//!         `raw` (the default) sends bodies serialised before the clock
+//!         starts over a minimal keep-alive connection (`raw_http.rs`), so
+//!         the clients take little of the cores they share with the daemon;
+//!         `ureq` builds each body as a `serde_json::Value` and sends it
+//!         with ureq (the client of the figures before 2026-12-23). With
+//!         `raw`, `LOOKUP_SPACES=shape,pose` (the default) sets the spaces
+//!         the lookups cycle through (`shape`, `pose` or both).
 //!     daemon_load gen N X,Z_R,Z_E,Z_I SEED > entries.jsonl
 //!         N synthetic entries (random codes of these sizes) for `scantag
 //!         gallery import`, to build a large gallery without a model run.
@@ -25,6 +32,9 @@ use std::time::{Duration, Instant};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use serde_json::{json, Value};
+
+mod raw_http;
+use raw_http::RawConn;
 
 fn agent() -> ureq::Agent {
     ureq::Agent::config_builder()
@@ -208,6 +218,103 @@ fn mixed(url: &str, threads: usize, secs: f64, write_every: usize) {
             })
         })
         .collect();
+    report_mixed(&agent, url, threads, secs, write_every, "ureq", handles);
+}
+
+/// `mixed` with pre-serialised bodies over [`RawConn`]s.
+fn mixed_raw(url: &str, threads: usize, secs: f64, write_every: usize) {
+    let agent = agent();
+    let d = dims_of(&agent, url);
+    let run = format!("{:x}", std::process::id());
+    let spaces_list = std::env::var("LOOKUP_SPACES").unwrap_or_else(|_| "shape,pose".into());
+    let spaces: Vec<String> = spaces_list.split(',').map(str::to_string).collect();
+    // Bodies made before the clock starts: 4,096 lookups and 512 code sets
+    // per client, cycled.
+    let pools: Vec<(Vec<Vec<u8>>, Vec<String>)> = (0..threads)
+        .map(|t| {
+            let mut rng = ChaCha8Rng::seed_from_u64(t as u64 + 7);
+            let lookups = (0..4096)
+                .map(|i| {
+                    let c = codes(&mut rng, d);
+                    let space = spaces[i % spaces.len()].as_str();
+                    let field = match space {
+                        "shape" => "z_i",
+                        "pose" => "z_e",
+                        other => panic!("LOOKUP_SPACES: shape or pose, not {other}"),
+                    };
+                    serde_json::to_vec(&json!({"vector": c[field], "space": space, "k": 5}))
+                        .unwrap()
+                })
+                .collect();
+            let writes = (0..512).map(|_| codes(&mut rng, d).to_string()).collect();
+            (lookups, writes)
+        })
+        .collect();
+    let t_end = Instant::now() + Duration::from_secs_f64(secs);
+    let handles: Vec<_> = pools
+        .into_iter()
+        .enumerate()
+        .map(|(t, (lookups, writes))| {
+            let (url, run) = (url.to_string(), run.clone());
+            std::thread::spawn(move || {
+                let mut conn = RawConn::connect(&url).unwrap();
+                let (mut ql, mut wl, mut acked, mut failed) =
+                    (Vec::new(), Vec::new(), Vec::new(), 0usize);
+                let mut i = 0usize;
+                while Instant::now() < t_end {
+                    let t0 = Instant::now();
+                    if i % write_every == write_every - 1 {
+                        let id = format!("m{run}-{t}-{i}");
+                        let body = format!(
+                            r#"{{"id":"{id}","label":"load","codes":{}}}"#,
+                            writes[(i / write_every) % writes.len()]
+                        );
+                        match conn.request("POST", "/v1/entries", body.as_bytes()) {
+                            Ok((201, _)) => {
+                                wl.push(t0.elapsed().as_secs_f64());
+                                acked.push(id);
+                            }
+                            Ok(_) => failed += 1,
+                            Err(_) => {
+                                failed += 1;
+                                conn = RawConn::connect(&url).unwrap();
+                            }
+                        }
+                    } else {
+                        let (status, _) = conn
+                            .request("POST", "/v1/query", &lookups[i % lookups.len()])
+                            .unwrap();
+                        assert_eq!(status, 200);
+                        ql.push(t0.elapsed().as_secs_f64());
+                    }
+                    i += 1;
+                }
+                (ql, wl, acked, failed)
+            })
+        })
+        .collect();
+    report_mixed(
+        &agent,
+        url,
+        threads,
+        secs,
+        write_every,
+        &format!("raw {spaces_list}"),
+        handles,
+    );
+}
+
+type MixedRun = (Vec<f64>, Vec<f64>, Vec<String>, usize);
+
+fn report_mixed(
+    agent: &ureq::Agent,
+    url: &str,
+    threads: usize,
+    secs: f64,
+    write_every: usize,
+    client: &str,
+    handles: Vec<std::thread::JoinHandle<MixedRun>>,
+) {
     let (mut ql, mut wl, mut acked, mut failed) = (Vec::new(), Vec::new(), Vec::new(), 0);
     for h in handles {
         let (q, w, a, f) = h.join().unwrap();
@@ -229,7 +336,7 @@ fn mixed(url: &str, threads: usize, secs: f64, write_every: usize) {
         .count();
     println!(
         "{}",
-        json!({"mode": "mixed", "threads": threads, "seconds": secs, "write_every": write_every,
+        json!({"mode": "mixed", "client": client, "threads": threads, "seconds": secs, "write_every": write_every,
             "queries": ql.len(), "qps": ql.len() as f64 / secs,
             "query_p50_ms": quantile_ms(&ql, 0.5), "query_p99_ms": quantile_ms(&ql, 0.99),
             "writes": wl.len(), "writes_per_s": wl.len() as f64 / secs,
@@ -255,12 +362,15 @@ fn main() {
     let num = |i: usize, default: f64| args.get(i).and_then(|s| s.parse().ok()).unwrap_or(default);
     match arg(1).as_str() {
         "adds" => adds(&arg(2), num(3, 20_000.0) as usize),
-        "mixed" => mixed(
-            &arg(2),
-            num(3, 4.0) as usize,
-            num(4, 30.0),
-            num(5, 10.0).max(1.0) as usize,
-        ),
+        "mixed" => {
+            let run = if arg(6) == "ureq" { mixed } else { mixed_raw };
+            run(
+                &arg(2),
+                num(3, 4.0) as usize,
+                num(4, 30.0),
+                num(5, 10.0).max(1.0) as usize,
+            )
+        }
         "gen" => {
             let d: Vec<usize> = arg(3).split(',').filter_map(|s| s.parse().ok()).collect();
             assert_eq!(d.len(), 4, "sizes as X,Z_R,Z_E,Z_I");
