@@ -5,15 +5,18 @@
 #      acknowledged (durable) before the next: adds/s;
 #   2. a daemon holding N entries (bulk-imported), 4 clients, 1 write per 10
 #      requests, SECONDS s: query p50/p99, writes/s, and every acknowledged
-#      write fetched afterwards.
+#      write fetched afterwards; once per lookup mix of MIXES (default
+#      "shape shape,pose pose": identity lookups by z_I, half z_I and half
+#      z_E, pose lookups by z_E), each on a fresh copy of the N-entry file.
 #
 #   bash benches/daemon_load.sh SCANTAG DAEMON_LOAD [N] [SECONDS] [ADDS]
 #
 # SCANTAG and DAEMON_LOAD are release binaries (`cargo build --release --bin
 # scantag --example daemon_load`). FORMAT=v1 writes the big gallery with
 # benches/write_v1_gallery.py instead of `scantag gallery import`, for builds
-# from before #16 (which read only v1 files and have no import). Prints one
-# JSON line per figure. Needs python3 (standard library).
+# from before #16 (which read only v1 files and have no import). CLIENT=ureq
+# uses the client of the figures before 2026-12-23 (see the example's doc).
+# Prints one JSON line per figure. Needs python3 (standard library).
 set -euo pipefail
 BIN=$(realpath "$1")
 LOAD=$(realpath "$2")
@@ -53,11 +56,16 @@ if [ "${FORMAT:-v2}" = v1 ]; then
 else
   "$BIN" gallery import "$WORK/entries.jsonl" --out "$WORK/big.gallery" --model "$MODEL" >/dev/null
 fi
-t1=$(date +%s.%N)
-serve "$WORK/big.gallery"
-t2=$(date +%s.%N)
-python3 -c "import json,sys; print(json.dumps({'mode':'setup','entries':int(sys.argv[1]),'import_s':float(sys.argv[3])-float(sys.argv[2]),'daemon_start_s':float(sys.argv[4])-float(sys.argv[3]),'file_bytes':int(sys.argv[5])}))" \
-  "$N" "$t0" "$t1" "$t2" "$(stat -c %s "$WORK/big.gallery")"
-"$LOAD" mixed "$URL" 4 "$SECS" 10
-echo "{\"mode\":\"rss\",\"daemon_peak_rss_kb\":$(awk '/VmHWM/{print $2}' "/proc/$PID/status")}"
-stop
+t_import=$(date +%s.%N)
+for MIX in ${MIXES:-shape shape,pose pose}; do
+  cp "$WORK/big.gallery" "$WORK/run.gallery"
+  t1=$(date +%s.%N)
+  serve "$WORK/run.gallery"
+  t2=$(date +%s.%N)
+  python3 -c "import json,sys; print(json.dumps({'mode':'setup','entries':int(sys.argv[1]),'import_s':float(sys.argv[3])-float(sys.argv[2]),'daemon_start_s':float(sys.argv[5])-float(sys.argv[4]),'file_bytes':int(sys.argv[6])}))" \
+    "$N" "$t0" "$t_import" "$t1" "$t2" "$(stat -c %s "$WORK/big.gallery")"
+  LOOKUP_SPACES=$MIX "$LOAD" mixed "$URL" 4 "$SECS" 10 "${CLIENT:-raw}"
+  echo "{\"mode\":\"rss\",\"lookups\":\"$MIX\",\"daemon_peak_rss_kb\":$(awk '/VmHWM/{print $2}' "/proc/$PID/status")}"
+  stop
+  rm -f "$WORK/run.gallery" "$WORK/run.gallery.wal"
+done

@@ -109,7 +109,12 @@ fn gallery_real_codes(c: &mut Criterion) {
         .unwrap_or(1_000_000usize);
     let mut g = c.benchmark_group("gallery_real_k5");
     g.sample_size(20);
-    for (space, name) in [(Space::Full, "full"), (Space::Ae, "ae")] {
+    for (space, name) in [
+        (Space::Pose, "pose"),
+        (Space::Shape, "shape"),
+        (Space::Full, "full"),
+        (Space::Ae, "ae"),
+    ] {
         let codes: Vec<Vec<f64>> = real
             .entries()
             .map(|e| {
@@ -130,7 +135,7 @@ fn gallery_real_codes(c: &mut Criterion) {
                 .sum::<f64>()
                 / m
         }) + DMatrix::identity(dim, dim) * 1e-9;
-        let l = cov.cholesky().unwrap().l();
+        let l = cov.clone().cholesky().unwrap().l();
         let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(dim as u64);
         let mut draw = || -> Vec<f32> {
             let z = DVector::from_fn(dim, |_, _| StandardNormal.sample(&mut rng));
@@ -138,9 +143,24 @@ fn gallery_real_codes(c: &mut Criterion) {
         };
         let flat: Vec<f32> = (0..n).flat_map(|_| draw()).collect();
         let queries: Vec<Vec<f32>> = (0..16).map(|_| draw()).collect();
-        let idx = SpaceIndex::build_with_pca(dim, flat.clone());
+        // The narrow spaces get their kd-tree, the wide ones a PCA index.
+        let idx = if dim <= scantag::gallery::KD_MAX_DIM {
+            SpaceIndex::build(dim, flat.clone())
+        } else {
+            SpaceIndex::build_with_pca(dim, flat.clone())
+        };
+        let eig = cov.clone().symmetric_eigenvalues();
+        let mut eig: Vec<f64> = eig.iter().copied().collect();
+        eig.sort_by(|a, b| b.total_cmp(a));
+        let total: f64 = eig.iter().sum();
+        let shares: Vec<String> = eig
+            .iter()
+            .take(12)
+            .map(|v| format!("{:.3}", v / total))
+            .collect();
         eprintln!(
-            "{name} ({dim}-d, {n} rows): variance outside 12 components {:?}",
+            "{name} ({dim}-d, {n} rows): variance shares of the first components [{}]; outside 12 components {:?}",
+            shares.join(", "),
             idx.pca_residual_share()
         );
         // Exactness on these very codes, before timing them.

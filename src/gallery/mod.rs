@@ -365,6 +365,82 @@ impl MergeJob {
     }
 }
 
+/// The checks of [`Gallery::add`] against a set of ids.
+fn check_entry(dims: Dims, ids: &HashMap<Arc<str>, u64>, e: &Entry) -> Result<()> {
+    if e.id.is_empty() {
+        return Err(Error::invalid("id", "entry ids must not be empty"));
+    }
+    e.check_limits()?;
+    if ids.contains_key(e.id.as_str()) {
+        return Err(Error::invalid("id", format!("an entry `{}` exists", e.id)));
+    }
+    dims.check(&e.codes)
+}
+
+/// Entries gathered for one index build (a file being loaded, an import),
+/// checked as [`Gallery::add`] checks them and indexed once by
+/// [`BulkLoad::finish`] straight into the base segment. Adding them one by
+/// one would first copy every entry's rows into the delta: at 1M entries
+/// of 256-d X, 1.1 GB written and thrown away during a daemon start (#16).
+pub struct BulkLoad {
+    dims: Dims,
+    ids: HashMap<Arc<str>, u64>,
+    items: Vec<(u64, Arc<Entry>)>,
+}
+
+impl BulkLoad {
+    /// Nothing gathered yet, for codes of these sizes.
+    pub fn new(dims: Dims) -> BulkLoad {
+        BulkLoad {
+            dims,
+            ids: HashMap::new(),
+            items: Vec::new(),
+        }
+    }
+
+    /// Code sizes.
+    pub fn dims(&self) -> Dims {
+        self.dims
+    }
+
+    /// Entries gathered.
+    pub fn len(&self) -> usize {
+        self.items.len()
+    }
+
+    /// True when none are.
+    pub fn is_empty(&self) -> bool {
+        self.items.is_empty()
+    }
+
+    /// Gathers an entry.
+    ///
+    /// # Errors
+    /// As [`Gallery::add`].
+    pub fn push(&mut self, e: Entry) -> Result<()> {
+        check_entry(self.dims, &self.ids, &e)?;
+        let key = self.items.len() as u64;
+        self.ids.insert(Arc::from(e.id.as_str()), key);
+        self.items.push((key, Arc::new(e)));
+        Ok(())
+    }
+
+    /// The gallery of the gathered entries, in their order, indexed.
+    pub fn finish(self) -> Gallery {
+        let n = self.items.len();
+        let mut snap = Snapshot::empty(self.dims);
+        snap.base = Arc::new(Segment::build(self.dims, self.items));
+        snap.recent_from = n as u64;
+        snap.live = n;
+        Gallery {
+            snap,
+            ids: self.ids,
+            next_key: n as u64,
+            auto_merge: true,
+        }
+    }
+}
+
 impl Gallery {
     /// An empty gallery for codes of these sizes.
     pub fn new(dims: Dims) -> Gallery {
@@ -381,14 +457,11 @@ impl Gallery {
     /// # Errors
     /// As [`Gallery::add`], for the first entry that fails.
     pub fn from_entries(dims: Dims, entries: impl IntoIterator<Item = Entry>) -> Result<Gallery> {
-        let mut g = Gallery::new(dims);
-        g.auto_merge = false;
+        let mut bulk = BulkLoad::new(dims);
         for e in entries {
-            g.add(e)?;
+            bulk.push(e)?;
         }
-        g.build_indexes();
-        g.auto_merge = true;
-        Ok(g)
+        Ok(bulk.finish())
     }
 
     /// Code sizes.
@@ -416,14 +489,7 @@ impl Gallery {
     /// # Errors
     /// As [`Gallery::add`].
     pub fn check_new(&self, e: &Entry) -> Result<()> {
-        if e.id.is_empty() {
-            return Err(Error::invalid("id", "entry ids must not be empty"));
-        }
-        e.check_limits()?;
-        if self.ids.contains_key(e.id.as_str()) {
-            return Err(Error::invalid("id", format!("an entry `{}` exists", e.id)));
-        }
-        self.snap.dims.check(&e.codes)
+        check_entry(self.snap.dims, &self.ids, e)
     }
 
     /// Adds an entry.

@@ -15,7 +15,7 @@
 use std::io::Write;
 use std::path::Path;
 
-use super::{Dims, Entry, Gallery};
+use super::{BulkLoad, Dims, Entry, Gallery};
 use crate::error::Location;
 use crate::model::Codes;
 use crate::{Error, Result};
@@ -230,6 +230,11 @@ pub fn save(g: &Gallery, path: &Path) -> Result<()> {
 /// [`Error::Parse`] with the byte offset of the problem, or
 /// [`Error::UnsupportedFormat`] for a file newer than this build reads.
 pub fn from_bytes(path: &Path, b: &[u8]) -> Result<Gallery> {
+    parse(path, b).map(BulkLoad::finish)
+}
+
+/// The entries of a gallery file, checked, not yet indexed.
+fn parse(path: &Path, b: &[u8]) -> Result<BulkLoad> {
     let perr = |off: usize, m: String| Error::parse(path, Location::Byte(off as u64), m);
     if b.len() < 12 || &b[..8] != MAGIC {
         return Err(perr(0, "not a scantag gallery (bad magic)".into()));
@@ -245,7 +250,7 @@ pub fn from_bytes(path: &Path, b: &[u8]) -> Result<Gallery> {
         });
     }
     let mut pos = 12;
-    let mut gallery: Option<Gallery> = None;
+    let mut gallery: Option<BulkLoad> = None;
     let mut skipped = 0u64;
     loop {
         if pos + 5 > b.len() {
@@ -267,10 +272,8 @@ pub fn from_bytes(path: &Path, b: &[u8]) -> Result<Gallery> {
             KIND_DIMS => {
                 let d: Dims = serde_json::from_slice(body)
                     .map_err(|e| perr(pos, format!("dims record: {e}")))?;
-                // Indexed once at the end, not merged per entry.
-                let mut g = Gallery::new(d);
-                g.set_auto_merge(false);
-                gallery = Some(g);
+                // Indexed once at the end.
+                gallery = Some(BulkLoad::new(d));
             }
             KIND_ENTRY | KIND_ENTRY_JSON => {
                 let g = gallery
@@ -281,7 +284,7 @@ pub fn from_bytes(path: &Path, b: &[u8]) -> Result<Gallery> {
                 } else {
                     serde_json::from_slice::<Entry>(body).map_err(|e| e.to_string())
                 };
-                let added = parsed.and_then(|e| g.add(e).map_err(|e| e.to_string()));
+                let added = parsed.and_then(|e| g.push(e).map_err(|e| e.to_string()));
                 if let Err(why) = added {
                     skipped += 1;
                     tracing::warn!(gallery = %path.display(), byte = pos, %why, "skipping an entry record this build does not take");
@@ -297,7 +300,7 @@ pub fn from_bytes(path: &Path, b: &[u8]) -> Result<Gallery> {
                     return Err(perr(pos, format!("checksum mismatch (stored {want:#010x}, computed {got:#010x}): the file is damaged")));
                 }
                 let n = u64::from_le_bytes(body[4..12].try_into().unwrap_or([0; 8]));
-                let mut g = gallery.ok_or_else(|| perr(pos, "no dims record".into()))?;
+                let g = gallery.ok_or_else(|| perr(pos, "no dims record".into()))?;
                 if n != g.len() as u64 + skipped {
                     return Err(perr(
                         pos,
@@ -314,8 +317,6 @@ pub fn from_bytes(path: &Path, b: &[u8]) -> Result<Gallery> {
                         format!("{after} bytes after the end record: the file is damaged or was appended to"),
                     ));
                 }
-                g.build_indexes();
-                g.set_auto_merge(true);
                 return Ok(g);
             }
             _ => {} // unknown record kinds are skipped
@@ -330,5 +331,8 @@ pub fn from_bytes(path: &Path, b: &[u8]) -> Result<Gallery> {
 /// As [`from_bytes`], plus [`Error::Io`].
 pub fn load(path: &Path) -> Result<Gallery> {
     let b = crate::cloud::io::read_input(path, crate::cloud::io::MAX_INPUT_BYTES)?;
-    from_bytes(path, &b)
+    let entries = parse(path, &b)?;
+    // The file's bytes go before the indexes are built: 1.25 GB at 1M.
+    drop(b);
+    Ok(entries.finish())
 }
