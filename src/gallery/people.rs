@@ -8,16 +8,18 @@
 //!
 //! A segment keeps, per label, the sum (f64, in key order) and count of
 //! its entries' `z_I`, and indexes the means like any space (kd-tree or
-//! flat, [`SpaceIndex`]). A query corrects the people the pending writes
-//! touched (a label with an entry in the delta or a tombstone): the
-//! segment's sum, less the tombstoned rows, plus the delta's live rows —
-//! O(pending), whatever the size of the person — and takes every other
-//! person from the index of means. Exact, as a gallery query is.
+//! flat, [`SpaceIndex`]). A query corrects the people the writes since
+//! the base touched (a label in the recent segment, the delta or a
+//! tombstone): the base's sum, plus the recent segment's, less the
+//! tombstoned rows, plus the delta's live rows — O(recent labels, delta
+//! and tombstones), whatever the size of the person — and takes every other
+//! person from the base's index of means. Exact, as a gallery query is.
 //!
 //! [`people_by_mean`] is the slow, obvious twin: group, average, sort. It
 //! is the test oracle and what `eval live` scores frames with. Both sum in
 //! key order in f64, so their means agree to the bit unless a tombstone
-//! was subtracted (then to f64 rounding).
+//! was subtracted or a recent segment's sum added (then to f64
+//! rounding).
 
 use std::collections::HashMap;
 use std::sync::Arc;

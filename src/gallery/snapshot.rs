@@ -231,11 +231,28 @@ impl Snapshot {
             seg.sum_of(label, dim)
                 .map_or((vec![0.0; dim], 0), |(s, n)| (s.to_vec(), n))
         };
+        // The recent segment's people: its sums added to the base's (it
+        // is small, but a person query must not walk its entries).
+        let rp = &self.recent.people;
+        for (row, label) in rp.labels.iter().enumerate() {
+            let t = touched
+                .entry(&**label)
+                .or_insert_with(|| entry_of(&**label));
+            for (s, v) in t.0.iter_mut().zip(&rp.sums[row * dim..(row + 1) * dim]) {
+                *s += v;
+            }
+            t.1 += rp.counts[row];
+        }
         for key in self.dead.iter() {
-            let Ok(row) = self.base.keys.binary_search(key) else {
-                continue; // a recent or delta entry: skipped below as not live
+            // A base or recent row, summed above; a delta entry is skipped
+            // below as not live.
+            let e = if let Ok(row) = self.base.keys.binary_search(key) {
+                &self.base.entries[row]
+            } else if let Ok(row) = self.recent.keys.binary_search(key) {
+                &self.recent.entries[row]
+            } else {
+                continue;
             };
-            let e = &self.base.entries[row];
             let t = touched
                 .entry(e.label.as_str())
                 .or_insert_with(|| entry_of(e.label.as_str()));
@@ -244,8 +261,7 @@ impl Snapshot {
             }
             t.1 = t.1.saturating_sub(1);
         }
-        // The recent segment's entries count as pending here: it is small.
-        for (key, e) in self.recent.keyed().chain(self.delta.iter()) {
+        for (key, e) in self.delta.iter() {
             let t = touched
                 .entry(e.label.as_str())
                 .or_insert_with(|| entry_of(e.label.as_str()));
