@@ -39,6 +39,14 @@ fn codes<R: Rng>(rng: &mut R, d: Dims, clustered: bool) -> Codes {
     }
 }
 
+/// Small code sizes for the write-path tests.
+const SMALL: Dims = Dims {
+    x: 6,
+    z_r: 4,
+    z_e: 3,
+    z_i: 2,
+};
+
 fn gallery(n: usize, d: Dims, seed: u64, clustered: bool) -> Gallery {
     let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(seed);
     let mut g = Gallery::new(d);
@@ -238,12 +246,7 @@ proptest! {
 
 #[test]
 fn a_snapshot_does_not_see_later_writes() {
-    let d = Dims {
-        x: 6,
-        z_r: 4,
-        z_e: 3,
-        z_i: 2,
-    };
+    let d = SMALL;
     let mut g = gallery(100, d, 5, false);
     let before = g.snapshot();
     let q = g.get("e10").unwrap().codes.z_e.clone();
@@ -264,12 +267,7 @@ fn a_snapshot_does_not_see_later_writes() {
 /// and queries stay exact throughout.
 #[test]
 fn minor_merges_fold_the_delta_and_keep_base_tombstones() {
-    let d = Dims {
-        x: 6,
-        z_r: 4,
-        z_e: 3,
-        z_i: 2,
-    };
+    let d = SMALL;
     let mut g = gallery(2000, d, 8, false);
     g.set_auto_merge(false);
     g.build_indexes();
@@ -336,12 +334,7 @@ fn minor_merges_fold_the_delta_and_keep_base_tombstones() {
 
 #[test]
 fn a_stale_merge_is_refused() {
-    let d = Dims {
-        x: 6,
-        z_r: 4,
-        z_e: 3,
-        z_i: 2,
-    };
+    let d = SMALL;
     let mut g = gallery(20, d, 6, false);
     let old = g.merge_job();
     g.build_indexes();
@@ -374,12 +367,7 @@ fn low_dimensional_spaces_use_the_kd_tree_and_high_ones_brute_force() {
 
 #[test]
 fn add_remove_and_validation() {
-    let d = Dims {
-        x: 6,
-        z_r: 4,
-        z_e: 3,
-        z_i: 2,
-    };
+    let d = SMALL;
     let mut g = gallery(10, d, 2, false);
     let e = g.entries().nth(3).unwrap().clone();
     assert!(g.add(e.clone()).is_err(), "duplicate id");
