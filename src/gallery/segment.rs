@@ -228,12 +228,12 @@ impl Delta {
         k: usize,
         live: impl Fn(u64) -> bool,
     ) -> Vec<(f32, u64, &Arc<Entry>)> {
-        // One bounded max-heap over every chunk, so a chunk's rows are only
-        // kept when nearer than the worst of the k kept so far.
-        let mut best: BinaryHeap<Near<'_>> = BinaryHeap::with_capacity(k + 1);
         if k == 0 || dim == 0 {
             return Vec::new();
         }
+        // One bounded max-heap over every chunk, so a chunk's rows are only
+        // kept when nearer than the worst of the k kept so far.
+        let mut best: BinaryHeap<Near<'_>> = BinaryHeap::with_capacity(k + 1);
         for c in &self.chunks {
             let rows = &c.rows[space_slot(space)];
             for (r, row) in rows.chunks_exact(dim).enumerate() {
