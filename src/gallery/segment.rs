@@ -16,29 +16,9 @@ use std::collections::{BinaryHeap, HashMap};
 use std::sync::Arc;
 
 use super::hit::dist_sq_within;
-use super::index::SpaceIndex;
+use super::index::{Hit, SpaceIndex};
 use super::people::SegmentPeople;
 use super::{Dims, Entry, Space};
-
-/// A delta row found by [`Delta::nearest`], ordered by distance then key.
-struct Near<'a>(f32, u64, &'a Arc<Entry>);
-
-impl PartialEq for Near<'_> {
-    fn eq(&self, o: &Self) -> bool {
-        self.cmp(o) == std::cmp::Ordering::Equal
-    }
-}
-impl Eq for Near<'_> {}
-impl PartialOrd for Near<'_> {
-    fn partial_cmp(&self, o: &Self) -> Option<std::cmp::Ordering> {
-        Some(self.cmp(o))
-    }
-}
-impl Ord for Near<'_> {
-    fn cmp(&self, o: &Self) -> std::cmp::Ordering {
-        self.0.total_cmp(&o.0).then(self.1.cmp(&o.1))
-    }
-}
 
 /// Entries per delta chunk.
 pub const CHUNK: usize = 64;
@@ -232,13 +212,15 @@ impl Delta {
             return Vec::new();
         }
         // One bounded max-heap over every chunk, so a chunk's rows are only
-        // kept when nearer than the worst of the k kept so far.
-        let mut best: BinaryHeap<Near<'_>> = BinaryHeap::with_capacity(k + 1);
-        for c in &self.chunks {
+        // kept when nearer than the worst of the k kept so far. A hit's row
+        // is `chunk · CHUNK + row in chunk`: chunks hold at most CHUNK rows
+        // and come in key order, so rows order as keys do (ties by key).
+        let mut best: BinaryHeap<Hit> = BinaryHeap::with_capacity(k + 1);
+        for (ci, c) in self.chunks.iter().enumerate() {
             let rows = &c.rows[space_slot(space)];
             for (r, row) in rows.chunks_exact(dim).enumerate() {
                 let worst = if best.len() == k {
-                    best.peek().map_or(f32::INFINITY, |n| n.0)
+                    best.peek().map_or(f32::INFINITY, |h| h.dist_sq)
                 } else {
                     f32::INFINITY
                 };
@@ -249,7 +231,10 @@ impl Delta {
                 if !live(c.keys[r]) {
                     continue;
                 }
-                best.push(Near(d, c.keys[r], &c.entries[r]));
+                best.push(Hit {
+                    row: ci * CHUNK + r,
+                    dist_sq: d,
+                });
                 if best.len() > k {
                     best.pop();
                 }
@@ -257,7 +242,11 @@ impl Delta {
         }
         best.into_sorted_vec()
             .into_iter()
-            .map(|n| (n.0, n.1, n.2))
+            .map(|h| {
+                let c = &self.chunks[h.row / CHUNK];
+                let r = h.row % CHUNK;
+                (h.dist_sq, c.keys[r], &c.entries[r])
+            })
             .collect()
     }
 
