@@ -302,7 +302,7 @@ pub const MIN_MERGE_PENDING: usize = 1024;
 /// the recent segment: a quarter of that segment, at least this many. The
 /// delta is scanned by every query, so it is kept to a few hundred rows
 /// where the base's 32nd would let it grow to 31,250 at 1M (#16: at 22k
-/// pending writes the scan, its heaps and sorts took 64 % of the daemon's
+/// pending writes the scan, its heaps and sorts took 71 % of the daemon's
 /// samples under a lookup load).
 pub const MIN_MINOR_DELTA: usize = 256;
 
