@@ -173,20 +173,18 @@ pub fn distill_teacher(from: &Path, device: &Device) -> Result<Autoencoder> {
     Ok(load_ae(from, &src, device)?.valid())
 }
 
-/// Builds a `[B, N, 3]` tensor of augmented inputs.
-pub(crate) fn batch_tensor(
+/// The augmented inputs of `samples`, in order (one draw of `rng` each).
+pub(crate) fn augmented_clouds(
     samples: &[&Sample],
     n_s: usize,
     max_deg: f64,
     centering: Centering,
     rng: &mut ChaCha8Rng,
-    device: &Device,
-) -> Result<Tensor<3>> {
-    let clouds = samples
+) -> Result<Vec<Points>> {
+    samples
         .iter()
         .map(|s| augmented_input(s, n_s, max_deg, centering, rng))
-        .collect::<Result<Vec<_>>>()?;
-    Ok(cloud_tensor(&clouds, device))
+        .collect()
 }
 
 /// One step's batch ([`batch_with_target`]).

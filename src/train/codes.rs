@@ -9,7 +9,8 @@ use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 
 use crate::error::Result;
-use crate::train::ae::{batch_tensor, floats};
+use crate::model::Encoder;
+use crate::train::ae::{augmented_clouds, cloud_tensor, floats};
 use crate::train::config::{SpectrumUnits, TrainConfig};
 use crate::train::dataset::ShapeRecord;
 use crate::train::nets::Autoencoder;
@@ -24,15 +25,22 @@ pub struct CodeSet {
     pub x: Vec<f32>,
     /// λ·A targets, `spectrum_len` per code.
     pub spectrum: Vec<f32>,
+    /// The pose teacher's z_E of the same input (`vae.pose_teacher`),
+    /// `z_e` per code; empty without a teacher.
+    pub pose: Vec<f32>,
     /// Codes.
     pub len: usize,
 }
 
 /// Encodes `samples` `copies` times each with the AE (augmented), keeping
-/// the first `n_lambda` eigenvalues (`vae.spectrum_units`) as targets.
+/// the first `n_lambda` eigenvalues (`vae.spectrum_units`) as targets, and
+/// with a `teacher` its z_E of each same augmented input
+/// ([`CodeSet::pose`]).
 ///
 /// # Errors
-/// When a shape has fewer eigenvalues than asked, or cannot be normalised.
+/// When a shape has fewer eigenvalues than asked, or cannot be normalised,
+/// or the teacher fails.
+#[allow(clippy::too_many_arguments)] // the augmentation's settings, each named at the call
 pub fn encode_codes(
     ae: &Autoencoder,
     samples: &[Sample],
@@ -40,6 +48,7 @@ pub fn encode_codes(
     copies: usize,
     max_deg: f64,
     seed: u64,
+    teacher: Option<&Encoder>,
     device: &Device,
 ) -> Result<CodeSet> {
     let plain = device.clone().inner();
@@ -50,15 +59,20 @@ pub fn encode_codes(
     for _ in 0..copies {
         for chunk in samples.chunks(64) {
             let refs: Vec<&Sample> = chunk.iter().collect();
-            let x = batch_tensor(
+            let clouds = augmented_clouds(
                 &refs,
                 cfg.ae.input_points,
                 max_deg,
                 cfg.ae.normalization,
                 &mut rng,
-                &plain,
             )?;
-            let (r, code) = valid.encoder.forward(x);
+            if let Some(t) = teacher {
+                let inputs: Vec<&[[f32; 3]]> = clouds.iter().map(Vec::as_slice).collect();
+                for c in t.encode_batch(&inputs)? {
+                    set.pose.extend(c.z_e);
+                }
+            }
+            let (r, code) = valid.encoder.forward(cloud_tensor(&clouds, &plain));
             set.r.extend(floats(r)?);
             set.x.extend(floats(code)?);
             for s in chunk {
@@ -93,6 +107,17 @@ fn rows(idx: &[usize], width: usize, data: &[f32], device: &Device) -> Tensor<2>
         v.extend_from_slice(&data[i * width..(i + 1) * width]);
     }
     Tensor::from_data(TensorData::new(v, [idx.len(), width]), device)
+}
+
+/// The pose teacher's z_E of the codes `idx` (`[B, z_e]`); `None` without
+/// a teacher.
+pub(crate) fn pose_batch(
+    set: &CodeSet,
+    idx: &[usize],
+    cfg: &TrainConfig,
+    d: &Device,
+) -> Option<Tensor<2>> {
+    (!set.pose.is_empty()).then(|| rows(idx, cfg.arch.z_e, &set.pose, d))
 }
 
 pub(crate) fn batch(set: &CodeSet, idx: &[usize], cfg: &TrainConfig, d: &Device) -> [Tensor<2>; 3] {

@@ -173,6 +173,23 @@ pub struct VaeConfig {
     /// Which epoch's weights are exported.
     #[serde(default)]
     pub select: EpochSelect,
+    /// Pose distillation (#13, session 29): a model folder (a path
+    /// relative to the working directory, as `--data` is) whose encoder,
+    /// frozen and run by tract, gives each training input its z_E: the
+    /// same `input_points` points, rotation and normalisation the AE sees,
+    /// so the teacher must take this config's `ae.input_points`,
+    /// `ae.normalization` and `arch.z_e`. Why: the whole-body
+    /// `models/small-bodies` puts the pose of a rendered view in z_E far
+    /// better than any views model (validation E_θ z_E 0.75 booth, 0.73
+    /// one sensor, against 0.85 and 0.84) while naming few people; a views
+    /// GDVAE that learns its z_E keeps its own z_I. Used when
+    /// `pose_distill > 0`.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub pose_teacher: Option<std::path::PathBuf>,
+    /// The weight of `mean (μ_E − z_E,teacher)²` (over the batch and the
+    /// |z_E| dimensions) in the GDVAE loss; 0 (the default) = off.
+    #[serde(default, skip_serializing_if = "is_zero")]
+    pub pose_distill: f64,
 }
 
 /// The units of the spectrum z_I predicts (`vae.spectrum_units`).
@@ -296,6 +313,15 @@ impl TrainConfig {
         if !(self.ae.distill.is_finite() && self.ae.distill >= 0.0) {
             return Err(Error::invalid("ae.distill", "must be a number ≥ 0"));
         }
+        if !(self.vae.pose_distill.is_finite() && self.vae.pose_distill >= 0.0) {
+            return Err(Error::invalid("vae.pose_distill", "must be a number ≥ 0"));
+        }
+        if self.vae.pose_distill > 0.0 && self.vae.pose_teacher.is_none() {
+            return Err(Error::invalid(
+                "vae.pose_distill",
+                "needs vae.pose_teacher, the model folder whose z_E is learnt",
+            ));
+        }
         if self.vae.select != EpochSelect::Last && self.vae.validation_shapes < 10 {
             return Err(Error::invalid(
                 "vae.validation_shapes",
@@ -346,6 +372,26 @@ mod tests {
         assert_eq!(back.ae.distill, 1.0);
         for bad in [-1.0, f64::NAN] {
             c.ae.distill = bad;
+            assert!(c.validate().is_err(), "{bad}");
+        }
+    }
+
+    /// Pose distillation needs a teacher and a sane weight; off, neither
+    /// key is written, so recorded configs of earlier runs read back the same.
+    #[test]
+    fn pose_distillation_needs_a_teacher() {
+        let mut c = shipped();
+        assert!(!toml::to_string(&c).unwrap().contains("pose_"));
+        c.vae.pose_distill = 100.0;
+        let e = c.validate().unwrap_err().to_string();
+        assert!(e.contains("vae.pose_teacher"), "{e}");
+        c.vae.pose_teacher = Some("models/small-bodies".into());
+        c.validate().unwrap();
+        let back: TrainConfig = toml::from_str(&toml::to_string(&c).unwrap()).unwrap();
+        assert_eq!(back.vae.pose_teacher, c.vae.pose_teacher);
+        assert_eq!(back.vae.pose_distill, 100.0);
+        for bad in [-1.0, f64::NAN, f64::INFINITY] {
+            c.vae.pose_distill = bad;
             assert!(c.validate().is_err(), "{bad}");
         }
     }

@@ -1,6 +1,7 @@
 //! Level two: the GDVAE on the trained AE's latent space (paper §4):
-//! `𝔏 = η L_V + L_HF + L_COV + w_J L_J + ζ L_S`, then export of the model
-//! folder (encoder.onnx, decoder.onnx, model.json).
+//! `𝔏 = η L_V + L_HF + L_COV + w_J L_J + ζ L_S` (+ `w_P L_P`, the pose
+//! distillation of `vae.pose_teacher`, when asked), then export of the
+//! model folder (encoder.onnx, decoder.onnx, model.json).
 
 use std::path::PathBuf;
 use std::sync::atomic::{AtomicBool, Ordering};
@@ -15,9 +16,10 @@ use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 
 use crate::error::{Error, Result};
+use crate::model::Encoder;
 use crate::train::ae::{floats, load_ae};
 use crate::train::checkpoint::{self, CheckpointState};
-use crate::train::codes::{batch, encode_codes};
+use crate::train::codes::{batch, encode_codes, pose_batch};
 use crate::train::config::{Ablation, EpochSelect, TrainConfig};
 use crate::train::dataset::{Dataset, Split};
 use crate::train::eval::RetrievalTruth;
@@ -72,8 +74,9 @@ pub struct VaeSummary {
     pub exported: bool,
 }
 
-/// Loss-term columns of the VAE log (training-batch means).
-pub const LOSS_COLUMNS: [&str; 12] = [
+/// Loss-term columns of the VAE log (training-batch means; `pose_distill`
+/// is NaN without a pose teacher).
+pub const LOSS_COLUMNS: [&str; 13] = [
     "loss",
     "l_v",
     "l_q",
@@ -86,6 +89,7 @@ pub const LOSS_COLUMNS: [&str; 12] = [
     "jac_e_wrt_i",
     "jac_i_wrt_e",
     "spectral",
+    "pose_distill",
 ];
 
 /// Every column of the VAE log: the loss terms, the validation figures
@@ -102,12 +106,15 @@ struct Terms {
     parts: Vec<Tensor<1>>,
 }
 
-/// The GDVAE objective on one batch; `parts` in `LOSS_COLUMNS[1..12]` order.
+/// The GDVAE objective on one batch; `parts` in `LOSS_COLUMNS[1..]` order
+/// (`pose_distill` only with a teacher's `pose`, the `[B, z_e]` targets).
+#[allow(clippy::too_many_arguments)] // the batch's tensors and the run's settings
 fn objective(
     vae: &Gdvae,
     r: Tensor<2>,
     x: Tensor<2>,
     lambda: Tensor<2>,
+    pose: Option<Tensor<2>>,
     cfg: &TrainConfig,
     ablation: Ablation,
     dataset_size: usize,
@@ -143,26 +150,71 @@ fn objective(
         v.gamma_i
     };
     let w_j = if ablation.no_jacobian { 0.0 } else { v.w_j };
-    let total = l_v.clone().mul_scalar(v.eta)
+    let mut total = l_v.clone().mul_scalar(v.eta)
         + hf.weighted(v.beta)
         + cov.clone().mul_scalar(gamma)
         + jac.clone().mul_scalar(w_j)
         + spec.clone().mul_scalar(v.zeta);
-    Terms {
-        total,
-        parts: vec![
-            l_v,
-            l_q,
-            hf.tc_intra,
-            hf.kl_dim,
-            hf.mutual_info,
-            hf.tc_inter,
-            cov,
-            jac,
-            blocks[1].clone(),
-            blocks[2].clone(),
-            spec,
-        ],
+    // L_P: the posterior mean of z_E against the teacher's z_E.
+    let pose_term = pose.map(|t| {
+        let d = mu.clone().narrow(1, a.z_r, a.z_e) - t;
+        (d.clone() * d).mean()
+    });
+    if let Some(p) = &pose_term {
+        total = total + p.clone().mul_scalar(v.pose_distill);
+    }
+    let mut parts = vec![
+        l_v,
+        l_q,
+        hf.tc_intra,
+        hf.kl_dim,
+        hf.mutual_info,
+        hf.tc_inter,
+        cov,
+        jac,
+        blocks[1].clone(),
+        blocks[2].clone(),
+        spec,
+    ];
+    parts.extend(pose_term);
+    Terms { total, parts }
+}
+
+/// Loads the pose teacher (`vae.pose_teacher`) and checks that it takes
+/// the inputs this run's AE takes and gives a z_E of this run's width.
+///
+/// # Errors
+/// [`Error::InvalidParameter`] naming the mismatch; the loader's errors.
+fn pose_teacher(dir: &std::path::Path, cfg: &TrainConfig) -> Result<Encoder> {
+    let t = Encoder::load(dir)?;
+    let c = &t.card;
+    let mismatch = if c.arch.z_e != cfg.arch.z_e {
+        Some(format!(
+            "|z_E| {} (this config: {})",
+            c.arch.z_e, cfg.arch.z_e
+        ))
+    } else if c.input_points != cfg.ae.input_points {
+        Some(format!(
+            "{} input points (this config: {})",
+            c.input_points, cfg.ae.input_points
+        ))
+    } else if c.normalization != cfg.ae.normalization {
+        Some(format!(
+            "normalisation {:?} (this config: {:?})",
+            c.normalization, cfg.ae.normalization
+        ))
+    } else {
+        None
+    };
+    match mismatch {
+        Some(m) => Err(Error::invalid(
+            "vae.pose_teacher",
+            format!("{}: the teacher has {m}", dir.display()),
+        )),
+        None => {
+            tracing::info!(teacher = %dir.display(), weight = cfg.vae.pose_distill, "distilling the teacher's z_E");
+            Ok(t)
+        }
     }
 }
 
@@ -176,6 +228,10 @@ pub fn train_vae(run: &VaeRun) -> Result<VaeSummary> {
     let device = Device::flex().autodiff();
     device.seed(cfg.seed);
     let ae = load_ae(&run.ae, cfg, &device)?;
+    let teacher = match &cfg.vae.pose_teacher {
+        Some(dir) if cfg.vae.pose_distill > 0.0 => Some(pose_teacher(dir, cfg)?),
+        _ => None,
+    };
     let data = Dataset::open(&run.data)?;
     let split = TrainingSplit::of_dataset(&data, cfg.ae.max_shapes, cfg.vae.validation_shapes)?;
     let n_val = split.validation;
@@ -213,11 +269,21 @@ pub fn train_vae(run: &VaeRun) -> Result<VaeSummary> {
             cfg.vae.augment_copies,
             cfg.vae.rotation_deg,
             cfg.seed ^ 0xc0de ^ (epoch as u64).wrapping_mul(0x9e37_79b9_7f4a_7c15),
+            teacher.as_ref(),
             &device,
         )
     };
     let mut codes = encode_epoch(0)?;
-    let mut val_codes = encode_codes(&ae, &val, cfg, 1, 0.0, VALIDATION_SEED ^ 0x7e57, &device)?;
+    let mut val_codes = encode_codes(
+        &ae,
+        &val,
+        cfg,
+        1,
+        0.0,
+        VALIDATION_SEED ^ 0x7e57,
+        None,
+        &device,
+    )?;
     // The GDVAE works on standardised X (folded back into the graphs on export).
     let x_norm = XNorm::of(&codes.x, cfg.arch.latent);
     x_norm.apply(&mut codes.x);
@@ -294,15 +360,20 @@ pub fn train_vae(run: &VaeRun) -> Result<VaeSummary> {
             &format!("vae epoch {}/{}", epoch + 1, cfg.vae.epochs),
             run.progress,
         );
-        let mut sums = [0f64; 12];
+        let mut sums = [0f64; LOSS_COLUMNS.len()];
+        if teacher.is_none() {
+            sums[LOSS_COLUMNS.len() - 1] = f64::NAN;
+        }
         let t0 = Instant::now();
         for bi in 0..nb {
             if run.stop.load(Ordering::Relaxed) {
                 stopped = true;
                 break;
             }
-            let [r, x, l] = batch(&codes, &order[bi * bsz..(bi + 1) * bsz], cfg, &device);
-            let t = objective(&vae, r, x, l, cfg, run.ablation, codes.len);
+            let idx = &order[bi * bsz..(bi + 1) * bsz];
+            let [r, x, l] = batch(&codes, idx, cfg, &device);
+            let pose = pose_batch(&codes, idx, cfg, &device);
+            let t = objective(&vae, r, x, l, pose, cfg, run.ablation, codes.len);
             let total = floats(t.total.clone().detach())?[0] as f64;
             if !total.is_finite() {
                 return Err(Error::invalid(
@@ -394,6 +465,7 @@ pub fn train_vae(run: &VaeRun) -> Result<VaeSummary> {
                 m
             }),
             "ablation": run.ablation,
+            "pose_teacher": teacher.as_ref().map(|t| t.dir.display().to_string()),
         });
         crate::train::export::write_model_folder(
             &run.out,
@@ -422,4 +494,106 @@ pub fn train_vae(run: &VaeRun) -> Result<VaeSummary> {
         loss: log.last("loss").unwrap_or(f64::NAN),
         exported,
     })
+}
+
+#[cfg(test)]
+#[allow(clippy::unwrap_used)]
+mod tests {
+    use super::*;
+
+    fn booth_config() -> TrainConfig {
+        let root = std::path::Path::new(env!("CARGO_MANIFEST_DIR"));
+        TrainConfig::load(&root.join("configs/small-views-booth.toml")).unwrap()
+    }
+
+    /// L_P against its definition: 0 when the targets are the posterior
+    /// means of z_E, δ² when every target is off by δ, and it enters the
+    /// total with its weight (the same posterior noise: the device is
+    /// re-seeded; the Jacobian probes' draws differ, a few 1e-5 of w_J);
+    /// without targets the term is absent.
+    #[test]
+    fn pose_distillation_is_the_mean_squared_gap_to_the_teacher() {
+        let mut cfg = booth_config();
+        cfg.vae.pose_distill = 1000.0;
+        let a = cfg.arch.clone();
+        let device = Device::flex().autodiff();
+        device.seed(3);
+        let vae = Gdvae::new(&a, &cfg.vae.spectral_widths, cfg.vae.spectrum_len, &device);
+        let b = 8;
+        let r = Tensor::<2>::random([b, 4], Distribution::Uniform(-1.0, 1.0), &device);
+        let x = Tensor::<2>::random([b, a.latent], Distribution::Normal(0.0, 1.0), &device);
+        let l = Tensor::<2>::random(
+            [b, cfg.vae.spectrum_len],
+            Distribution::Uniform(1.0, 50.0),
+            &device,
+        );
+        let mu_e = vae
+            .encoder
+            .forward(r.clone(), x.clone())
+            .mu()
+            .narrow(1, a.z_r, a.z_e)
+            .detach();
+        let run = |pose: Option<Tensor<2>>| {
+            device.seed(11);
+            let t = objective(
+                &vae,
+                r.clone(),
+                x.clone(),
+                l.clone(),
+                pose,
+                &cfg,
+                Ablation::default(),
+                1000,
+            );
+            let total = floats(t.total).unwrap()[0] as f64;
+            let parts: Vec<f64> = t
+                .parts
+                .into_iter()
+                .map(|p| floats(p).unwrap()[0] as f64)
+                .collect();
+            (total, parts)
+        };
+        let (t_none, p_none) = run(None);
+        assert_eq!(
+            p_none.len(),
+            LOSS_COLUMNS.len() - 2,
+            "no pose term without targets"
+        );
+        let (t_zero, p_zero) = run(Some(mu_e.clone()));
+        let (t_off, p_off) = run(Some(mu_e.add_scalar(0.5)));
+        let pose = LOSS_COLUMNS.len() - 2;
+        assert!(p_zero[pose].abs() < 1e-10, "{}", p_zero[pose]);
+        assert!((p_off[pose] - 0.25).abs() < 1e-5, "{}", p_off[pose]);
+        // The Jacobian probes (parts 7–9) draw their own directions.
+        for k in (0..pose).filter(|k| !(7..10).contains(k)) {
+            assert_eq!(p_none[k], p_zero[k], "term {k} unchanged");
+        }
+        let rel = |a: f64, b: f64| (a - b).abs() / b.abs().max(1.0);
+        assert!(rel(t_zero, t_none) < 1e-5, "{t_zero} vs {t_none}");
+        assert!(rel(t_off - t_zero, 250.0) < 1e-3, "{t_off} - {t_zero}");
+    }
+
+    /// A teacher whose inputs or z_E differ from the student's is refused
+    /// with what differs; the whole-body model fits the booth's config.
+    #[test]
+    fn a_pose_teacher_must_take_the_same_inputs() {
+        let root = std::path::Path::new(env!("CARGO_MANIFEST_DIR"));
+        let cfg = booth_config();
+        pose_teacher(&root.join("models/small-bodies"), &cfg).unwrap();
+        let e = pose_teacher(&root.join("models/small-digits"), &cfg)
+            .err()
+            .unwrap()
+            .to_string();
+        assert!(
+            e.contains("vae.pose_teacher") && e.contains("|z_E| 5"),
+            "{e}"
+        );
+        let mut other = cfg.clone();
+        other.ae.input_points = 512;
+        let e = pose_teacher(&root.join("models/small-bodies"), &other)
+            .err()
+            .unwrap()
+            .to_string();
+        assert!(e.contains("256 input points"), "{e}");
+    }
 }
