@@ -92,6 +92,80 @@ fn epochs_done(dir: &Path, level: &str) -> u64 {
     s["epochs_done"].as_u64().unwrap()
 }
 
+/// Pose distillation (`vae.pose_teacher`, #13 session 29): a GDVAE whose
+/// z_E learns a frozen model's z_E of the same inputs. The teacher here is
+/// a tiny model trained first on the same AE with another seed, so the two
+/// z_E spaces start apart: the logged term falls over the epochs, the card
+/// names the teacher; without a weight the column is null; a teacher with
+/// another |z_E| is refused before anything is exported.
+#[test]
+fn pose_distillation_pulls_z_e_toward_the_teacher() {
+    let d = tempfile::tempdir().unwrap();
+    let data_s = tiny_bodies(d.path());
+    let cfg = tiny_config(d.path(), 2);
+    let ae = d.path().join("ae").to_string_lossy().into_owned();
+    let o = run(&[
+        "train", "ae", "--config", &cfg, "--data", &data_s, "--out", &ae,
+    ]);
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let (teacher, _) = train_vae_and_load(d.path(), &cfg, &data_s, &ae);
+    let student_cfg = |name: &str, teacher: &str, weight: f64| -> String {
+        let mut t: toml::Table = toml::from_str(&std::fs::read_to_string(&cfg).unwrap()).unwrap();
+        let vae = t["vae"].as_table_mut().unwrap();
+        vae.insert("epochs".into(), 6.into());
+        vae.insert("pose_teacher".into(), teacher.into());
+        vae.insert("pose_distill".into(), weight.into());
+        let p = d.path().join(name);
+        std::fs::write(&p, toml::to_string(&t).unwrap()).unwrap();
+        p.to_string_lossy().into_owned()
+    };
+    let student = |cfg: &str, out: &str| {
+        let out = d.path().join(out);
+        let out_s = out.to_string_lossy().into_owned();
+        let o = run(&[
+            "train", "vae", "--config", cfg, "--data", &data_s, "--ae", &ae, "--out", &out_s,
+            "--seed", "5",
+        ]);
+        (o, out)
+    };
+    let teacher_s = teacher.to_string_lossy().into_owned();
+    let (o, out) = student(&student_cfg("taught.toml", &teacher_s, 3.0e4), "taught");
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let term: Vec<f64> = log_column(&out, "pose_distill")
+        .iter()
+        .map(|v| v.as_f64().unwrap())
+        .collect();
+    eprintln!("pose distillation term by epoch: {term:?}");
+    assert_eq!(term.len(), 6);
+    assert!(term.iter().all(|x| x.is_finite() && *x > 0.0), "{term:?}");
+    assert!(
+        term[5] < 0.8 * term[0],
+        "z_E did not move toward the teacher's: {term:?}"
+    );
+    let card: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(out.join("model.json")).unwrap()).unwrap();
+    assert_eq!(
+        card["metrics"]["pose_teacher"].as_str(),
+        Some(teacher_s.as_str())
+    );
+
+    let (o, out) = student(&student_cfg("plain.toml", &teacher_s, 0.0), "plain");
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    assert!(log_column(&out, "pose_distill").iter().all(|v| v.is_null()));
+
+    let (o, out) = student(
+        &student_cfg("digits.toml", "models/small-digits", 3.0e4),
+        "digits",
+    );
+    assert!(!o.status.success());
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(
+        err.contains("vae.pose_teacher") && err.contains("|z_E|"),
+        "{err}"
+    );
+    assert!(!out.join("model.json").exists());
+}
+
 /// The values of `column` in `dir/metrics.json`, one per logged epoch
 /// (JSON `null` where the run had nothing to measure).
 fn log_column(dir: &Path, column: &str) -> Vec<serde_json::Value> {
