@@ -131,17 +131,7 @@ fn pose_distillation_pulls_z_e_toward_the_teacher() {
     let teacher_s = teacher.to_string_lossy().into_owned();
     let (o, out) = student(&student_cfg("taught.toml", &teacher_s, 3.0e4), "taught");
     assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
-    let term: Vec<f64> = log_column(&out, "pose_distill")
-        .iter()
-        .map(|v| v.as_f64().unwrap())
-        .collect();
-    eprintln!("pose distillation term by epoch: {term:?}");
-    assert_eq!(term.len(), 6);
-    assert!(term.iter().all(|x| x.is_finite() && *x > 0.0), "{term:?}");
-    assert!(
-        term[5] < 0.8 * term[0],
-        "z_E did not move toward the teacher's: {term:?}"
-    );
+    assert_six_epochs_fall(&out, "pose_distill");
     let card: serde_json::Value =
         serde_json::from_str(&std::fs::read_to_string(out.join("model.json")).unwrap()).unwrap();
     assert_eq!(
@@ -164,6 +154,22 @@ fn pose_distillation_pulls_z_e_toward_the_teacher() {
         "{err}"
     );
     assert!(!out.join("model.json").exists());
+}
+
+/// A distillation term logged over six epochs: finite, positive, and the
+/// last below 0.8 of the first (the student moved toward its teacher).
+fn assert_six_epochs_fall(dir: &Path, column: &str) {
+    let term: Vec<f64> = log_column(dir, column)
+        .iter()
+        .map(|v| v.as_f64().unwrap())
+        .collect();
+    eprintln!("{column} by epoch: {term:?}");
+    assert_eq!(term.len(), 6);
+    assert!(term.iter().all(|x| x.is_finite() && *x > 0.0), "{term:?}");
+    assert!(
+        term[5] < 0.8 * term[0],
+        "{column}: the student did not move toward the teacher's codes: {term:?}"
+    );
 }
 
 /// The values of `column` in `dir/metrics.json`, one per logged epoch
@@ -427,17 +433,7 @@ fn distillation_pulls_view_codes_toward_the_whole_body_codes() {
 
     let (o, out) = student(&distilled, "distilled", true);
     assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
-    let term: Vec<f64> = log_column(&out, "distill")
-        .iter()
-        .map(|v| v.as_f64().unwrap())
-        .collect();
-    eprintln!("distill term by epoch: {term:?}");
-    assert_eq!(term.len(), 6);
-    assert!(term.iter().all(|x| x.is_finite() && *x > 0.0), "{term:?}");
-    assert!(
-        term[5] < 0.8 * term[0],
-        "the view codes did not move toward the teacher's: {term:?}"
-    );
+    assert_six_epochs_fall(&out, "distill");
 
     let (o, out) = student(&views_cfg("plain.toml", 0.0), "plain", true);
     assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
