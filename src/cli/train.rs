@@ -123,8 +123,13 @@ fn load_config(
 fn stop_flag() -> Arc<AtomicBool> {
     let stop = Arc::new(AtomicBool::new(false));
     let s2 = stop.clone();
-    // Ctrl-C: finish the step, keep the last epoch checkpoint, exit cleanly.
-    let _ = ctrlc::set_handler(move || s2.store(true, Ordering::Relaxed));
+    // Ctrl-C: finish the step (or the chunk of a re-encode), keep the last
+    // epoch checkpoint, exit cleanly.
+    let _ = ctrlc::set_handler(move || {
+        if !s2.swap(true, Ordering::Relaxed) {
+            eprintln!("interrupt: stopping after this step; the last epoch checkpoint is kept");
+        }
+    });
     stop
 }
 

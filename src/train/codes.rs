@@ -3,6 +3,8 @@
 //! them as tensors. Shared by the training loop (`vae`) and the held-out
 //! validation (`validation`), which therefore do not import each other.
 
+use std::sync::atomic::{AtomicBool, Ordering};
+
 use burn::module::Module;
 use burn::tensor::{Device, Tensor, TensorData};
 use rand::SeedableRng;
@@ -35,7 +37,9 @@ pub struct CodeSet {
 /// Encodes `samples` `copies` times each with the AE (augmented), keeping
 /// the first `n_lambda` eigenvalues (`vae.spectrum_units`) as targets, and
 /// with a `teacher` its z_E of each same augmented input
-/// ([`CodeSet::pose`]).
+/// ([`CodeSet::pose`]). With `stop`, the flag is looked at before every
+/// chunk of 64 shapes and a set flag returns `None` (a re-encode of a large
+/// set under load takes minutes: Ctrl-C should not wait for it).
 ///
 /// # Errors
 /// When a shape has fewer eigenvalues than asked, or cannot be normalised,
@@ -49,8 +53,9 @@ pub fn encode_codes(
     max_deg: f64,
     seed: u64,
     teacher: Option<&Encoder>,
+    stop: Option<&AtomicBool>,
     device: &Device,
-) -> Result<CodeSet> {
+) -> Result<Option<CodeSet>> {
     let plain = device.clone().inner();
     let valid = ae.valid();
     let mut rng = ChaCha8Rng::seed_from_u64(seed);
@@ -58,6 +63,9 @@ pub fn encode_codes(
     let mut set = CodeSet::default();
     for _ in 0..copies {
         for chunk in samples.chunks(64) {
+            if stop.is_some_and(|s| s.load(Ordering::Relaxed)) {
+                return Ok(None);
+            }
             let refs: Vec<&Sample> = chunk.iter().collect();
             let clouds = augmented_clouds(
                 &refs,
@@ -82,7 +90,7 @@ pub fn encode_codes(
             set.len += chunk.len();
         }
     }
-    Ok(set)
+    Ok(Some(set))
 }
 
 /// The first `n_l` eigenvalues of a shape as z_I's target, in `units`.
@@ -146,5 +154,51 @@ mod tests {
         assert_eq!(metric, vec![0.5, 1.5, 4.0]);
         let e = spectrum_target(&record, 4, SpectrumUnits::Area).unwrap_err();
         assert!(e.to_string().contains("shape 7 has 3"), "{e}");
+    }
+
+    /// A set stop flag ends the encoding before its next chunk (the
+    /// training loop then stops at once instead of after minutes of
+    /// re-encoding); an unset one encodes every shape of every copy.
+    #[test]
+    fn a_stop_request_ends_the_encoding() {
+        let root = std::path::Path::new(env!("CARGO_MANIFEST_DIR"));
+        let cfg = TrainConfig::load(&root.join("configs/small-views-booth.toml")).unwrap();
+        let device = Device::flex();
+        let ae = Autoencoder::new(&cfg.arch, cfg.ae.batch_norm, None, &device);
+        let spectrum: Vec<f64> = (1..=cfg.vae.spectrum_len + 1).map(|i| i as f64).collect();
+        let mut rng = ChaCha8Rng::seed_from_u64(4);
+        let samples: Vec<Sample> = (0..70)
+            .map(|id| Sample {
+                record: serde_json::from_value(serde_json::json!({
+                    "id": id, "split": "train", "label": "body", "sample_seed": 0,
+                    "vertices": 0, "area": 1.5, "spectrum": spectrum
+                }))
+                .unwrap(),
+                points: (0..cfg.ae.input_points * 2)
+                    .map(|_| {
+                        use rand::Rng;
+                        [
+                            rng.random_range(-0.3..0.3),
+                            rng.random_range(-0.3..0.3),
+                            rng.random_range(0.0..1.7),
+                        ]
+                    })
+                    .collect(),
+                views: Vec::new(),
+            })
+            .collect();
+        let encode = |stop: Option<&AtomicBool>| {
+            encode_codes(&ae, &samples, &cfg, 2, 10.0, 9, None, stop, &device).unwrap()
+        };
+        let all = encode(Some(&AtomicBool::new(false))).unwrap();
+        assert_eq!(all.len, 140);
+        assert_eq!(all.x.len(), 140 * cfg.arch.latent);
+        assert_eq!(all.spectrum.len(), 140 * cfg.vae.spectrum_len);
+        assert_eq!(
+            encode(None).unwrap().x,
+            all.x,
+            "the flag changes nothing else"
+        );
+        assert!(encode(Some(&AtomicBool::new(true))).is_none());
     }
 }

@@ -270,10 +270,16 @@ pub fn train_vae(run: &VaeRun) -> Result<VaeSummary> {
             cfg.vae.rotation_deg,
             cfg.seed ^ 0xc0de ^ (epoch as u64).wrapping_mul(0x9e37_79b9_7f4a_7c15),
             teacher.as_ref(),
+            Some(run.stop.as_ref()),
             &device,
         )
     };
-    let mut codes = encode_epoch(0)?;
+    let mut codes = encode_epoch(0)?.ok_or_else(|| {
+        Error::invalid(
+            "training",
+            "stopped while encoding the training codes, before any epoch; the checkpoint (if any) is unchanged",
+        )
+    })?;
     let mut val_codes = encode_codes(
         &ae,
         &val,
@@ -282,8 +288,10 @@ pub fn train_vae(run: &VaeRun) -> Result<VaeSummary> {
         0.0,
         VALIDATION_SEED ^ 0x7e57,
         None,
+        None,
         &device,
-    )?;
+    )?
+    .ok_or_else(|| Error::invalid("training", "validation encoding returned nothing"))?;
     // The GDVAE works on standardised X (folded back into the graphs on export).
     let x_norm = XNorm::of(&codes.x, cfg.arch.latent);
     x_norm.apply(&mut codes.x);
@@ -348,7 +356,15 @@ pub fn train_vae(run: &VaeRun) -> Result<VaeSummary> {
     let first = done;
     for epoch in first..cfg.vae.epochs {
         if cfg.vae.fresh_codes && epoch > 0 {
-            codes = encode_epoch(epoch)?;
+            let Some(fresh) = encode_epoch(epoch)? else {
+                tracing::warn!(
+                    epoch = epoch + 1,
+                    "stopped while re-encoding; the last epoch checkpoint is kept"
+                );
+                stopped = true;
+                break;
+            };
+            codes = fresh;
             x_norm.apply(&mut codes.x);
         }
         let mut rng = ChaCha8Rng::seed_from_u64(cfg.seed.wrapping_add(977 * epoch as u64 + 5));
