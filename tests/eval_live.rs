@@ -17,15 +17,16 @@ const ROOT: &str = env!("CARGO_MANIFEST_DIR");
 const SENSORS: [&str; 3] = ["front", "back-left", "back-right"];
 
 /// The shipped model's booth identity top-1 by z_I on these recordings
-/// (`models/small-views-booth` through `pipelines/booth-3-sensors.toml`,
-/// 8 averaged subsets) must not fall below #13's 0.85: measured 0.97 = 58
-/// of 60 (chance 0.10; `small-views-sw30` before it 0.90,
-/// `small-views-sw10` 0.90, `small-views-distill` 0.88,
-/// `small-views-warm` seeds 1 and 0 0.93, 0.87; `small-views-zeta` 0.92;
-/// today's whole-body `small-bodies` 0.63). Recipe (every training view a booth fusion)
-/// chosen on forty validation people by a rule written before its seeds
-/// trained, three seeds against `small-views-sw30`'s on the same teacher,
-/// seed 0 shipped (README "Booth views only").
+/// (`models/small-views-booth-pose` through `pipelines/booth-3-sensors.toml`,
+/// 8 averaged subsets) must not fall below #13's 0.85: measured 0.95 = 57
+/// of 60 (chance 0.10; `small-views-booth` before it 0.97,
+/// `small-views-sw30` 0.90, `small-views-sw10` 0.90, `small-views-distill`
+/// 0.88, `small-views-warm` seeds 1 and 0 0.93, 0.87; `small-views-zeta`
+/// 0.92; today's whole-body `small-bodies` 0.63). Recipe
+/// (`small-views-booth`'s, z_E distilled from `small-bodies`' z_E) chosen on
+/// forty validation people by a rule written before its second seed
+/// trained, two seeds against the recipe without the teacher on the same
+/// AE, seed 0 shipped (README "A pose teacher").
 const SHIPPED_BOOTH_TOP1_FLOOR: f64 = 0.85;
 /// The same with one sensor (`pipelines/replay.toml`, the same model since
 /// session 26): measured 0.78 (47 of 60; `small-views-distill` 0.88,
@@ -180,7 +181,7 @@ fn the_shipped_model_on_held_out_people_booth_and_single_sensor() {
     );
     assert!(zi["identity_top3"].as_f64().unwrap() >= top1);
     // The one-number baseline is scored too, and the booth's z_I beats it
-    // (measured 0.87 vs 0.22).
+    // (measured 0.95 vs 0.22).
     let height = space(&r, "height")["identity_top1"].as_f64().unwrap();
     assert!(top1 > height, "z_I {top1} vs height alone {height}");
     // The same evaluation twice: identical (lossless, deterministic replay).
@@ -251,12 +252,12 @@ fn identity(pipeline: &str, sensors: usize, model: Option<&str>, subsets: &str) 
 
 /// The shipped models (#13: rendered views, the AE fine-tuned from the
 /// whole-body one and distilled from its codes of whole bodies, z_I tied
-/// to the metric spectrum with ζ = 20000: `small-views-booth` on the booth
-/// since session 27, `small-views-sw30` with one sensor) with the
+/// to the metric spectrum with ζ = 20000: `small-views-booth-pose` on the
+/// booth since session 30, `small-views-sw30` with one sensor) with the
 /// pipelines' 8 averaged subsets per frame name more of the ten people
 /// than the whole-body model (`small-bodies`, one subset), on the booth
-/// and with one sensor (measured 0.97 and 0.78 against 0.55 and 0.47), and
-/// the averaging lifts z_I on the booth (0.97 against 0.78 with one
+/// and with one sensor (measured 0.95 and 0.78 against 0.55 and 0.47), and
+/// the averaging lifts z_I on the booth (0.95 against 0.83 with one
 /// subset; X 0.67 against 0.65).
 #[test]
 fn averaged_subsets_and_the_metric_model_name_more_people() {

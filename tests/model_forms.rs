@@ -29,6 +29,7 @@ fn shipped_with_nnef() -> Vec<PathBuf> {
         "small-views-warm",
         "small-views-distill",
         "small-views-booth",
+        "small-views-booth-pose",
         "small-views-sw30",
         "small-views-zeta",
     ] {
