@@ -26,7 +26,7 @@ const SENSORS: [&str; 3] = ["front", "back-left", "back-right"];
 /// (`small-views-booth`'s, z_E distilled from `small-bodies`' z_E) chosen on
 /// forty validation people by a rule written before its second seed
 /// trained, two seeds against the recipe without the teacher on the same
-/// AE, seed 0 shipped (README "A pose teacher").
+/// AE, seed 0 shipped (README "The pose teacher at w_P = 3000").
 const SHIPPED_BOOTH_TOP1_FLOOR: f64 = 0.85;
 /// The same with one sensor (`pipelines/replay.toml`, the same model since
 /// session 26): measured 0.78 (47 of 60; `small-views-distill` 0.88,
