@@ -274,12 +274,15 @@ pub fn train_vae(run: &VaeRun) -> Result<VaeSummary> {
             &device,
         )
     };
-    let mut codes = encode_epoch(0)?.ok_or_else(|| {
+    // A stop before the first epoch (both encodings look at the flag) ends
+    // the call with the checkpoint as it was.
+    let stopped_early = || {
         Error::invalid(
             "training",
-            "stopped while encoding the training codes, before any epoch; the checkpoint (if any) is unchanged",
+            "stopped while encoding the codes, before any epoch; the checkpoint (if any) is unchanged",
         )
-    })?;
+    };
+    let mut codes = encode_epoch(0)?.ok_or_else(stopped_early)?;
     let mut val_codes = encode_codes(
         &ae,
         &val,
@@ -288,10 +291,10 @@ pub fn train_vae(run: &VaeRun) -> Result<VaeSummary> {
         0.0,
         VALIDATION_SEED ^ 0x7e57,
         None,
-        None,
+        Some(run.stop.as_ref()),
         &device,
     )?
-    .ok_or_else(|| Error::invalid("training", "validation encoding returned nothing"))?;
+    .ok_or_else(stopped_early)?;
     // The GDVAE works on standardised X (folded back into the graphs on export).
     let x_norm = XNorm::of(&codes.x, cfg.arch.latent);
     x_norm.apply(&mut codes.x);
