@@ -20,31 +20,28 @@ fn run(args: &[&str]) -> Output {
 }
 
 fn tiny_config(dir: &Path, ae_epochs: usize) -> String {
-    let text = std::fs::read_to_string(concat!(env!("CARGO_MANIFEST_DIR"), "/configs/small.toml"))
-        .unwrap();
-    let mut cfg: toml::Table = toml::from_str(&text).unwrap();
-    let arch = cfg["arch"].as_table_mut().unwrap();
-    arch.insert("conv".into(), toml::Value::try_from(vec![16, 32]).unwrap());
-    arch.insert("tnet_conv".into(), toml::Value::try_from(vec![16]).unwrap());
-    arch.insert("tnet_fc".into(), 16.into());
-    arch.insert(
-        "fc_encoder".into(),
-        toml::Value::try_from(vec![32]).unwrap(),
-    );
-    arch.insert("latent".into(), 16.into());
-    arch.insert(
-        "fc_decoder".into(),
-        toml::Value::try_from(vec![32]).unwrap(),
-    );
-    arch.insert("out_points".into(), 64.into());
-    cut_training_to_tiny_bodies(&mut cfg, ae_epochs);
-    let vae = cfg["vae"].as_table_mut().unwrap();
-    vae.insert("batch".into(), 16.into());
-    vae.insert("epochs".into(), 2.into());
-    vae.insert("augment_copies".into(), 1.into());
-    let p = dir.join("tiny.toml");
-    std::fs::write(&p, toml::to_string(&cfg).unwrap()).unwrap();
-    p.to_string_lossy().into_owned()
+    let base = concat!(env!("CARGO_MANIFEST_DIR"), "/configs/small.toml");
+    config_variant(dir, base, "tiny.toml", |cfg| {
+        let arch = cfg["arch"].as_table_mut().unwrap();
+        arch.insert("conv".into(), toml::Value::try_from(vec![16, 32]).unwrap());
+        arch.insert("tnet_conv".into(), toml::Value::try_from(vec![16]).unwrap());
+        arch.insert("tnet_fc".into(), 16.into());
+        arch.insert(
+            "fc_encoder".into(),
+            toml::Value::try_from(vec![32]).unwrap(),
+        );
+        arch.insert("latent".into(), 16.into());
+        arch.insert(
+            "fc_decoder".into(),
+            toml::Value::try_from(vec![32]).unwrap(),
+        );
+        arch.insert("out_points".into(), 64.into());
+        cut_training_to_tiny_bodies(cfg, ae_epochs);
+        let vae = cfg["vae"].as_table_mut().unwrap();
+        vae.insert("batch".into(), 16.into());
+        vae.insert("epochs".into(), 2.into());
+        vae.insert("augment_copies".into(), 1.into());
+    })
 }
 
 /// The training settings of `cfg` cut to [`tiny_bodies`]: `ae_epochs` AE
@@ -84,6 +81,20 @@ fn tiny_bodies(dir: &Path) -> String {
     data_s
 }
 
+/// The config file `base` with `edit` applied, written as `dir/name`.
+fn config_variant(
+    dir: &Path,
+    base: impl AsRef<Path>,
+    name: &str,
+    edit: impl FnOnce(&mut toml::Table),
+) -> String {
+    let mut t: toml::Table = toml::from_str(&std::fs::read_to_string(base).unwrap()).unwrap();
+    edit(&mut t);
+    let p = dir.join(name);
+    std::fs::write(&p, toml::to_string(&t).unwrap()).unwrap();
+    p.to_string_lossy().into_owned()
+}
+
 fn epochs_done(dir: &Path, level: &str) -> u64 {
     let s: serde_json::Value = serde_json::from_str(
         &std::fs::read_to_string(dir.join(format!("{level}.state.json"))).unwrap(),
@@ -110,14 +121,12 @@ fn pose_distillation_pulls_z_e_toward_the_teacher() {
     assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
     let (teacher, _) = train_vae_and_load(d.path(), &cfg, &data_s, &ae);
     let student_cfg = |name: &str, teacher: &str, weight: f64| -> String {
-        let mut t: toml::Table = toml::from_str(&std::fs::read_to_string(&cfg).unwrap()).unwrap();
-        let vae = t["vae"].as_table_mut().unwrap();
-        vae.insert("epochs".into(), 6.into());
-        vae.insert("pose_teacher".into(), teacher.into());
-        vae.insert("pose_distill".into(), weight.into());
-        let p = d.path().join(name);
-        std::fs::write(&p, toml::to_string(&t).unwrap()).unwrap();
-        p.to_string_lossy().into_owned()
+        config_variant(d.path(), &cfg, name, |t| {
+            let vae = t["vae"].as_table_mut().unwrap();
+            vae.insert("epochs".into(), 6.into());
+            vae.insert("pose_teacher".into(), teacher.into());
+            vae.insert("pose_distill".into(), weight.into());
+        })
     };
     let student = |cfg: &str, out: &str| {
         let out = d.path().join(out);
@@ -352,11 +361,10 @@ fn train_resume_export_and_refusals() {
 fn the_spectral_head_learns_and_stays_out_of_the_export() {
     let d = tempfile::tempdir().unwrap();
     let data_s = tiny_bodies(d.path());
-    let cfg = tiny_config(d.path(), 8);
-    let mut table: toml::Table = toml::from_str(&std::fs::read_to_string(&cfg).unwrap()).unwrap();
-    let ae_table = table["ae"].as_table_mut().unwrap();
-    ae_table.insert("spectral_weight".into(), 1.0.into());
-    std::fs::write(&cfg, toml::to_string(&table).unwrap()).unwrap();
+    let cfg = config_variant(d.path(), tiny_config(d.path(), 8), "spectral.toml", |t| {
+        let ae = t["ae"].as_table_mut().unwrap();
+        ae.insert("spectral_weight".into(), 1.0.into());
+    });
     let ae = d.path().join("ae");
     let ae_s = ae.to_string_lossy().into_owned();
     let o = run(&[
@@ -398,17 +406,14 @@ fn distillation_pulls_view_codes_toward_the_whole_body_codes() {
     assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
 
     let views_cfg = |name: &str, distill: f64| -> String {
-        let mut t: toml::Table =
-            toml::from_str(&std::fs::read_to_string(&whole_cfg).unwrap()).unwrap();
-        let ae = t["ae"].as_table_mut().unwrap();
-        ae.insert("epochs".into(), 6.into());
-        ae.insert("target_points".into(), 64.into());
-        ae.insert("distill".into(), distill.into());
-        let views: toml::Table = toml::from_str("per_body = 1").unwrap();
-        t.insert("views".into(), views.into());
-        let p = d.path().join(name);
-        std::fs::write(&p, toml::to_string(&t).unwrap()).unwrap();
-        p.to_string_lossy().into_owned()
+        config_variant(d.path(), &whole_cfg, name, |t| {
+            let ae = t["ae"].as_table_mut().unwrap();
+            ae.insert("epochs".into(), 6.into());
+            ae.insert("target_points".into(), 64.into());
+            ae.insert("distill".into(), distill.into());
+            let views: toml::Table = toml::from_str("per_body = 1").unwrap();
+            t.insert("views".into(), views.into());
+        })
     };
     let student = |cfg: &str, out: &str, init: bool| {
         let out = d.path().join(out);
@@ -581,24 +586,17 @@ fn the_validation_views_are_the_same_for_every_seed() {
 /// A shipped config with its network kept and its training cut to the
 /// tiny dataset (one epoch on 32 bodies, 256 surface points).
 fn shrunk_shipped_config(dir: &Path, name: &str) -> String {
-    let text = std::fs::read_to_string(
-        Path::new(env!("CARGO_MANIFEST_DIR"))
-            .join("configs")
-            .join(name),
-    )
-    .unwrap();
-    let mut cfg: toml::Table = toml::from_str(&text).unwrap();
-    cut_training_to_tiny_bodies(&mut cfg, 1);
-    let ae = cfg["ae"].as_table_mut().unwrap();
-    if ae.contains_key("target_points") {
-        ae.insert("target_points".into(), 64.into());
-    }
-    if let Some(views) = cfg.get_mut("views").and_then(|v| v.as_table_mut()) {
-        views.insert("per_body".into(), 1.into());
-    }
-    let p = dir.join(name);
-    std::fs::write(&p, toml::to_string(&cfg).unwrap()).unwrap();
-    p.to_string_lossy().into_owned()
+    let base = Path::new(env!("CARGO_MANIFEST_DIR")).join("configs");
+    config_variant(dir, base.join(name), name, |cfg| {
+        cut_training_to_tiny_bodies(cfg, 1);
+        let ae = cfg["ae"].as_table_mut().unwrap();
+        if ae.contains_key("target_points") {
+            ae.insert("target_points".into(), 64.into());
+        }
+        if let Some(views) = cfg.get_mut("views").and_then(|v| v.as_table_mut()) {
+            views.insert("per_body".into(), 1.into());
+        }
+    })
 }
 
 /// The views configs' own recipe, as their headers print it: the teacher

@@ -141,13 +141,18 @@ pub(crate) fn batch(set: &CodeSet, idx: &[usize], cfg: &TrainConfig, d: &Device)
 mod tests {
     use super::*;
 
+    /// A training-split body record with only an area and a spectrum.
+    fn record(id: usize, area: f64, spectrum: &[f64]) -> ShapeRecord {
+        serde_json::from_value(serde_json::json!({
+            "id": id, "split": "train", "label": "body", "sample_seed": 0,
+            "vertices": 0, "area": area, "spectrum": spectrum
+        }))
+        .unwrap()
+    }
+
     #[test]
     fn spectrum_targets_scale_by_area_or_stay_metric() {
-        let record: ShapeRecord = serde_json::from_value(serde_json::json!({
-            "id": 7, "split": "train", "label": "body", "sample_seed": 0,
-            "vertices": 0, "area": 2.0, "spectrum": [0.5, 1.5, 4.0]
-        }))
-        .unwrap();
+        let record = record(7, 2.0, &[0.5, 1.5, 4.0]);
         let area = spectrum_target(&record, 2, SpectrumUnits::Area).unwrap();
         assert_eq!(area, vec![1.0, 3.0]);
         let metric = spectrum_target(&record, 3, SpectrumUnits::Metric).unwrap();
@@ -169,11 +174,7 @@ mod tests {
         let mut rng = ChaCha8Rng::seed_from_u64(4);
         let samples: Vec<Sample> = (0..70)
             .map(|id| Sample {
-                record: serde_json::from_value(serde_json::json!({
-                    "id": id, "split": "train", "label": "body", "sample_seed": 0,
-                    "vertices": 0, "area": 1.5, "spectrum": spectrum
-                }))
-                .unwrap(),
+                record: record(id, 1.5, &spectrum),
                 points: (0..cfg.ae.input_points * 2)
                     .map(|_| {
                         use rand::Rng;
