@@ -102,6 +102,14 @@ fn check<const D: usize>(shape: [usize; D], offset: f64) {
         values(gr.grad(&grads).expect("gamma grad")),
         values(br.grad(&grads).expect("beta grad")),
     );
+    // Both sides start from the same f32 inputs but sum the channel mean in
+    // different orders (and rayon's split of the sums varies with load), so
+    // the centred values x - mean may differ by a few units in the last
+    // place of the offset: 2e-5, or four ulps of the offset relative to the
+    // spread (1.5) where that is larger (offset 450: 8.1e-5; the naive
+    // E[x²] - E[x]² formula would be off by ~5e-3 there, by arithmetic).
+    let ulp = (offset as f32).next_up() - offset as f32;
+    let tol = 2e-5f32.max(4.0 * ulp / 1.5);
     for (name, a, b) in [
         ("output", &fused.0, &want.0),
         ("x grad", &fused.1, &want.1),
@@ -110,8 +118,8 @@ fn check<const D: usize>(shape: [usize; D], offset: f64) {
     ] {
         let d = max_rel_diff(a, b);
         assert!(
-            d < 2e-5,
-            "{shape:?} offset {offset}: {name} differs by {d:e} (relative to its max)"
+            d < tol,
+            "{shape:?} offset {offset}: {name} differs by {d:e} (relative to its max; bound {tol:e})"
         );
     }
 
