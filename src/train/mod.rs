@@ -28,6 +28,8 @@ pub mod export;
 #[cfg(feature = "train")]
 pub mod live_eval;
 #[cfg(feature = "train")]
+pub mod live_score;
+#[cfg(feature = "train")]
 pub mod live_spectrum;
 #[cfg(feature = "train")]
 pub mod losses;
