@@ -2,12 +2,15 @@
 //! query to a run of points, those under a bound appended to a candidate
 //! buffer as f64 bit patterns, in input order.
 //!
-//! Two implementations that give the same bits: a portable scalar loop
+//! Three implementations that give the same bits: a portable scalar loop
 //! (branch-free: every distance is written, the length only moves past the
-//! kept ones) and an AVX-512 one, chosen at run time where the CPU has it.
-//! The scalar loop's serial length update is what keeps the compiler from
-//! vectorising it; AVX-512's compress instruction does that step for 8
-//! lanes at once. Written here because no crate offers a "filter by a
+//! kept ones), an AVX-512 one and an AVX2 one, the widest the CPU has
+//! chosen at run time. The scalar loop's serial length update is what
+//! keeps the compiler from vectorising it; AVX-512's compress instruction
+//! does that step for 8 lanes at once, and AVX2, which has no compress,
+//! does it for 4 lanes with a permutation looked up from the lanes' keep
+//! mask (16 entries). AVX2 is what most small x86 machines have: Intel's
+//! client cores since Alder Lake and AMD's before Zen 4 lack AVX-512. Written here because no crate offers a "filter by a
 //! distance bound into a buffer" kernel, and `knn_grid::scan_cells`,
 //! where this loop runs, was 35 % of a pinned live replay's samples
 //! (`perf`, BENCHMARKS.md "Pipeline on one core"). The sums are formed in the same order in both,
@@ -16,8 +19,8 @@
 //! that.
 //!
 //! One of two modules allowed `unsafe` (the workspace denies it elsewhere;
-//! the other is `src/train/allocator.rs`): the vector kernel is a
-//! `#[target_feature]` function called after run-time detection, and it
+//! the other is `src/train/allocator.rs`): the vector kernels are
+//! `#[target_feature]` functions called after run-time detection, and it
 //! loads and stores through raw pointers. Each block says what it relies on.
 #![allow(unsafe_code)]
 
@@ -35,6 +38,8 @@ pub(super) enum Kernel {
     Scalar,
     #[cfg(target_arch = "x86_64")]
     Avx512,
+    #[cfg(target_arch = "x86_64")]
+    Avx2,
 }
 
 /// How far past `len + points` a kernel may write scratch (a whole vector
@@ -48,7 +53,29 @@ impl Kernel {
         if std::arch::is_x86_feature_detected!("avx512f") {
             return Kernel::Avx512;
         }
+        #[cfg(target_arch = "x86_64")]
+        if std::arch::is_x86_feature_detected!("avx2") {
+            return Kernel::Avx2;
+        }
         Kernel::Scalar
+    }
+
+    /// Every kernel this CPU runs, the scalar one first (for the tests:
+    /// each against the scalar twin).
+    #[cfg(test)]
+    pub(super) fn available() -> Vec<Kernel> {
+        #[allow(unused_mut)]
+        let mut all = vec![Kernel::Scalar];
+        #[cfg(target_arch = "x86_64")]
+        {
+            if std::arch::is_x86_feature_detected!("avx2") {
+                all.push(Kernel::Avx2);
+            }
+            if std::arch::is_x86_feature_detected!("avx512f") {
+                all.push(Kernel::Avx512);
+            }
+        }
+        all
     }
 
     /// Appends to `buf[len..]` the bit patterns of the squared distances
@@ -75,6 +102,9 @@ impl Kernel {
             // AVX-512F; the lengths were checked above.
             #[cfg(target_arch = "x86_64")]
             Kernel::Avx512 => unsafe { offer_avx512(buf, len, worst, q, points) },
+            // SAFETY: chosen only where the CPU has AVX2; lengths as above.
+            #[cfg(target_arch = "x86_64")]
+            Kernel::Avx2 => unsafe { offer_avx2(buf, len, worst, q, points) },
         }
     }
 
@@ -95,6 +125,9 @@ impl Kernel {
             // SAFETY: chosen by `detect` only where the CPU has AVX-512F.
             #[cfg(target_arch = "x86_64")]
             Kernel::Avx512 => unsafe { sqrt_lanes_avx512(d2s) },
+            // SAFETY: chosen only where the CPU has AVX2.
+            #[cfg(target_arch = "x86_64")]
+            Kernel::Avx2 => unsafe { sqrt_lanes_avx2(d2s) },
         };
         ((s[0] + s[4]) + (s[2] + s[6])) + ((s[1] + s[5]) + (s[3] + s[7]))
     }
@@ -193,6 +226,127 @@ unsafe fn sqrt_lanes_avx512(d2s: &[u64]) -> [f64; 8] {
     out
 }
 
+/// For each 4-bit keep mask, the 32-bit lane indices that move the kept
+/// f64 lanes (two 32-bit halves each) to the front, in order; the lanes
+/// after them are don't-care (0).
+#[cfg(target_arch = "x86_64")]
+const COMPRESS4: [[i32; 8]; 16] = {
+    let mut t = [[0i32; 8]; 16];
+    let mut m = 0;
+    while m < 16 {
+        let mut out: usize = 0;
+        let mut lane: usize = 0;
+        while lane < 4 {
+            if m & (1 << lane) != 0 {
+                t[m][2 * out] = (2 * lane) as i32;
+                t[m][2 * out + 1] = (2 * lane + 1) as i32;
+                out += 1;
+            }
+            lane += 1;
+        }
+        m += 1;
+    }
+    t
+};
+
+/// The 64-bit lane mask (all ones in a lane to load) for the 4-wide step at
+/// `i` of `n` elements: all 4, or the tail's.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2")]
+fn load_mask4(i: usize, n: usize) -> std::arch::x86_64::__m256i {
+    use std::arch::x86_64::*;
+    let left = (n - i).min(4) as i64;
+    // Lane j is loaded iff j < left: (j - left) is then negative, its sign
+    // bit set, which is what maskload reads.
+    _mm256_sub_epi64(_mm256_set_epi64x(3, 2, 1, 0), _mm256_set1_epi64x(left))
+}
+
+/// # Safety
+/// The CPU must have AVX2; `buf.len() >= len + p.x.len() + SLACK` and the
+/// three axes are equally long.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2")]
+unsafe fn offer_avx2(
+    buf: &mut [u64],
+    mut len: usize,
+    worst: f64,
+    q: &[f64; 3],
+    p: Axes<'_>,
+) -> usize {
+    use std::arch::x86_64::*;
+    let n = p.x.len();
+    let (qx, qy, qz) = (
+        _mm256_set1_pd(q[0]),
+        _mm256_set1_pd(q[1]),
+        _mm256_set1_pd(q[2]),
+    );
+    let bound = _mm256_set1_pd(worst);
+    let out = buf.as_mut_ptr().cast::<f64>();
+    let mut i = 0;
+    while i < n {
+        let lanes = load_mask4(i, n);
+        // SAFETY: masked loads touch only lanes i..min(i + 4, n) of the
+        // axes (the others read as +0.0 and are dropped from `keep`); the
+        // store writes buf[len..len + 4], and len ≤ len₀ + i; the table
+        // index is a 4-bit mask.
+        unsafe {
+            let dx = _mm256_sub_pd(qx, _mm256_maskload_pd(p.x.as_ptr().add(i), lanes));
+            let dy = _mm256_sub_pd(qy, _mm256_maskload_pd(p.y.as_ptr().add(i), lanes));
+            let dz = _mm256_sub_pd(qz, _mm256_maskload_pd(p.z.as_ptr().add(i), lanes));
+            let d2 = _mm256_add_pd(
+                _mm256_add_pd(_mm256_mul_pd(dx, dx), _mm256_mul_pd(dy, dy)),
+                _mm256_mul_pd(dz, dz),
+            );
+            let below = _mm256_and_pd(
+                _mm256_cmp_pd::<_CMP_LT_OQ>(d2, bound),
+                _mm256_castsi256_pd(lanes),
+            );
+            let keep = _mm256_movemask_pd(below) as usize;
+            let perm = _mm256_loadu_si256(COMPRESS4[keep].as_ptr().cast::<__m256i>());
+            let packed = _mm256_permutevar8x32_ps(_mm256_castpd_ps(d2), perm);
+            _mm256_storeu_pd(out.add(len), _mm256_castps_pd(packed));
+            len += keep.count_ones() as usize;
+        }
+        i += 4;
+    }
+    len
+}
+
+/// The eight running sums of [`Kernel::sum_sqrt`]: sums 0–3 in one
+/// register, 4–7 in another, each 8-wide step adding its two halves.
+///
+/// # Safety
+/// The CPU must have AVX2.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2")]
+unsafe fn sqrt_lanes_avx2(d2s: &[u64]) -> [f64; 8] {
+    use std::arch::x86_64::*;
+    let n = d2s.len();
+    let (mut lo, mut hi) = (_mm256_setzero_pd(), _mm256_setzero_pd());
+    let base = d2s.as_ptr().cast::<f64>();
+    let mut i = 0;
+    while i < n {
+        // SAFETY: the masked loads touch only d2s[i..min(i + 8, n)]; lanes
+        // past the end read as +0.0, whose root adds nothing.
+        unsafe {
+            let a = _mm256_maskload_pd(base.add(i), load_mask4(i, n));
+            lo = _mm256_add_pd(lo, _mm256_sqrt_pd(a));
+            if i + 4 < n {
+                let b = _mm256_maskload_pd(base.add(i + 4), load_mask4(i + 4, n));
+                hi = _mm256_add_pd(hi, _mm256_sqrt_pd(b));
+            }
+        }
+        i += 8;
+    }
+    let mut out = [0.0f64; 8];
+    // SAFETY: `out` holds 8 f64s.
+    unsafe {
+        _mm256_storeu_pd(out.as_mut_ptr(), lo);
+        _mm256_storeu_pd(out.as_mut_ptr().add(4), hi);
+    }
+    out
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -204,9 +358,8 @@ mod tests {
     #[test]
     fn kernels_agree_bit_for_bit() {
         let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(5);
-        let kernel = Kernel::detect();
-        eprintln!("kernel on this CPU: {kernel:?}");
-        for n in [0usize, 1, 7, 8, 9, 15, 16, 17, 63, 200] {
+        eprintln!("kernels on this CPU: {:?}", Kernel::available());
+        for n in [0usize, 1, 2, 3, 4, 5, 7, 8, 9, 15, 16, 17, 63, 200] {
             let pts: Vec<[f64; 3]> = (0..n)
                 .map(|_| [rng.random(), rng.random(), rng.random::<f64>() * 1e-3])
                 .collect();
@@ -235,7 +388,9 @@ mod tests {
                     buf
                 };
                 let want = run(Kernel::Scalar);
-                assert_eq!(run(kernel), want, "n {n}, bound {worst}");
+                for kernel in Kernel::available() {
+                    assert_eq!(run(kernel), want, "{kernel:?}, n {n}, bound {worst}");
+                }
                 // The scalar loop itself against the definition.
                 let kept: Vec<u64> = pts
                     .iter()
@@ -257,16 +412,18 @@ mod tests {
     #[test]
     fn sums_of_roots_agree_bit_for_bit() {
         let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(6);
-        for n in [0usize, 1, 5, 8, 9, 20, 23, 200] {
+        for n in [0usize, 1, 3, 4, 5, 8, 9, 12, 13, 20, 23, 200] {
             let d2s: Vec<u64> = (0..n)
                 .map(|_| (rng.random::<f64>() * 1e-3).to_bits())
                 .collect();
             let scalar = Kernel::Scalar.sum_sqrt(&d2s);
-            assert_eq!(
-                Kernel::detect().sum_sqrt(&d2s).to_bits(),
-                scalar.to_bits(),
-                "n {n}"
-            );
+            for kernel in Kernel::available() {
+                assert_eq!(
+                    kernel.sum_sqrt(&d2s).to_bits(),
+                    scalar.to_bits(),
+                    "{kernel:?}, n {n}"
+                );
+            }
             let serial: f64 = d2s.iter().map(|&d| f64::from_bits(d).sqrt()).sum();
             assert!(
                 (scalar - serial).abs() <= 1e-14 * serial,
