@@ -18,7 +18,7 @@
 //! keeps a long-running daemon's RSS near what it uses.
 //!
 //! One of two modules allowed `unsafe` (the workspace denies it elsewhere;
-//! the other is the AVX-512 kernel of `src/preprocess/knn_kernel.rs`):
+//! the other is the vector kernels of `src/preprocess/knn_kernel.rs`):
 //! mimalloc's options have no safe Rust API, and an environment variable
 //! (`MIMALLOC_PURGE_DELAY`) would have to be set before the process starts.
 #![allow(unsafe_code)]
