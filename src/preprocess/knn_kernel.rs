@@ -10,13 +10,15 @@
 //! does that step for 8 lanes at once, and AVX2, which has no compress,
 //! does it for 4 lanes with a permutation looked up from the lanes' keep
 //! mask (16 entries). AVX2 is what most small x86 machines have: Intel's
-//! client cores since Alder Lake and AMD's before Zen 4 lack AVX-512. Written here because no crate offers a "filter by a
-//! distance bound into a buffer" kernel, and `knn_grid::scan_cells`,
-//! where this loop runs, was 35 % of a pinned live replay's samples
-//! (`perf`, BENCHMARKS.md "Pipeline on one core"). The sums are formed in the same order in both,
+//! client cores since Alder Lake and AMD's before Zen 4 lack AVX-512.
+//!
+//! Written here because no crate offers a "filter by a distance bound into
+//! a buffer" kernel, and `knn_grid::scan_cells`, where this loop runs, was
+//! 35 % of a pinned live replay's samples (`perf`, BENCHMARKS.md "Pipeline
+//! on one core"). The sums are formed in the same order in all three,
 //! `(dx² + dy²) + dz²`, with separate multiplies and adds (no fused
-//! multiply-add), so the two agree bit for bit; the tests hold them to
-//! that.
+//! multiply-add), so they agree bit for bit; the tests hold every kernel
+//! the CPU has to the scalar one.
 //!
 //! One of two modules allowed `unsafe` (the workspace denies it elsewhere;
 //! the other is `src/train/allocator.rs`): the vector kernels are
