@@ -22,12 +22,12 @@
 //!
 //! One of two modules allowed `unsafe` (the workspace denies it elsewhere;
 //! the other is `src/train/allocator.rs`): the vector kernels are
-//! `#[target_feature]` functions called after run-time detection, and it
-//! loads and stores through raw pointers. Each block says what it relies on.
+//! `#[target_feature]` functions called after run-time detection, and they
+//! load and store through raw pointers. Each block says what it relies on.
 #![allow(unsafe_code)]
 
 /// The points a kernel reads: one array per axis (structure of arrays, so a
-/// vector load takes 8 consecutive x's).
+/// vector load takes 4 or 8 consecutive x's).
 pub(super) struct Axes<'a> {
     pub x: &'a [f64],
     pub y: &'a [f64],
