@@ -281,7 +281,7 @@ pub struct LiveEvalArgs {
 }
 
 fn run_live_eval(l: LiveEvalArgs) -> anyhow::Result<()> {
-    use scantag::train::live_eval;
+    use scantag::train::{live_eval, live_score};
     let mut cfg = scantag::pipeline::PipelineConfig::load(&l.pipeline)
         .with_context(|| format!("reading {}", l.pipeline.display()))?;
     if let Some(k) = l.subsets {
@@ -299,7 +299,7 @@ fn run_live_eval(l: LiveEvalArgs) -> anyhow::Result<()> {
                 .context("the true bodies' spectra")?;
         }
     }
-    let r = live_eval::score(&enrolled, &queries, l.k)?;
+    let r = live_score::score(&enrolled, &queries, l.k)?;
     if let Some(path) = &l.frames_out {
         live_eval::write_frames(path, &enrolled, &queries)
             .with_context(|| format!("writing {}", path.display()))?;
@@ -315,14 +315,14 @@ fn run_live_eval(l: LiveEvalArgs) -> anyhow::Result<()> {
     };
     let rule = "---|".repeat(r.spaces.len() + 2);
     println!("| | X | z | z_E | z_I | height alone |{ceiling} chance |\n|{rule}");
-    let row = |f: &dyn Fn(&live_eval::SpaceScore) -> f64| {
+    let row = |f: &dyn Fn(&live_score::SpaceScore) -> f64| {
         r.spaces
             .iter()
             .map(|s| format!("{:.2}", f(s)))
             .collect::<Vec<_>>()
             .join(" | ")
     };
-    type Rate = fn(&live_eval::SpaceScore) -> f64;
+    type Rate = fn(&live_score::SpaceScore) -> f64;
     let identity_rows: [(&str, Rate, f64); 4] = [
         ("identity top-1", |s| s.identity_top1, r.chance_top1),
         ("identity top-3", |s| s.identity_top3, r.chance_top3),

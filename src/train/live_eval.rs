@@ -48,8 +48,6 @@ use crate::pipeline::{Mode, PipelineConfig, RunSummary, Tag};
 use crate::train::eval::pose_quaternions;
 use crate::{Error, Result};
 
-pub use super::live_score::{score, LiveReport, SpaceScore};
-
 /// One tagged frame with its ground truth.
 #[derive(Debug, Clone)]
 pub struct LiveFrame {
