@@ -232,7 +232,7 @@ unsafe fn sqrt_lanes_avx512(d2s: &[u64]) -> [f64; 8] {
 /// f64 lanes (two 32-bit halves each) to the front, in order; the lanes
 /// after them are don't-care (0).
 #[cfg(target_arch = "x86_64")]
-const COMPRESS4: [[i32; 8]; 16] = {
+static COMPRESS4: [[i32; 8]; 16] = {
     let mut t = [[0i32; 8]; 16];
     let mut m = 0;
     while m < 16 {
@@ -252,7 +252,7 @@ const COMPRESS4: [[i32; 8]; 16] = {
 };
 
 /// The 64-bit lane mask (all ones in a lane to load) for the 4-wide step at
-/// `i` of `n` elements: all 4, or the tail's.
+/// `i` of `n` elements (`i ≤ n`): all 4, or the tail's.
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx2")]
 fn load_mask4(i: usize, n: usize) -> std::arch::x86_64::__m256i {
@@ -333,6 +333,8 @@ unsafe fn sqrt_lanes_avx2(d2s: &[u64]) -> [f64; 8] {
         unsafe {
             let a = _mm256_maskload_pd(base.add(i), load_mask4(i, n));
             lo = _mm256_add_pd(lo, _mm256_sqrt_pd(a));
+            // A tail of at most 4 has nothing for the upper sums (and
+            // `load_mask4` needs i + 4 ≤ n).
             if i + 4 < n {
                 let b = _mm256_maskload_pd(base.add(i + 4), load_mask4(i + 4, n));
                 hi = _mm256_add_pd(hi, _mm256_sqrt_pd(b));
