@@ -450,3 +450,50 @@ fn exact_held_out_terms_meet_their_analytic_values() {
         "TC {tc}, within {intra}, KL {kl}"
     );
 }
+
+/// View consistency against loops (within-pair variance over the batch's
+/// unbiased variance), its two limits (0 for identical views, about 1 for
+/// unrelated ones: 4,000 pairs, within 5 %), and its scale-freedom.
+#[test]
+fn view_consistency_matches_loops_and_its_limits() {
+    let mut rng = ChaCha8Rng::seed_from_u64(13);
+    let (b, d) = (10usize, 3usize);
+    let mu = rand_vec(&mut rng, b * d, 2.0);
+    let got = vals(view_consistency(t2(&mu, b, d), 0.0))[0];
+    let mut within = 0.0;
+    for k in 0..b / 2 {
+        for j in 0..d {
+            let g = mu[2 * k * d + j] - mu[(2 * k + 1) * d + j];
+            within += g * g / 2.0;
+        }
+    }
+    within /= (b / 2 * d) as f64;
+    let mut total = 0.0;
+    for j in 0..d {
+        let m: f64 = (0..b).map(|i| mu[i * d + j]).sum::<f64>() / b as f64;
+        total += (0..b).map(|i| (mu[i * d + j] - m).powi(2)).sum::<f64>() / (b - 1) as f64;
+    }
+    total /= d as f64;
+    close(got, within / total, 1e-5, "view consistency");
+    let scaled: Vec<f64> = mu.iter().map(|v| 10.0 * v).collect();
+    close(
+        vals(view_consistency(t2(&scaled, b, d), 0.0))[0],
+        got,
+        1e-5,
+        "scale-free",
+    );
+    // Both views of each body the same code: 0.
+    let same: Vec<f64> = (0..b * d)
+        .map(|k| mu[(k / d / 2) * 2 * d + k % d])
+        .collect();
+    assert!(vals(view_consistency(t2(&same, b, d), 0.0))[0].abs() < 1e-10);
+    // Unrelated views: the within-pair and the batch variance estimate the same.
+    let n = 8000;
+    let free = rand_vec(&mut rng, n * d, 1.0);
+    close(
+        vals(view_consistency(t2(&free, n, d), 0.0))[0],
+        1.0,
+        0.05,
+        "unrelated",
+    );
+}

@@ -109,6 +109,25 @@ pub fn spectrum_target(record: &ShapeRecord, n_l: usize, units: SpectrumUnits) -
         .collect())
 }
 
+/// An epoch's order of the codes of [`encode_codes`] (copy-major: code
+/// `c · shapes + s` is copy `c` of shape `s`) as pairs for view
+/// consistency: entries `2k` and `2k + 1` are two different copies of one
+/// shape, every code appears once, and the pairs come in random order
+/// (each shape's copies shuffled, then paired). `copies` must be even.
+pub(crate) fn paired_order(shapes: usize, copies: usize, rng: &mut impl rand::Rng) -> Vec<usize> {
+    use rand::seq::SliceRandom;
+    let mut pairs: Vec<[usize; 2]> = Vec::with_capacity(shapes * copies / 2);
+    let mut mine: Vec<usize> = Vec::with_capacity(copies);
+    for s in 0..shapes {
+        mine.clear();
+        mine.extend((0..copies).map(|c| c * shapes + s));
+        mine.shuffle(rng);
+        pairs.extend(mine.chunks_exact(2).map(|p| [p[0], p[1]]));
+    }
+    pairs.shuffle(rng);
+    pairs.into_iter().flatten().collect()
+}
+
 fn rows(idx: &[usize], width: usize, data: &[f32], device: &Device) -> Tensor<2> {
     let mut v = Vec::with_capacity(idx.len() * width);
     for &i in idx {
@@ -140,6 +159,24 @@ pub(crate) fn batch(set: &CodeSet, idx: &[usize], cfg: &TrainConfig, d: &Device)
 #[allow(clippy::unwrap_used)]
 mod tests {
     use super::*;
+
+    /// Every code once; each pair two different copies of one shape; the
+    /// pairs not in shape order.
+    #[test]
+    fn paired_order_pairs_copies_of_one_shape() {
+        let (shapes, copies) = (37, 4);
+        let mut rng = ChaCha8Rng::seed_from_u64(2);
+        let o = paired_order(shapes, copies, &mut rng);
+        let mut seen = o.clone();
+        seen.sort_unstable();
+        assert_eq!(seen, (0..shapes * copies).collect::<Vec<_>>());
+        for p in o.chunks_exact(2) {
+            assert_eq!(p[0] % shapes, p[1] % shapes, "{p:?}");
+            assert_ne!(p[0], p[1]);
+        }
+        let firsts: Vec<usize> = o.chunks_exact(2).map(|p| p[0] % shapes).collect();
+        assert!(firsts.windows(2).any(|w| w[0] > w[1]), "shuffled");
+    }
 
     /// A training-split body record with only an area and a spectrum.
     fn record(id: usize, area: f64, spectrum: &[f64]) -> ShapeRecord {

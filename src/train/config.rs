@@ -190,6 +190,16 @@ pub struct VaeConfig {
     /// |z_E| dimensions) in the GDVAE loss; 0 (the default) = off.
     #[serde(default, skip_serializing_if = "is_zero")]
     pub pose_distill: f64,
+    /// View consistency (#13, session 32; not in the paper): the weight of
+    /// [`crate::train::losses::view_consistency`] of μ_I. Batches are then
+    /// made of pairs, two augmented copies (each a view drawn at random,
+    /// its own subset and rotation) of one body, and the term is the
+    /// fraction of z_I's batch variance that lies within those pairs: one
+    /// view should name its body. Needs `augment_copies` even, ≥ 2, and an
+    /// even `batch`. Uses no labels (which copies share a body is how the
+    /// codes were made). 0 (the default) = off.
+    #[serde(default, skip_serializing_if = "is_zero")]
+    pub view_consistency: f64,
 }
 
 /// The units of the spectrum z_I predicts (`vae.spectrum_units`).
@@ -316,6 +326,23 @@ impl TrainConfig {
         if !(self.vae.pose_distill.is_finite() && self.vae.pose_distill >= 0.0) {
             return Err(Error::invalid("vae.pose_distill", "must be a number ≥ 0"));
         }
+        if !(self.vae.view_consistency.is_finite() && self.vae.view_consistency >= 0.0) {
+            return Err(Error::invalid(
+                "vae.view_consistency",
+                "must be a number ≥ 0",
+            ));
+        }
+        if self.vae.view_consistency > 0.0
+            && (!self.vae.augment_copies.is_multiple_of(2) || !self.vae.batch.is_multiple_of(2))
+        {
+            return Err(Error::invalid(
+                "vae.view_consistency",
+                format!(
+                    "pairs two copies of each body: needs an even vae.augment_copies and vae.batch (have {} and {})",
+                    self.vae.augment_copies, self.vae.batch
+                ),
+            ));
+        }
         if self.vae.pose_distill > 0.0 && self.vae.pose_teacher.is_none() {
             return Err(Error::invalid(
                 "vae.pose_distill",
@@ -392,6 +419,34 @@ mod tests {
         assert_eq!(back.vae.pose_distill, 100.0);
         for bad in [-1.0, f64::NAN, f64::INFINITY] {
             c.vae.pose_distill = bad;
+            assert!(c.validate().is_err(), "{bad}");
+        }
+    }
+
+    /// View consistency pairs copies: odd copies or batches are refused
+    /// with what is odd; off, the key is not written.
+    #[test]
+    fn view_consistency_needs_pairs() {
+        let mut c = shipped();
+        assert!(!toml::to_string(&c).unwrap().contains("view_consistency"));
+        c.vae.view_consistency = 1000.0;
+        c.vae.augment_copies = 4;
+        c.vae.batch = 250;
+        c.validate().unwrap();
+        let back: TrainConfig = toml::from_str(&toml::to_string(&c).unwrap()).unwrap();
+        assert_eq!(back.vae.view_consistency, 1000.0);
+        c.vae.augment_copies = 3;
+        let e = c.validate().unwrap_err().to_string();
+        assert!(
+            e.contains("vae.view_consistency") && e.contains("have 3 and 250"),
+            "{e}"
+        );
+        c.vae.augment_copies = 4;
+        c.vae.batch = 251;
+        assert!(c.validate().is_err());
+        c.vae.batch = 250;
+        for bad in [-1.0, f64::NAN] {
+            c.vae.view_consistency = bad;
             assert!(c.validate().is_err(), "{bad}");
         }
     }

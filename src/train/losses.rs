@@ -2,7 +2,9 @@
 //! Chamfer and Hausdorff terms (§3.1), the quaternion metric (§3.2), the
 //! HFVAE decomposed KL with the stratified minibatch estimator, the
 //! hierarchical covariance penalty, the pairwise Jacobian penalty (§4.1),
-//! the spectral loss (§4.2) and the VAE reconstruction loss (§4.3).
+//! the spectral loss (§4.2) and the VAE reconstruction loss (§4.3), and
+//! one term that is not the paper's: view consistency of a code group
+//! across two views of one body (#13).
 //! Tests in `tests/losses.rs` hold each to an independent computation.
 
 use burn::tensor::Tensor;
@@ -379,4 +381,24 @@ pub fn vae_reconstruction(
     let [b, _] = x.dims();
     let d = x_hat - x;
     (d.clone() * d).mean_dim(1).reshape([b]) + quaternion_loss(r, r_hat).mul_scalar(w_q)
+}
+
+/// View consistency (#13, not in the paper): how much of a code group's
+/// spread is *within* bodies when rows `2k` and `2k + 1` of `mu` (`[B, d]`,
+/// B even) are two views of one body — the within-pair variance
+/// `mean (a − b)² / 2` over the batch's unbiased variance (both averaged
+/// over the d dimensions). 0 when both views of every body get one code; about 1
+/// when a view's code says no more about its body than a random body's;
+/// scale-free, so it cannot be lowered by shrinking the codes (the KL
+/// terms set their scale).
+pub fn view_consistency(mu: Tensor<2>, eps: f64) -> Tensor<1> {
+    let [b, d] = mu.dims();
+    let pairs = mu.clone().reshape([b / 2, 2, d]);
+    let gap = pairs.clone().narrow(1, 0, 1) - pairs.narrow(1, 1, 1);
+    let within = (gap.clone() * gap).mean().div_scalar(2.0);
+    let centred = mu.clone() - mu.mean_dim(0);
+    let total = (centred.clone() * centred)
+        .sum()
+        .div_scalar(((b.max(2) - 1) * d) as f64);
+    within / total.add_scalar(eps)
 }

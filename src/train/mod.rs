@@ -38,6 +38,8 @@ pub mod metrics;
 #[cfg(feature = "train")]
 pub mod nets;
 #[cfg(feature = "train")]
+pub mod objective;
+#[cfg(feature = "train")]
 pub mod pick;
 #[cfg(feature = "train")]
 pub mod plot;

@@ -1,7 +1,7 @@
-//! Level two: the GDVAE on the trained AE's latent space (paper §4):
-//! `𝔏 = η L_V + L_HF + L_COV + w_J L_J + ζ L_S` (+ `w_P L_P`, the pose
-//! distillation of `vae.pose_teacher`, when asked), then export of the
-//! model folder (encoder.onnx, decoder.onnx, model.json).
+//! Level two: the GDVAE on the trained AE's latent space (paper §4): the
+//! training loop over [`crate::train::objective`] (per-epoch codes, batches
+//! — paired by body for view consistency —, validation, checkpoints), then
+//! export of the model folder (encoder.onnx, decoder.onnx, model.json).
 
 use std::path::PathBuf;
 use std::sync::atomic::{AtomicBool, Ordering};
@@ -10,7 +10,7 @@ use std::time::Instant;
 
 use burn::optim::decay::WeightDecayConfig;
 use burn::optim::{AdamConfig, GradientsParams};
-use burn::tensor::{Device, Distribution, Tensor};
+use burn::tensor::Device;
 use rand::seq::SliceRandom;
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
@@ -19,16 +19,13 @@ use crate::error::{Error, Result};
 use crate::model::Encoder;
 use crate::train::ae::{floats, load_ae};
 use crate::train::checkpoint::{self, CheckpointState};
-use crate::train::codes::{batch, encode_codes, pose_batch};
+use crate::train::codes::{batch, encode_codes, paired_order, pose_batch};
 use crate::train::config::{Ablation, EpochSelect, TrainConfig};
 use crate::train::dataset::{Dataset, Split};
 use crate::train::eval::RetrievalTruth;
 use crate::train::export::XNorm;
-use crate::train::losses::{
-    covariance_penalty, hfvae_terms, jacobian_penalty, quaternion_loss, spectral_loss,
-    vae_reconstruction,
-};
 use crate::train::nets::Gdvae;
+use crate::train::objective::{objective, LOSS_COLUMNS};
 use crate::train::samples::{load_samples, validation_samples, TrainingSplit, VALIDATION_SEED};
 use crate::train::validation::{Validation, VALIDATION_COLUMNS};
 
@@ -74,24 +71,6 @@ pub struct VaeSummary {
     pub exported: bool,
 }
 
-/// Loss-term columns of the VAE log (training-batch means; `pose_distill`
-/// is NaN without a pose teacher).
-pub const LOSS_COLUMNS: [&str; 13] = [
-    "loss",
-    "l_v",
-    "l_q",
-    "tc_intra",
-    "kl_dim",
-    "mutual_info",
-    "tc_inter",
-    "covariance",
-    "jacobian",
-    "jac_e_wrt_i",
-    "jac_i_wrt_e",
-    "spectral",
-    "pose_distill",
-];
-
 /// Every column of the VAE log: the loss terms, the validation figures
 /// ([`VALIDATION_COLUMNS`]), then throughput.
 pub fn vae_columns() -> Vec<&'static str> {
@@ -99,85 +78,6 @@ pub fn vae_columns() -> Vec<&'static str> {
     c.extend(VALIDATION_COLUMNS);
     c.push("shapes_per_s");
     c
-}
-
-struct Terms {
-    total: Tensor<1>,
-    parts: Vec<Tensor<1>>,
-}
-
-/// The GDVAE objective on one batch; `parts` in `LOSS_COLUMNS[1..]` order
-/// (`pose_distill` only with a teacher's `pose`, the `[B, z_e]` targets).
-#[allow(clippy::too_many_arguments)] // the batch's tensors and the run's settings
-fn objective(
-    vae: &Gdvae,
-    r: Tensor<2>,
-    x: Tensor<2>,
-    lambda: Tensor<2>,
-    pose: Option<Tensor<2>>,
-    cfg: &TrainConfig,
-    ablation: Ablation,
-    dataset_size: usize,
-) -> Terms {
-    let a = &cfg.arch;
-    let v = &cfg.vae;
-    let post = vae.encoder.forward(r.clone(), x.clone());
-    let (mu, logvar) = (post.mu(), post.logvar());
-    let eps = mu.random_like(Distribution::Normal(0.0, 1.0));
-    let z = mu.clone() + (logvar.clone().mul_scalar(0.5)).exp() * eps;
-    let zx = a.z_e + a.z_i;
-    let z_r = z.clone().narrow(1, 0, a.z_r);
-    let z_x = z.clone().narrow(1, a.z_r, zx);
-    let z_i = z.clone().narrow(1, a.z_r + a.z_e, a.z_i);
-    let (r_hat, x_hat) = vae.decode(z_r, z_x);
-    let l_q = quaternion_loss(r.clone(), r_hat.clone()).mean();
-    let l_v = vae_reconstruction(x, x_hat, r, r_hat, v.w_q).mean();
-    let groups = [a.z_r, a.z_e, a.z_i];
-    let hf = hfvae_terms(z, mu.clone(), logvar, &groups, dataset_size);
-    let cov = covariance_penalty(mu.clone(), &groups);
-    let mu_x = post.mu_x.clone();
-    let f = |m: Tensor<2>| vae.encoder.shape_mu(vae.shape_decoder.forward(m));
-    let (jac, blocks) =
-        jacobian_penalty(f, mu_x, &[a.z_e, a.z_i], v.jacobian_step, v.jacobian_probes);
-    let spec = spectral_loss(
-        lambda,
-        vae.spectrum.forward(z_i).mul_scalar(v.spectrum_scale),
-    )
-    .mean();
-    let gamma = if ablation.no_covariance {
-        0.0
-    } else {
-        v.gamma_i
-    };
-    let w_j = if ablation.no_jacobian { 0.0 } else { v.w_j };
-    let mut total = l_v.clone().mul_scalar(v.eta)
-        + hf.weighted(v.beta)
-        + cov.clone().mul_scalar(gamma)
-        + jac.clone().mul_scalar(w_j)
-        + spec.clone().mul_scalar(v.zeta);
-    // L_P: the posterior mean of z_E against the teacher's z_E.
-    let pose_term = pose.map(|t| {
-        let d = mu.clone().narrow(1, a.z_r, a.z_e) - t;
-        (d.clone() * d).mean()
-    });
-    if let Some(p) = &pose_term {
-        total = total + p.clone().mul_scalar(v.pose_distill);
-    }
-    let mut parts = vec![
-        l_v,
-        l_q,
-        hf.tc_intra,
-        hf.kl_dim,
-        hf.mutual_info,
-        hf.tc_inter,
-        cov,
-        jac,
-        blocks[1].clone(),
-        blocks[2].clone(),
-        spec,
-    ];
-    parts.extend(pose_term);
-    Terms { total, parts }
 }
 
 /// Loads the pose teacher (`vae.pose_teacher`) and checks that it takes
@@ -371,8 +271,13 @@ pub fn train_vae(run: &VaeRun) -> Result<VaeSummary> {
             x_norm.apply(&mut codes.x);
         }
         let mut rng = ChaCha8Rng::seed_from_u64(cfg.seed.wrapping_add(977 * epoch as u64 + 5));
-        let mut order: Vec<usize> = (0..codes.len).collect();
-        order.shuffle(&mut rng);
+        let order = if cfg.vae.view_consistency > 0.0 {
+            paired_order(train.len(), cfg.vae.augment_copies, &mut rng)
+        } else {
+            let mut o: Vec<usize> = (0..codes.len).collect();
+            o.shuffle(&mut rng);
+            o
+        };
         let nb = order.len() / bsz;
         let bar = crate::train::progress::bar(
             nb as u64,
@@ -380,8 +285,12 @@ pub fn train_vae(run: &VaeRun) -> Result<VaeSummary> {
             run.progress,
         );
         let mut sums = [0f64; LOSS_COLUMNS.len()];
+        let (pose_col, views_col) = (LOSS_COLUMNS.len() - 2, LOSS_COLUMNS.len() - 1);
         if teacher.is_none() {
-            sums[LOSS_COLUMNS.len() - 1] = f64::NAN;
+            sums[pose_col] = f64::NAN;
+        }
+        if cfg.vae.view_consistency <= 0.0 {
+            sums[views_col] = f64::NAN;
         }
         let t0 = Instant::now();
         for bi in 0..nb {
@@ -406,6 +315,11 @@ pub fn train_vae(run: &VaeRun) -> Result<VaeSummary> {
             sums[0] += total;
             for (k, p) in t.parts.iter().enumerate() {
                 sums[k + 1] += floats(p.clone().detach())?[0] as f64;
+            }
+            for (col, p) in [(pose_col, &t.pose), (views_col, &t.views)] {
+                if let Some(p) = p {
+                    sums[col] += floats(p.clone().detach())?[0] as f64;
+                }
             }
             let grads = GradientsParams::from_grads(t.total.backward(), &vae);
             vae = optim.step(cfg.vae.lr, vae, grads);
@@ -523,73 +437,6 @@ mod tests {
     fn booth_config() -> TrainConfig {
         let root = std::path::Path::new(env!("CARGO_MANIFEST_DIR"));
         TrainConfig::load(&root.join("configs/small-views-booth.toml")).unwrap()
-    }
-
-    /// L_P against its definition: 0 when the targets are the posterior
-    /// means of z_E, δ² when every target is off by δ, and it enters the
-    /// total with its weight (the same posterior noise: the device is
-    /// re-seeded; the Jacobian probes' draws differ, a few 1e-5 of w_J);
-    /// without targets the term is absent.
-    #[test]
-    fn pose_distillation_is_the_mean_squared_gap_to_the_teacher() {
-        let mut cfg = booth_config();
-        cfg.vae.pose_distill = 1000.0;
-        let a = cfg.arch.clone();
-        let device = Device::flex().autodiff();
-        device.seed(3);
-        let vae = Gdvae::new(&a, &cfg.vae.spectral_widths, cfg.vae.spectrum_len, &device);
-        let b = 8;
-        let r = Tensor::<2>::random([b, 4], Distribution::Uniform(-1.0, 1.0), &device);
-        let x = Tensor::<2>::random([b, a.latent], Distribution::Normal(0.0, 1.0), &device);
-        let l = Tensor::<2>::random(
-            [b, cfg.vae.spectrum_len],
-            Distribution::Uniform(1.0, 50.0),
-            &device,
-        );
-        let mu_e = vae
-            .encoder
-            .forward(r.clone(), x.clone())
-            .mu()
-            .narrow(1, a.z_r, a.z_e)
-            .detach();
-        let run = |pose: Option<Tensor<2>>| {
-            device.seed(11);
-            let t = objective(
-                &vae,
-                r.clone(),
-                x.clone(),
-                l.clone(),
-                pose,
-                &cfg,
-                Ablation::default(),
-                1000,
-            );
-            let total = floats(t.total).unwrap()[0] as f64;
-            let parts: Vec<f64> = t
-                .parts
-                .into_iter()
-                .map(|p| floats(p).unwrap()[0] as f64)
-                .collect();
-            (total, parts)
-        };
-        let (t_none, p_none) = run(None);
-        assert_eq!(
-            p_none.len(),
-            LOSS_COLUMNS.len() - 2,
-            "no pose term without targets"
-        );
-        let (t_zero, p_zero) = run(Some(mu_e.clone()));
-        let (t_off, p_off) = run(Some(mu_e.add_scalar(0.5)));
-        let pose = LOSS_COLUMNS.len() - 2;
-        assert!(p_zero[pose].abs() < 1e-10, "{}", p_zero[pose]);
-        assert!((p_off[pose] - 0.25).abs() < 1e-5, "{}", p_off[pose]);
-        // The Jacobian probes (parts 7–9) draw their own directions.
-        for k in (0..pose).filter(|k| !(7..10).contains(k)) {
-            assert_eq!(p_none[k], p_zero[k], "term {k} unchanged");
-        }
-        let rel = |a: f64, b: f64| (a - b).abs() / b.abs().max(1.0);
-        assert!(rel(t_zero, t_none) < 1e-5, "{t_zero} vs {t_none}");
-        assert!(rel(t_off - t_zero, 250.0) < 1e-3, "{t_off} - {t_zero}");
     }
 
     /// A teacher whose inputs or z_E differ from the student's is refused

@@ -1,0 +1,262 @@
+//! The GDVAE objective on one batch (paper §4): `𝔏 = η L_V + L_HF +
+//! L_COV + w_J L_J + ζ L_S`, plus two terms of ours when asked: `w_P L_P`,
+//! the pose distillation of `vae.pose_teacher`, and the view consistency of
+//! z_I (`vae.view_consistency`, #13). Owns the names of its terms as the
+//! training log writes them ([`LOSS_COLUMNS`]); the loop is `train::vae`'s.
+
+use burn::tensor::{Distribution, Tensor};
+
+use crate::train::config::{Ablation, TrainConfig};
+use crate::train::losses::{
+    covariance_penalty, hfvae_terms, jacobian_penalty, quaternion_loss, spectral_loss,
+    vae_reconstruction, view_consistency,
+};
+use crate::train::nets::Gdvae;
+
+/// Loss-term columns of the VAE log (training-batch means; `pose_distill`
+/// is NaN without a pose teacher, `view_consistency` without its weight).
+pub const LOSS_COLUMNS: [&str; 14] = [
+    "loss",
+    "l_v",
+    "l_q",
+    "tc_intra",
+    "kl_dim",
+    "mutual_info",
+    "tc_inter",
+    "covariance",
+    "jacobian",
+    "jac_e_wrt_i",
+    "jac_i_wrt_e",
+    "spectral",
+    "pose_distill",
+    "view_consistency",
+];
+
+/// One batch's terms.
+pub(crate) struct Terms {
+    pub(crate) total: Tensor<1>,
+    /// `LOSS_COLUMNS[1..]` up to `spectral`.
+    pub(crate) parts: Vec<Tensor<1>>,
+    /// L_P, with a teacher's targets.
+    pub(crate) pose: Option<Tensor<1>>,
+    /// View consistency of μ_I, with its weight (rows paired).
+    pub(crate) views: Option<Tensor<1>>,
+}
+
+/// The GDVAE objective on one batch (`pose`: a teacher's `[B, z_e]`
+/// targets; with `vae.view_consistency`, rows `2k`, `2k + 1` are two copies
+/// of one body).
+#[allow(clippy::too_many_arguments)] // the batch's tensors and the run's settings
+pub(crate) fn objective(
+    vae: &Gdvae,
+    r: Tensor<2>,
+    x: Tensor<2>,
+    lambda: Tensor<2>,
+    pose: Option<Tensor<2>>,
+    cfg: &TrainConfig,
+    ablation: Ablation,
+    dataset_size: usize,
+) -> Terms {
+    let a = &cfg.arch;
+    let v = &cfg.vae;
+    let post = vae.encoder.forward(r.clone(), x.clone());
+    let (mu, logvar) = (post.mu(), post.logvar());
+    let eps = mu.random_like(Distribution::Normal(0.0, 1.0));
+    let z = mu.clone() + (logvar.clone().mul_scalar(0.5)).exp() * eps;
+    let zx = a.z_e + a.z_i;
+    let z_r = z.clone().narrow(1, 0, a.z_r);
+    let z_x = z.clone().narrow(1, a.z_r, zx);
+    let z_i = z.clone().narrow(1, a.z_r + a.z_e, a.z_i);
+    let (r_hat, x_hat) = vae.decode(z_r, z_x);
+    let l_q = quaternion_loss(r.clone(), r_hat.clone()).mean();
+    let l_v = vae_reconstruction(x, x_hat, r, r_hat, v.w_q).mean();
+    let groups = [a.z_r, a.z_e, a.z_i];
+    let hf = hfvae_terms(z, mu.clone(), logvar, &groups, dataset_size);
+    let cov = covariance_penalty(mu.clone(), &groups);
+    let mu_x = post.mu_x.clone();
+    let f = |m: Tensor<2>| vae.encoder.shape_mu(vae.shape_decoder.forward(m));
+    let (jac, blocks) =
+        jacobian_penalty(f, mu_x, &[a.z_e, a.z_i], v.jacobian_step, v.jacobian_probes);
+    let spec = spectral_loss(
+        lambda,
+        vae.spectrum.forward(z_i).mul_scalar(v.spectrum_scale),
+    )
+    .mean();
+    let gamma = if ablation.no_covariance {
+        0.0
+    } else {
+        v.gamma_i
+    };
+    let w_j = if ablation.no_jacobian { 0.0 } else { v.w_j };
+    let mut total = l_v.clone().mul_scalar(v.eta)
+        + hf.weighted(v.beta)
+        + cov.clone().mul_scalar(gamma)
+        + jac.clone().mul_scalar(w_j)
+        + spec.clone().mul_scalar(v.zeta);
+    // L_P: the posterior mean of z_E against the teacher's z_E.
+    let pose_term = pose.map(|t| {
+        let d = mu.clone().narrow(1, a.z_r, a.z_e) - t;
+        (d.clone() * d).mean()
+    });
+    if let Some(p) = &pose_term {
+        total = total + p.clone().mul_scalar(v.pose_distill);
+    }
+    let views = (v.view_consistency > 0.0)
+        .then(|| view_consistency(mu.clone().narrow(1, a.z_r + a.z_e, a.z_i), 1e-8));
+    if let Some(c) = &views {
+        total = total + c.clone().mul_scalar(v.view_consistency);
+    }
+    let parts = vec![
+        l_v,
+        l_q,
+        hf.tc_intra,
+        hf.kl_dim,
+        hf.mutual_info,
+        hf.tc_inter,
+        cov,
+        jac,
+        blocks[1].clone(),
+        blocks[2].clone(),
+        spec,
+    ];
+    Terms {
+        total,
+        parts,
+        pose: pose_term,
+        views,
+    }
+}
+
+#[cfg(test)]
+#[allow(clippy::unwrap_used)]
+mod tests {
+    use super::*;
+    use crate::train::ae::floats;
+    use burn::tensor::Device;
+
+    /// The tests that re-seed the (process-wide) device to replay the same
+    /// posterior noise take this, so they do not re-seed each other's.
+    static DEVICE_SEED: std::sync::Mutex<()> = std::sync::Mutex::new(());
+
+    fn booth_config() -> TrainConfig {
+        let root = std::path::Path::new(env!("CARGO_MANIFEST_DIR"));
+        TrainConfig::load(&root.join("configs/small-views-booth.toml")).unwrap()
+    }
+
+    /// L_P against its definition: 0 when the targets are the posterior
+    /// means of z_E, δ² when every target is off by δ, and it enters the
+    /// total with its weight (the same posterior noise: the device is
+    /// re-seeded; the Jacobian probes' draws differ, a few 1e-5 of w_J);
+    /// without targets the term is absent.
+    #[test]
+    fn pose_distillation_is_the_mean_squared_gap_to_the_teacher() {
+        let _seeded = DEVICE_SEED.lock().unwrap_or_else(|e| e.into_inner());
+        let mut cfg = booth_config();
+        cfg.vae.pose_distill = 1000.0;
+        let a = cfg.arch.clone();
+        let device = Device::flex().autodiff();
+        device.seed(3);
+        let vae = Gdvae::new(&a, &cfg.vae.spectral_widths, cfg.vae.spectrum_len, &device);
+        let b = 8;
+        let r = Tensor::<2>::random([b, 4], Distribution::Uniform(-1.0, 1.0), &device);
+        let x = Tensor::<2>::random([b, a.latent], Distribution::Normal(0.0, 1.0), &device);
+        let l = Tensor::<2>::random(
+            [b, cfg.vae.spectrum_len],
+            Distribution::Uniform(1.0, 50.0),
+            &device,
+        );
+        let mu_e = vae
+            .encoder
+            .forward(r.clone(), x.clone())
+            .mu()
+            .narrow(1, a.z_r, a.z_e)
+            .detach();
+        let run = |pose: Option<Tensor<2>>| {
+            device.seed(11);
+            let t = objective(
+                &vae,
+                r.clone(),
+                x.clone(),
+                l.clone(),
+                pose,
+                &cfg,
+                Ablation::default(),
+                1000,
+            );
+            let total = floats(t.total).unwrap()[0] as f64;
+            let mut parts: Vec<f64> = t
+                .parts
+                .into_iter()
+                .map(|p| floats(p).unwrap()[0] as f64)
+                .collect();
+            assert!(t.views.is_none(), "no view term at weight 0");
+            parts.extend(t.pose.map(|p| floats(p).unwrap()[0] as f64));
+            (total, parts)
+        };
+        let (t_none, p_none) = run(None);
+        let pose = LOSS_COLUMNS.len() - 3;
+        assert_eq!(p_none.len(), pose, "no pose term without targets");
+        let (t_zero, p_zero) = run(Some(mu_e.clone()));
+        let (t_off, p_off) = run(Some(mu_e.add_scalar(0.5)));
+        assert!(p_zero[pose].abs() < 1e-10, "{}", p_zero[pose]);
+        assert!((p_off[pose] - 0.25).abs() < 1e-5, "{}", p_off[pose]);
+        // The Jacobian probes (parts 7–9) draw their own directions.
+        for k in (0..pose).filter(|k| !(7..10).contains(k)) {
+            assert_eq!(p_none[k], p_zero[k], "term {k} unchanged");
+        }
+        let rel = |a: f64, b: f64| (a - b).abs() / b.abs().max(1.0);
+        assert!(rel(t_zero, t_none) < 1e-5, "{t_zero} vs {t_none}");
+        assert!(rel(t_off - t_zero, 250.0) < 1e-3, "{t_off} - {t_zero}");
+    }
+
+    /// The view term enters the total with its weight and is
+    /// `view_consistency` of the batch's μ_I (rows paired as given).
+    #[test]
+    fn view_consistency_enters_with_its_weight() {
+        let _seeded = DEVICE_SEED.lock().unwrap_or_else(|e| e.into_inner());
+        let mut cfg = booth_config();
+        let a = cfg.arch.clone();
+        let device = Device::flex().autodiff();
+        device.seed(4);
+        let vae = Gdvae::new(&a, &cfg.vae.spectral_widths, cfg.vae.spectrum_len, &device);
+        let b = 8;
+        let r = Tensor::<2>::random([b, 4], Distribution::Uniform(-1.0, 1.0), &device);
+        let x = Tensor::<2>::random([b, a.latent], Distribution::Normal(0.0, 1.0), &device);
+        let l = Tensor::<2>::random(
+            [b, cfg.vae.spectrum_len],
+            Distribution::Uniform(1.0, 50.0),
+            &device,
+        );
+        let mu_i = vae
+            .encoder
+            .forward(r.clone(), x.clone())
+            .mu()
+            .narrow(1, a.z_r + a.z_e, a.z_i);
+        let want = floats(view_consistency(mu_i.detach(), 1e-8)).unwrap()[0] as f64;
+        let mut run = |w: f64| {
+            cfg.vae.view_consistency = w;
+            device.seed(11);
+            let t = objective(
+                &vae,
+                r.clone(),
+                x.clone(),
+                l.clone(),
+                None,
+                &cfg,
+                Ablation::default(),
+                1000,
+            );
+            let views = t.views.map(|v| floats(v).unwrap()[0] as f64);
+            (floats(t.total).unwrap()[0] as f64, views)
+        };
+        let (t0, v0) = run(0.0);
+        let (t1, v1) = run(1000.0);
+        assert!(v0.is_none());
+        let v1 = v1.unwrap();
+        assert!((v1 - want).abs() < 1e-6 && v1 > 0.0, "{v1} vs {want}");
+        assert!(
+            ((t1 - t0) - 1000.0 * want).abs() < 1e-3 * (1000.0 * want).max(1.0),
+            "{t1} - {t0}"
+        );
+    }
+}
