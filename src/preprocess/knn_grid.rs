@@ -10,9 +10,10 @@
 //! of near-uniform density, and the queries can run cell by cell: points
 //! are sorted by cell (radix sort), each cell looks up the point ranges of
 //! its 3×3×3 block once (nine z-columns, each one contiguous slice of the
-//! sorted points, found through a dense table of column starts), and its
-//! points scan only those (the distance loop itself, vectorised where the
-//! CPU allows, is `knn_kernel`). A point whose k-th distance is not yet inside
+//! sorted points, found through a dense table of column starts) and copies
+//! them end to end into one scratch block, and its points scan only that
+//! (one call of the distance loop per point, vectorised where the CPU
+//! allows: `knn_kernel`). A point whose k-th distance is not yet inside
 //! the searched block widens its own search ring by ring, and past two
 //! rings (a point far from the rest) asks a kiddo kd-tree built on first
 //! need; so the result is exact for any cloud and the cell size only
@@ -399,7 +400,11 @@ fn scan_cells(
     out: &mut [f64],
 ) {
     let mut best = Best::new(k, kernel);
-    let mut ring1: Vec<std::ops::Range<usize>> = Vec::with_capacity(9);
+    // The cell's 3×3×3 block, its nine column slices copied end to end
+    // (in the order they were scanned one by one before, so the candidates
+    // come in the same order): one kernel call per query instead of nine
+    // short ones, each with its own tail.
+    let mut block: [Vec<f64>; 3] = Default::default();
     // The point before and its k-th distance: the k-th neighbour distance
     // is 1-Lipschitz, so d_k(q) ≤ d_k(prev) + |q − prev| bounds the search
     // before it starts, and d_k(prev) · GUESS_FACTOR is a good first guess.
@@ -409,12 +414,20 @@ fn scan_cells(
     while pos < end {
         let cell_end = pos + grid.keys[pos..end].partition_point(|&key| key == grid.keys[pos]);
         let c = grid.cell_of(&grid.point(pos));
-        ring1.clear();
+        block.iter_mut().for_each(Vec::clear);
         for x in c[0] - 1..=c[0] + 1 {
             for y in c[1] - 1..=c[1] + 1 {
-                ring1.push(grid.column(x, y, c[2] - 1, c[2] + 1));
+                let r = grid.column(x, y, c[2] - 1, c[2] + 1);
+                for (b, a) in block.iter_mut().zip(&grid.axes) {
+                    b.extend_from_slice(&a[r.clone()]);
+                }
             }
         }
+        let ring1 = Axes {
+            x: &block[0],
+            y: &block[1],
+            z: &block[2],
+        };
         for i in pos..cell_end {
             let q = &grid.point(i);
             let (bound, guess) = prev.map_or((f64::INFINITY, f64::INFINITY), |(p, kth)| {
@@ -430,9 +443,7 @@ fn scan_cells(
             // nearest may lie beyond it: again, under the bound that holds.
             for first in [guess.min(bound), bound] {
                 best.start(first);
-                for r in &ring1 {
-                    best.offer_all(q, grid.axes(r.clone()));
-                }
+                best.offer_all(q, ring1);
                 if best.len >= k || first >= bound {
                     break;
                 }

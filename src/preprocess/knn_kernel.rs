@@ -28,6 +28,7 @@
 
 /// The points a kernel reads: one array per axis (structure of arrays, so a
 /// vector load takes 4 or 8 consecutive x's).
+#[derive(Clone, Copy)]
 pub(super) struct Axes<'a> {
     pub x: &'a [f64],
     pub y: &'a [f64],
