@@ -143,6 +143,24 @@ mod tests {
         TrainConfig::load(&root.join("configs/small-views-booth.toml")).unwrap()
     }
 
+    /// A fresh GDVAE of `cfg` on a device seeded with `seed`, and a batch
+    /// of 8 random inputs for it: quaternions, X and spectra.
+    fn random_batch(cfg: &TrainConfig, seed: u64) -> (Device, Gdvae, [Tensor<2>; 3]) {
+        let a = &cfg.arch;
+        let device = Device::flex().autodiff();
+        device.seed(seed);
+        let vae = Gdvae::new(a, &cfg.vae.spectral_widths, cfg.vae.spectrum_len, &device);
+        let b = 8;
+        let r = Tensor::<2>::random([b, 4], Distribution::Uniform(-1.0, 1.0), &device);
+        let x = Tensor::<2>::random([b, a.latent], Distribution::Normal(0.0, 1.0), &device);
+        let l = Tensor::<2>::random(
+            [b, cfg.vae.spectrum_len],
+            Distribution::Uniform(1.0, 50.0),
+            &device,
+        );
+        (device, vae, [r, x, l])
+    }
+
     /// L_P against its definition: 0 when the targets are the posterior
     /// means of z_E, δ² when every target is off by δ, and it enters the
     /// total with its weight (the same posterior noise: the device is
@@ -154,17 +172,7 @@ mod tests {
         let mut cfg = booth_config();
         cfg.vae.pose_distill = 1000.0;
         let a = cfg.arch.clone();
-        let device = Device::flex().autodiff();
-        device.seed(3);
-        let vae = Gdvae::new(&a, &cfg.vae.spectral_widths, cfg.vae.spectrum_len, &device);
-        let b = 8;
-        let r = Tensor::<2>::random([b, 4], Distribution::Uniform(-1.0, 1.0), &device);
-        let x = Tensor::<2>::random([b, a.latent], Distribution::Normal(0.0, 1.0), &device);
-        let l = Tensor::<2>::random(
-            [b, cfg.vae.spectrum_len],
-            Distribution::Uniform(1.0, 50.0),
-            &device,
-        );
+        let (device, vae, [r, x, l]) = random_batch(&cfg, 3);
         let mu_e = vae
             .encoder
             .forward(r.clone(), x.clone())
@@ -216,17 +224,7 @@ mod tests {
         let _seeded = DEVICE_SEED.lock().unwrap_or_else(|e| e.into_inner());
         let mut cfg = booth_config();
         let a = cfg.arch.clone();
-        let device = Device::flex().autodiff();
-        device.seed(4);
-        let vae = Gdvae::new(&a, &cfg.vae.spectral_widths, cfg.vae.spectrum_len, &device);
-        let b = 8;
-        let r = Tensor::<2>::random([b, 4], Distribution::Uniform(-1.0, 1.0), &device);
-        let x = Tensor::<2>::random([b, a.latent], Distribution::Normal(0.0, 1.0), &device);
-        let l = Tensor::<2>::random(
-            [b, cfg.vae.spectrum_len],
-            Distribution::Uniform(1.0, 50.0),
-            &device,
-        );
+        let (device, vae, [r, x, l]) = random_batch(&cfg, 4);
         let mu_i = vae
             .encoder
             .forward(r.clone(), x.clone())
