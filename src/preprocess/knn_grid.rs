@@ -45,6 +45,12 @@ struct Grid {
     keys: Vec<u64>,
     /// First sorted position of each (x, y) column, plus one end entry.
     column_start: Vec<u32>,
+    /// First sorted position of every cell, plus one end entry, when the
+    /// grid has few enough cells ([`DENSE_CELLS_PER_POINT`]): a column's
+    /// z-range is then two loads. Without it, two binary searches of the
+    /// column's keys (`perf`: they were a quarter of `scan_cells`' own
+    /// time on the shipped 640×400 frames, their compares mispredicting).
+    cell_start: Option<Vec<u32>>,
     /// Input index of each sorted point.
     order: Vec<u32>,
 }
@@ -72,6 +78,7 @@ impl Grid {
             axes: Default::default(),
             keys: Vec::new(),
             column_start: Vec::new(),
+            cell_start: None,
             order: Vec::new(),
         };
         let mut pairs: Vec<(u64, u32)> = input
@@ -98,10 +105,22 @@ impl Grid {
         for c in 0..columns {
             column_start[c + 1] += column_start[c];
         }
+        let cells = columns as u64 * dims[2] as u64;
+        let cell_start = (cells <= (DENSE_CELLS_PER_POINT * n + 4096) as u64).then(|| {
+            let mut start = vec![0u32; cells as usize + 1];
+            for &(key, _) in &pairs {
+                start[key as usize + 1] += 1;
+            }
+            for c in 0..cells as usize {
+                start[c + 1] += start[c];
+            }
+            start
+        });
         Grid {
             axes,
             keys: pairs.iter().map(|p| p.0).collect(),
             column_start,
+            cell_start,
             order: pairs.iter().map(|p| p.1).collect(),
             ..grid
         }
@@ -138,12 +157,21 @@ impl Grid {
         if x < 0 || y < 0 || x >= self.dims[0] || y >= self.dims[1] || z0 > z1 {
             return 0..0;
         }
+        let (k0, k1) = (self.key(x, y, z0), self.key(x, y, z1));
+        if let Some(start) = &self.cell_start {
+            return start[k0 as usize] as usize..start[k1 as usize + 1] as usize;
+        }
+        self.column_searched(x, y, k0, k1)
+    }
+
+    /// [`Grid::column`] by binary search of the column's keys, for grids
+    /// without the cell table (and the table's oracle in the tests).
+    fn column_searched(&self, x: i64, y: i64, k0: u64, k1: u64) -> std::ops::Range<usize> {
         let column = (x * self.dims[1] + y) as usize;
         let (s, e) = (
             self.column_start[column] as usize,
             self.column_start[column + 1] as usize,
         );
-        let (k0, k1) = (self.key(x, y, z0), self.key(x, y, z1));
         let start = s + self.keys[s..e].partition_point(|&k| k < k0);
         let end = start + self.keys[start..e].partition_point(|&k| k <= k1);
         start..end
@@ -367,6 +395,12 @@ fn mean_knn_distances_on(
     out
 }
 
+/// The cell table ([`Grid`]'s `cell_start`) is built when the grid has at
+/// most this many cells per point (plus 4,096): 4 bytes a cell, so about
+/// 32 bytes a point at most. A far outlier stretches the box into millions of
+/// cells; such grids search their columns instead.
+const DENSE_CELLS_PER_POINT: usize = 8;
+
 /// Rings searched on the grid before a point falls back to the kd-tree.
 /// On the shipped 640×400 frames ~2.5 % of the points get past ring 2; for
 /// them the tree was faster than ring 3 (`frame_640x400/outliers_grid`,
@@ -528,94 +562,5 @@ fn offer_shell(grid: &Grid, best: &mut Best, q: &[f64; 3], c: &[i64; 3], r: i64)
 }
 
 #[cfg(test)]
-mod tests {
-    use super::*;
-    use proptest::prelude::*;
-
-    /// The kd-tree twin (kiddo, f64, sorted kNN).
-    fn kiddo_means(points: &[[f32; 3]], k: usize) -> Vec<f64> {
-        let pts: Vec<[f64; 3]> = points.iter().map(|p| p.map(f64::from)).collect();
-        let tree: ImmutableKdTree<f64, 3> = ImmutableKdTree::new_from_slice(&pts).unwrap();
-        let k = NonZeroUsize::new(k.clamp(1, pts.len())).unwrap();
-        pts.iter()
-            .map(|q| {
-                let nn = tree
-                    .query(q)
-                    .nearest_n::<SquaredEuclidean<f64>>(k)
-                    .execute();
-                nn.iter().fold(0.0f64, |a, r| a + r.distance.sqrt()) / nn.len() as f64
-            })
-            .collect()
-    }
-
-    fn assert_same(points: &[[f32; 3]], k: usize, threads: usize) {
-        let grid = mean_knn_distances(points, k, threads);
-        // The scalar kernel, the portable twin of the vector one, gives the
-        // same bits (knn_kernel.rs).
-        let scalar = mean_knn_distances_on(points, k, threads, Kernel::Scalar);
-        assert!(
-            grid.iter()
-                .zip(&scalar)
-                .all(|(a, b)| a.to_bits() == b.to_bits()),
-            "k={k}: the {:?} kernel's means differ from the scalar kernel's",
-            Kernel::detect()
-        );
-        let tree = kiddo_means(points, k);
-        for (i, (a, b)) in grid.iter().zip(&tree).enumerate() {
-            assert!(
-                (a - b).abs() <= 1e-12 * b.abs().max(1e-12),
-                "point {i} k={k}: grid {a} vs kd-tree {b}"
-            );
-        }
-    }
-
-    #[test]
-    fn equals_kd_tree_on_shaped_clouds() {
-        use rand::{Rng, SeedableRng};
-        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(11);
-        // A thin slab, a line, a dense blob with far outliers, duplicates.
-        let slab: Vec<[f32; 3]> = (0..4000)
-            .map(|_| [rng.random(), rng.random(), rng.random::<f32>() * 0.01])
-            .collect();
-        let line: Vec<[f32; 3]> = (0..500).map(|i| [i as f32 * 0.01, 0.0, 0.0]).collect();
-        let mut blob: Vec<[f32; 3]> = (0..3000)
-            .map(|_| {
-                [
-                    rng.random::<f32>() * 0.1,
-                    rng.random::<f32>() * 0.1,
-                    rng.random(),
-                ]
-            })
-            .collect();
-        blob.extend([[40.0, -3.0, 2.0], [-25.0, 9.0, 0.5], [0.05, 0.05, 30.0]]);
-        let dups: Vec<[f32; 3]> = (0..300).map(|i| [(i % 3) as f32, 0.0, 0.0]).collect();
-        for cloud in [&slab, &line, &blob, &dups] {
-            for k in [1, 2, 8, 20, 60] {
-                assert_same(cloud, k, 2);
-            }
-        }
-        assert_same(&slab, 20, 1);
-        assert_same(&slab, 20, 7);
-    }
-
-    #[test]
-    fn tiny_clouds() {
-        assert!(mean_knn_distances(&[], 5, 2).is_empty());
-        assert_eq!(mean_knn_distances(&[[1.0, 2.0, 3.0]], 5, 2), vec![0.0]);
-        let two = [[0.0, 0.0, 0.0], [3.0, 4.0, 0.0]];
-        assert_eq!(mean_knn_distances(&two, 2, 2), vec![2.5, 2.5]);
-    }
-
-    proptest! {
-        #![proptest_config(ProptestConfig::with_cases(64))]
-        #[test]
-        fn equals_kd_tree(
-            pts in prop::collection::vec(prop::array::uniform3(-5.0f32..5.0), 1..400),
-            k in 1usize..40,
-            scale in prop::sample::select(vec![1e-3f32, 1.0, 1e3]),
-        ) {
-            let pts: Vec<[f32; 3]> = pts.iter().map(|p| p.map(|v| v * scale)).collect();
-            assert_same(&pts, k, 3);
-        }
-    }
-}
+#[path = "knn_grid_tests.rs"]
+mod tests;
