@@ -195,13 +195,36 @@ pub fn train_vae(run: &VaeRun) -> Result<VaeSummary> {
         &device,
     )?
     .ok_or_else(stopped_early)?;
+    // Runs on views: the same held-out bodies encoded once more (another
+    // view and subset), for the held-out view consistency of z_I.
+    let mut second_view = match cfg.views {
+        Some(_) => Some(
+            encode_codes(
+                &ae,
+                &val,
+                cfg,
+                1,
+                0.0,
+                VALIDATION_SEED ^ 0x7e58,
+                None,
+                Some(run.stop.as_ref()),
+                &device,
+            )?
+            .ok_or_else(stopped_early)?,
+        ),
+        None => None,
+    };
     // The GDVAE works on standardised X (folded back into the graphs on export).
     let x_norm = XNorm::of(&codes.x, cfg.arch.latent);
     x_norm.apply(&mut codes.x);
     x_norm.apply(&mut val_codes.x);
+    if let Some(b) = second_view.as_mut() {
+        x_norm.apply(&mut b.x);
+    }
     let validation = Validation {
         codes: val_codes,
         truth: val_truth,
+        second_view,
     };
     if codes.len < cfg.vae.batch {
         return Err(Error::invalid(

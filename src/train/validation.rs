@@ -2,7 +2,10 @@
 //! split (never the test split): held-out `L_V` and spectral loss, the
 //! HFVAE terms computed exactly on the held-out codes, and the retrieval
 //! protocol's E_β / E_θ via z_E and z_I, combined into the disentanglement
-//! score that `select = "disentanglement"` picks epochs by.
+//! score that `select = "disentanglement"` picks epochs by; for runs on
+//! views, the view consistency of z_I on a second encoding of the same
+//! held-out bodies (#13: does one view name its body, on bodies not
+//! trained on?).
 //!
 //! Why the exact HFVAE terms (#12): the training log's `tc_inter`,
 //! `mutual_info`, … are the stratified *minibatch* estimates the loss
@@ -26,11 +29,11 @@ use crate::train::ae::floats;
 use crate::train::codes::{batch, CodeSet};
 use crate::train::config::TrainConfig;
 use crate::train::eval::RetrievalTruth;
-use crate::train::losses::{hfvae_terms, spectral_loss, vae_reconstruction};
+use crate::train::losses::{hfvae_terms, spectral_loss, vae_reconstruction, view_consistency};
 use crate::train::nets::Gdvae;
 
 /// Metric columns a validation adds to the VAE log, in [`ValidationRow::values`] order.
-pub const VALIDATION_COLUMNS: [&str; 11] = [
+pub const VALIDATION_COLUMNS: [&str; 12] = [
     "val_l_v",
     "val_spectral",
     "val_tc_intra",
@@ -42,6 +45,7 @@ pub const VALIDATION_COLUMNS: [&str; 11] = [
     "val_et_ze",
     "val_et_zi",
     "val_score",
+    "val_view_consistency",
 ];
 
 /// Neighbours per query, as in the paper's protocol.
@@ -58,6 +62,9 @@ pub struct Validation {
     pub codes: CodeSet,
     /// β and joint rotations (None for digits: no retrieval scores).
     pub truth: Option<RetrievalTruth>,
+    /// A second encoding of the same shapes, row for row (another view,
+    /// subset and seed), for runs on views: `val_view_consistency`.
+    pub second_view: Option<CodeSet>,
 }
 
 /// One epoch's validation figures (NaN where not measurable).
@@ -80,6 +87,9 @@ pub struct ValidationRow {
     pub et_ze: f64,
     /// … by z_I.
     pub et_zi: f64,
+    /// [`view_consistency`] of μ_I over the pairs (a held-out body's two
+    /// encodings): the fraction of z_I's spread within bodies.
+    pub views: f64,
 }
 
 impl ValidationRow {
@@ -93,6 +103,7 @@ impl ValidationRow {
         eb_zi: f64::NAN,
         et_ze: f64::NAN,
         et_zi: f64::NAN,
+        views: f64::NAN,
     };
 
     /// `E_β(z_I)/E_β(z_E) + E_θ(z_E)/E_θ(z_I)`: 2 when the groups carry
@@ -102,7 +113,7 @@ impl ValidationRow {
     }
 
     /// The row's values in [`VALIDATION_COLUMNS`] order.
-    pub fn values(&self) -> [f64; 11] {
+    pub fn values(&self) -> [f64; 12] {
         [
             self.l_v,
             self.spectral,
@@ -115,6 +126,7 @@ impl ValidationRow {
             self.et_ze,
             self.et_zi,
             self.score(),
+            self.views,
         ]
     }
 }
@@ -165,6 +177,15 @@ impl Validation {
             hf_codes: n,
             ..ValidationRow::NONE
         };
+        if let Some(second) = self.second_view.as_ref().filter(|b| b.len == set.len) {
+            let [r2, x2, _] = batch(second, &idx, cfg, &plain);
+            let (from, zi) = (a.z_r + a.z_e, a.z_i);
+            let mu_a = mu.clone().narrow(1, from, zi);
+            let mu_b = v.encoder.forward(r2, x2).mu().narrow(1, from, zi);
+            // Rows a₀, b₀, a₁, b₁, …: each body's two encodings paired.
+            let paired = Tensor::cat(vec![mu_a, mu_b], 1).reshape([2 * set.len, zi]);
+            row.views = floats(view_consistency(paired, 1e-12))?[0] as f64;
+        }
         if let Some(truth) = &self.truth {
             let mu = floats(mu)?;
             let width = a.z_r + a.z_e + a.z_i;
@@ -209,4 +230,79 @@ pub fn exact_hf_terms(
         one(h.mutual_info)?,
         one(h.tc_inter)?,
     ])
+}
+
+#[cfg(test)]
+#[allow(clippy::unwrap_used)]
+mod tests {
+    use super::*;
+
+    /// Random codes of `n` shapes for `cfg`'s GDVAE.
+    fn codes(cfg: &TrainConfig, n: usize, seed: u64) -> CodeSet {
+        let mut rng = ChaCha8Rng::seed_from_u64(seed);
+        let mut draw =
+            |k: usize| -> Vec<f32> { (0..k).map(|_| StandardNormal.sample(&mut rng)).collect() };
+        CodeSet {
+            r: draw(4 * n),
+            x: draw(cfg.arch.latent * n),
+            spectrum: draw(cfg.vae.spectrum_len * n)
+                .iter()
+                .map(|v| 10.0 + v.abs())
+                .collect(),
+            pose: Vec::new(),
+            len: n,
+        }
+    }
+
+    /// The held-out view consistency: 0 when the second encoding is the
+    /// first (both views of every body one code), `view_consistency` of
+    /// the paired means otherwise, NaN without a second encoding; the
+    /// other figures do not depend on it.
+    #[test]
+    fn held_out_view_consistency() {
+        let root = std::path::Path::new(env!("CARGO_MANIFEST_DIR"));
+        let cfg = TrainConfig::load(&root.join("configs/small-views-booth.toml")).unwrap();
+        let device = Device::flex();
+        let vae = Gdvae::new(
+            &cfg.arch,
+            &cfg.vae.spectral_widths,
+            cfg.vae.spectrum_len,
+            &device,
+        );
+        let n = 40;
+        let (a, b) = (codes(&cfg, n, 1), codes(&cfg, n, 2));
+        let measure = |second: Option<CodeSet>| {
+            let v = Validation {
+                codes: a.clone(),
+                truth: None,
+                second_view: second,
+            };
+            v.measure(&vae, &cfg, &device).unwrap()
+        };
+        let none = measure(None);
+        assert!(none.views.is_nan());
+        let same = measure(Some(a.clone()));
+        assert!(same.views.abs() < 1e-9, "{}", same.views);
+        assert_eq!(same.l_v, none.l_v);
+        let other = measure(Some(b.clone()));
+        // Independent codes: the ratio near 1 (40 pairs, 5 dimensions).
+        assert!(other.views > 0.3 && other.views < 3.0, "{}", other.views);
+        let ar = &cfg.arch;
+        let mu = |s: &CodeSet| {
+            let idx: Vec<usize> = (0..n).collect();
+            let [r, x, _] = batch(s, &idx, &cfg, &device);
+            vae.valid()
+                .encoder
+                .forward(r, x)
+                .mu()
+                .narrow(1, ar.z_r + ar.z_e, ar.z_i)
+        };
+        let paired = Tensor::cat(vec![mu(&a), mu(&b)], 1).reshape([2 * n, ar.z_i]);
+        let want = floats(view_consistency(paired, 1e-12)).unwrap()[0] as f64;
+        assert!(
+            (other.views - want).abs() < 1e-6 * want.max(1.0),
+            "{} vs {want}",
+            other.views
+        );
+    }
 }
