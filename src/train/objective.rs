@@ -161,6 +161,15 @@ mod tests {
         (device, vae, [r, x, l])
     }
 
+    /// The posterior means of `len` code dimensions from `from` (detached).
+    fn mu_of(vae: &Gdvae, r: &Tensor<2>, x: &Tensor<2>, from: usize, len: usize) -> Tensor<2> {
+        vae.encoder
+            .forward(r.clone(), x.clone())
+            .mu()
+            .narrow(1, from, len)
+            .detach()
+    }
+
     /// L_P against its definition: 0 when the targets are the posterior
     /// means of z_E, δ² when every target is off by δ, and it enters the
     /// total with its weight (the same posterior noise: the device is
@@ -173,12 +182,7 @@ mod tests {
         cfg.vae.pose_distill = 1000.0;
         let a = cfg.arch.clone();
         let (device, vae, [r, x, l]) = random_batch(&cfg, 3);
-        let mu_e = vae
-            .encoder
-            .forward(r.clone(), x.clone())
-            .mu()
-            .narrow(1, a.z_r, a.z_e)
-            .detach();
+        let mu_e = mu_of(&vae, &r, &x, a.z_r, a.z_e);
         let run = |pose: Option<Tensor<2>>| {
             device.seed(11);
             let t = objective(
@@ -225,12 +229,8 @@ mod tests {
         let mut cfg = booth_config();
         let a = cfg.arch.clone();
         let (device, vae, [r, x, l]) = random_batch(&cfg, 4);
-        let mu_i = vae
-            .encoder
-            .forward(r.clone(), x.clone())
-            .mu()
-            .narrow(1, a.z_r + a.z_e, a.z_i);
-        let want = floats(view_consistency(mu_i.detach(), 1e-8)).unwrap()[0] as f64;
+        let mu_i = mu_of(&vae, &r, &x, a.z_r + a.z_e, a.z_i);
+        let want = floats(view_consistency(mu_i, 1e-8)).unwrap()[0] as f64;
         let mut run = |w: f64| {
             cfg.vae.view_consistency = w;
             device.seed(11);

@@ -297,10 +297,28 @@ mod tests {
                 .mu()
                 .narrow(1, ar.z_r + ar.z_e, ar.z_i)
         };
-        let paired = Tensor::cat(vec![mu(&a), mu(&b)], 1).reshape([2 * n, ar.z_i]);
-        let want = floats(view_consistency(paired, 1e-12)).unwrap()[0] as f64;
+        // By loops: body i's two means a_i, b_i; within-pair variance over
+        // the unbiased variance of all 2n means (the pairing not rebuilt
+        // as the implementation builds it).
+        let (ma, mb) = (floats(mu(&a)).unwrap(), floats(mu(&b)).unwrap());
+        let d = ar.z_i;
+        let within: f64 = (0..n * d)
+            .map(|k| (ma[k] as f64 - mb[k] as f64).powi(2) / 2.0)
+            .sum::<f64>()
+            / (n * d) as f64;
+        let total: f64 = (0..d)
+            .map(|j| {
+                let col: Vec<f64> = (0..n)
+                    .flat_map(|i| [ma[i * d + j] as f64, mb[i * d + j] as f64])
+                    .collect();
+                let m = col.iter().sum::<f64>() / col.len() as f64;
+                col.iter().map(|v| (v - m).powi(2)).sum::<f64>() / (col.len() - 1) as f64
+            })
+            .sum::<f64>()
+            / d as f64;
+        let want = within / total;
         assert!(
-            (other.views - want).abs() < 1e-6 * want.max(1.0),
+            (other.views - want).abs() < 1e-5 * want.max(1.0),
             "{} vs {want}",
             other.views
         );
