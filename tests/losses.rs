@@ -497,3 +497,58 @@ fn view_consistency_matches_loops_and_its_limits() {
         "unrelated",
     );
 }
+
+/// View contrast against loops (the InfoNCE of naming each view's partner
+/// among the other views, both directions, distances in units of 2 d s²),
+/// its limits (≈ 0 when both views of every body share a well-separated
+/// code; log P when the temperature swamps every distance), and its
+/// scale-freedom.
+#[test]
+fn view_contrast_matches_loops_and_its_limits() {
+    let mut rng = ChaCha8Rng::seed_from_u64(33);
+    let (b, d, tau) = (12usize, 3usize, 0.3);
+    let p = b / 2;
+    let mu = rand_vec(&mut rng, b * d, 2.0);
+    let got = vals(view_contrast(t2(&mu, b, d), tau, 0.0))[0];
+    let mut total = 0.0;
+    for j in 0..d {
+        let m: f64 = (0..b).map(|i| mu[i * d + j]).sum::<f64>() / b as f64;
+        total += (0..b).map(|i| (mu[i * d + j] - m).powi(2)).sum::<f64>() / (b - 1) as f64;
+    }
+    total /= d as f64;
+    let logit = |i: usize, j: usize| -> f64 {
+        let s: f64 = (0..d)
+            .map(|k| (mu[2 * i * d + k] - mu[(2 * j + 1) * d + k]).powi(2))
+            .sum();
+        -s / (2.0 * d as f64 * total * tau)
+    };
+    let mut want = 0.0;
+    for i in 0..p {
+        let rows: f64 = (0..p).map(|j| logit(i, j).exp()).sum();
+        let cols: f64 = (0..p).map(|j| logit(j, i).exp()).sum();
+        want += (rows.ln() - logit(i, i)) + (cols.ln() - logit(i, i));
+    }
+    want /= 2.0 * p as f64;
+    close(got, want, 1e-4, "view contrast");
+    let scaled: Vec<f64> = mu.iter().map(|v| 10.0 * v).collect();
+    close(
+        vals(view_contrast(t2(&scaled, b, d), tau, 0.0))[0],
+        got,
+        1e-4,
+        "scale-free",
+    );
+    // Both views of each body the same code: the partner wins by far.
+    let same: Vec<f64> = (0..b * d)
+        .map(|k| mu[(k / d / 2) * 2 * d + k % d])
+        .collect();
+    let tight = vals(view_contrast(t2(&same, b, d), 0.001, 0.0))[0];
+    assert!((0.0..0.05).contains(&tight), "{tight}");
+    // A temperature that swamps every distance: chance, log P.
+    close(
+        vals(view_contrast(t2(&mu, b, d), 1e4, 0.0))[0],
+        (p as f64).ln(),
+        1e-3,
+        "log P",
+    );
+    assert!(got > 0.0);
+}

@@ -27,6 +27,7 @@ use crate::train::samples::{
     augmented_example, augmented_input, flatten, load_samples, validation_samples, Points, Sample,
     TrainingSplit, VALIDATION_SEED,
 };
+use crate::train::views::ViewsConfig;
 
 /// Options of one `scantag train ae` run.
 #[derive(Debug, Clone)]
@@ -342,7 +343,10 @@ pub fn train_ae(run: &AeRun) -> Result<AeSummary> {
     std::fs::create_dir_all(&run.out).map_err(|e| Error::io(&run.out, e))?;
     let data = Dataset::open(&run.data)?;
     tracing::info!(dataset = %run.data.display(), shapes = data.shapes.len(), "loading training shapes");
-    let views = cfg.views.as_ref().map(|v| (v, cfg.seed));
+    // The AE's completion target is the body's own surface: its views stay
+    // in the body's own pose (`views.repose` is for the GDVAE's pairs).
+    let own_pose = cfg.views.as_ref().map(ViewsConfig::own_pose);
+    let views = own_pose.as_ref().map(|v| (v, cfg.seed));
     let split = TrainingSplit::of_dataset(&data, cfg.ae.max_shapes, cfg.vae.validation_shapes)?;
     let train = load_samples(
         &data,

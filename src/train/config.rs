@@ -200,6 +200,36 @@ pub struct VaeConfig {
     /// codes were made). 0 (the default) = off.
     #[serde(default, skip_serializing_if = "is_zero")]
     pub view_consistency: f64,
+    /// View contrast (#13, session 33; not in the paper): the weight of
+    /// [`crate::train::losses::view_contrast`] of μ_I, an InfoNCE that asks
+    /// each view's nearest z_I in the batch to be its own body's other
+    /// view. Batches are paired as for `view_consistency` (same needs). 0
+    /// (the default) = off.
+    #[serde(default, skip_serializing_if = "is_zero")]
+    pub view_contrast: f64,
+    /// The temperature τ of `view_contrast` (in units of the squared
+    /// distance between unrelated codes).
+    #[serde(
+        default = "default_view_temperature",
+        skip_serializing_if = "is_default_view_temperature"
+    )]
+    pub view_temperature: f64,
+}
+
+fn default_view_temperature() -> f64 {
+    0.1
+}
+
+fn is_default_view_temperature(t: &f64) -> bool {
+    *t == default_view_temperature()
+}
+
+impl VaeConfig {
+    /// Whether batches are built of pairs of views of one body (either
+    /// view term on).
+    pub fn paired_views(&self) -> bool {
+        self.view_consistency > 0.0 || self.view_contrast > 0.0
+    }
 }
 
 /// The units of the spectrum z_I predicts (`vae.spectrum_units`).
@@ -332,11 +362,25 @@ impl TrainConfig {
                 "must be a number ≥ 0",
             ));
         }
-        if self.vae.view_consistency > 0.0
+        if !(self.vae.view_contrast.is_finite() && self.vae.view_contrast >= 0.0) {
+            return Err(Error::invalid("vae.view_contrast", "must be a number ≥ 0"));
+        }
+        if !(self.vae.view_temperature.is_finite() && self.vae.view_temperature > 0.0) {
+            return Err(Error::invalid(
+                "vae.view_temperature",
+                "must be a positive number",
+            ));
+        }
+        if self.vae.paired_views()
             && (!self.vae.augment_copies.is_multiple_of(2) || !self.vae.batch.is_multiple_of(2))
         {
+            let key = if self.vae.view_consistency > 0.0 {
+                "vae.view_consistency"
+            } else {
+                "vae.view_contrast"
+            };
             return Err(Error::invalid(
-                "vae.view_consistency",
+                key,
                 format!(
                     "pairs two copies of each body: needs an even vae.augment_copies and vae.batch (have {} and {})",
                     self.vae.augment_copies, self.vae.batch
@@ -421,6 +465,39 @@ mod tests {
             c.vae.pose_distill = bad;
             assert!(c.validate().is_err(), "{bad}");
         }
+    }
+
+    /// View contrast pairs copies as view consistency does, takes a weight
+    /// ≥ 0 and a positive temperature; off and at the default temperature,
+    /// neither key is written.
+    #[test]
+    fn view_contrast_needs_pairs_and_a_temperature() {
+        let mut c = shipped();
+        let text = toml::to_string(&c).unwrap();
+        assert!(!text.contains("view_contrast") && !text.contains("view_temperature"));
+        assert!(!c.vae.paired_views());
+        c.vae.view_contrast = 10.0;
+        c.vae.augment_copies = 4;
+        c.vae.batch = 250;
+        c.validate().unwrap();
+        assert!(c.vae.paired_views());
+        c.vae.view_temperature = 0.05;
+        let back: TrainConfig = toml::from_str(&toml::to_string(&c).unwrap()).unwrap();
+        assert_eq!(
+            (back.vae.view_contrast, back.vae.view_temperature),
+            (10.0, 0.05)
+        );
+        c.vae.augment_copies = 3;
+        let e = c.validate().unwrap_err().to_string();
+        assert!(e.contains("vae.view_contrast"), "{e}");
+        c.vae.augment_copies = 4;
+        for bad in [0.0, -1.0, f64::NAN] {
+            c.vae.view_temperature = bad;
+            assert!(c.validate().is_err(), "{bad}");
+        }
+        c.vae.view_temperature = 0.1;
+        c.vae.view_contrast = -1.0;
+        assert!(c.validate().is_err());
     }
 
     /// View consistency pairs copies: odd copies or batches are refused

@@ -402,3 +402,44 @@ pub fn view_consistency(mu: Tensor<2>, eps: f64) -> Tensor<1> {
         .div_scalar(((b.max(2) - 1) * d) as f64);
     within / total.add_scalar(eps)
 }
+
+/// View contrast (#13, session 33; not in the paper): an InfoNCE over the
+/// batch's pairs when rows `2k` and `2k + 1` of `mu` (`[B, d]`, B even) are
+/// two views of one body. With aₖ, bₖ the pair's rows, P = B/2 and s² the
+/// batch's unbiased variance averaged over the d dimensions (as in
+/// [`view_consistency`]), the logits are `−‖aᵢ − bⱼ‖² / (2 d s² τ)` (a
+/// squared distance in units of its expectation between unrelated codes,
+/// over the temperature τ), and the term is the mean cross-entropy of
+/// naming each row's partner among the P rows of the other view, averaged
+/// over both directions. Where [`view_consistency`] asks only that the
+/// pairs be tight, this asks that each view's *nearest* code among the
+/// batch be its own body's — what gallery identity asks — so collapsing a
+/// dimension buys nothing. ≥ 0; about log P when the codes say nothing
+/// about their bodies; scale-free.
+pub fn view_contrast(mu: Tensor<2>, temperature: f64, eps: f64) -> Tensor<1> {
+    let [b, d] = mu.dims();
+    let (p, device) = (b / 2, mu.device());
+    let pairs = mu.clone().reshape([p, 2, d]);
+    let a = pairs.clone().narrow(1, 0, 1).reshape([p, d]);
+    let v = pairs.narrow(1, 1, 1).reshape([p, d]);
+    let centred = mu.clone() - mu.mean_dim(0);
+    let total = (centred.clone() * centred)
+        .sum()
+        .div_scalar(((b.max(2) - 1) * d) as f64);
+    // ‖aᵢ − bⱼ‖² = ‖aᵢ‖² + ‖bⱼ‖² − 2 aᵢ·bⱼ, as a [P, P] table.
+    let na = (a.clone() * a.clone()).sum_dim(1);
+    let nb = (v.clone() * v.clone()).sum_dim(1).reshape([1, p]);
+    let dist = (na + nb - a.matmul(v.transpose()).mul_scalar(2.0)).clamp_min(0.0);
+    let scale = total
+        .add_scalar(eps)
+        .mul_scalar(2.0 * d as f64 * temperature)
+        .reshape([1, 1]);
+    let logits = dist.neg() / scale;
+    let own = |l: Tensor<2>| -> Tensor<1> {
+        let m = l.clone().max_dim(1).detach();
+        let lse = (l.clone() - m.clone()).exp().sum_dim(1).log() + m;
+        let diag = (l * Tensor::eye(p, &device)).sum_dim(1);
+        (lse - diag).mean()
+    };
+    (own(logits.clone()) + own(logits.transpose())).div_scalar(2.0)
+}

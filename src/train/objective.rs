@@ -9,13 +9,14 @@ use burn::tensor::{Distribution, Tensor};
 use crate::train::config::{Ablation, TrainConfig};
 use crate::train::losses::{
     covariance_penalty, hfvae_terms, jacobian_penalty, quaternion_loss, spectral_loss,
-    vae_reconstruction, view_consistency,
+    vae_reconstruction, view_consistency, view_contrast,
 };
 use crate::train::nets::Gdvae;
 
 /// Loss-term columns of the VAE log (training-batch means; `pose_distill`
-/// is NaN without a pose teacher, `view_consistency` without its weight).
-pub const LOSS_COLUMNS: [&str; 14] = [
+/// is NaN without a pose teacher, `view_consistency` and `view_contrast`
+/// without their weights).
+pub const LOSS_COLUMNS: [&str; 15] = [
     "loss",
     "l_v",
     "l_q",
@@ -30,6 +31,7 @@ pub const LOSS_COLUMNS: [&str; 14] = [
     "spectral",
     "pose_distill",
     "view_consistency",
+    "view_contrast",
 ];
 
 /// One batch's terms.
@@ -41,10 +43,12 @@ pub(crate) struct Terms {
     pub(crate) pose: Option<Tensor<1>>,
     /// View consistency of μ_I, with its weight (rows paired).
     pub(crate) views: Option<Tensor<1>>,
+    /// View contrast of μ_I, with its weight (rows paired).
+    pub(crate) contrast: Option<Tensor<1>>,
 }
 
 /// The GDVAE objective on one batch (`pose`: a teacher's `[B, z_e]`
-/// targets; with `vae.view_consistency`, rows `2k`, `2k + 1` are two copies
+/// targets; with a view term (`vae.paired_views()`), rows `2k`, `2k + 1` are two copies
 /// of one body).
 #[allow(clippy::too_many_arguments)] // the batch's tensors and the run's settings
 pub(crate) fn objective(
@@ -106,6 +110,13 @@ pub(crate) fn objective(
     if let Some(c) = &views {
         total = total + c.clone().mul_scalar(v.view_consistency);
     }
+    let contrast = (v.view_contrast > 0.0).then(|| {
+        let mu_i = mu.clone().narrow(1, a.z_r + a.z_e, a.z_i);
+        view_contrast(mu_i, v.view_temperature, 1e-8)
+    });
+    if let Some(c) = &contrast {
+        total = total + c.clone().mul_scalar(v.view_contrast);
+    }
     let parts = vec![
         l_v,
         l_q,
@@ -124,6 +135,7 @@ pub(crate) fn objective(
         parts,
         pose: pose_term,
         views,
+        contrast,
     }
 }
 
@@ -202,11 +214,17 @@ mod tests {
                 .map(|p| floats(p).unwrap()[0] as f64)
                 .collect();
             assert!(t.views.is_none(), "no view term at weight 0");
+            assert!(t.contrast.is_none(), "no contrast term at weight 0");
             parts.extend(t.pose.map(|p| floats(p).unwrap()[0] as f64));
             (total, parts)
         };
         let (t_none, p_none) = run(None);
-        let pose = LOSS_COLUMNS.len() - 3;
+        // Index among the parts (which skip the "loss" column).
+        let pose = LOSS_COLUMNS
+            .iter()
+            .position(|c| *c == "pose_distill")
+            .unwrap()
+            - 1;
         assert_eq!(p_none.len(), pose, "no pose term without targets");
         let (t_zero, p_zero) = run(Some(mu_e.clone()));
         let (t_off, p_off) = run(Some(mu_e.add_scalar(0.5)));
@@ -254,6 +272,44 @@ mod tests {
         assert!((v1 - want).abs() < 1e-6 && v1 > 0.0, "{v1} vs {want}");
         assert!(
             ((t1 - t0) - 1000.0 * want).abs() < 1e-3 * (1000.0 * want).max(1.0),
+            "{t1} - {t0}"
+        );
+    }
+
+    /// The contrast term enters the total with its weight and is
+    /// `view_contrast` of the batch's μ_I at the configured temperature.
+    #[test]
+    fn view_contrast_enters_with_its_weight() {
+        let _seeded = DEVICE_SEED.lock().unwrap_or_else(|e| e.into_inner());
+        let mut cfg = booth_config();
+        cfg.vae.view_temperature = 0.2;
+        let a = cfg.arch.clone();
+        let (device, vae, [r, x, l]) = random_batch(&cfg, 4);
+        let mu_i = mu_of(&vae, &r, &x, a.z_r + a.z_e, a.z_i);
+        let want = floats(view_contrast(mu_i, 0.2, 1e-8)).unwrap()[0] as f64;
+        let mut run = |w: f64| {
+            cfg.vae.view_contrast = w;
+            device.seed(11);
+            let t = objective(
+                &vae,
+                r.clone(),
+                x.clone(),
+                l.clone(),
+                None,
+                &cfg,
+                Ablation::default(),
+                1000,
+            );
+            let c = t.contrast.map(|v| floats(v).unwrap()[0] as f64);
+            (floats(t.total).unwrap()[0] as f64, c, t.views.is_none())
+        };
+        let (t0, c0, _) = run(0.0);
+        let (t1, c1, no_views) = run(50.0);
+        assert!(c0.is_none() && no_views);
+        let c1 = c1.unwrap();
+        assert!((c1 - want).abs() < 1e-5 && c1 > 0.0, "{c1} vs {want}");
+        assert!(
+            ((t1 - t0) - 50.0 * want).abs() < 1e-3 * (50.0 * want).max(1.0),
             "{t1} - {t0}"
         );
     }

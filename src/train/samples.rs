@@ -6,7 +6,7 @@
 use rand::seq::index::sample as sample_indices;
 use rand::Rng;
 
-use crate::cloud::PointCloud;
+use crate::cloud::{PointCloud, TriangleMesh};
 use crate::error::Result;
 use crate::preprocess::{normalize, Centering};
 use crate::train::dataset::{surface_points_of, Dataset, ShapeRecord, ShapeSource, Split};
@@ -42,7 +42,8 @@ pub const VALIDATION_SEED: u64 = 0x5641_4c49_4441_5445;
 /// The held-out validation shapes of `split` (those after its training
 /// shapes) with `n_t` surface points each, their views (when the run
 /// trains on views) drawn with [`VALIDATION_SEED`], whatever the run's
-/// own seed: both levels validate on exactly these.
+/// own seed, each in its body's own pose: both levels validate on exactly
+/// these.
 ///
 /// # Errors
 /// As [`load_samples`].
@@ -52,13 +53,46 @@ pub fn validation_samples(
     n_t: usize,
     views: Option<&ViewsConfig>,
 ) -> Result<Vec<Sample>> {
+    // Every view in its body's own pose: the ground truth is the record's.
+    let own = views.map(ViewsConfig::own_pose);
     load_samples(
         data,
         Split::Train,
         n_t,
         split.train,
         Some(split.validation),
-        views.map(|v| (v, VALIDATION_SEED)),
+        own.as_ref().map(|v| (v, VALIDATION_SEED)),
+        false,
+    )
+}
+
+/// The held-out validation shapes of `split` once more, each with one view
+/// in *another* held-out body's pose (its phenotype kept; `views` with
+/// `per_body = 1`, `repose = 1`, its own fixed seed): the second encoding
+/// of `val_view_consistency` and `val_view_top1`, so they ask whether one
+/// view names its body in a pose it was not enrolled in, as the gallery
+/// does (session 33; session 32's logs paired two views in one pose).
+///
+/// # Errors
+/// As [`load_samples`].
+pub fn cross_pose_validation_samples(
+    data: &Dataset,
+    split: &TrainingSplit,
+    n_t: usize,
+    views: &ViewsConfig,
+) -> Result<Vec<Sample>> {
+    let one = ViewsConfig {
+        per_body: 1,
+        repose: 1.0,
+        ..views.clone()
+    };
+    load_samples(
+        data,
+        Split::Train,
+        n_t,
+        split.train,
+        Some(split.validation),
+        Some((&one, VALIDATION_SEED ^ 0x7e58)),
         false,
     )
 }
@@ -192,19 +226,36 @@ pub fn load_samples(
     let parts: Vec<Result<Vec<Sample>>> = std::thread::scope(|s| {
         let handles: Vec<_> = records
             .chunks(chunk)
-            .map(|part| {
-                let (source, bar) = (&source, &bar);
+            .enumerate()
+            .map(|(ci, part)| {
+                let (source, bar, records) = (&source, &bar, &records);
                 s.spawn(move || {
                     part.iter()
-                        .map(|rec| {
+                        .enumerate()
+                        .map(|(k, rec)| {
                             let mesh = source.mesh(rec)?;
                             let c = surface_points_of(&mesh, rec, n_t)?;
                             let views = match views {
-                                Some((cfg, seed)) => cfg.render(
-                                    &mesh,
-                                    seed.wrapping_mul(0x9E37_79B9_7F4A_7C15)
-                                        .wrapping_add(rec.id as u64),
-                                )?,
+                                Some((cfg, seed)) => {
+                                    let seed = seed
+                                        .wrapping_mul(0x9E37_79B9_7F4A_7C15)
+                                        .wrapping_add(rec.id as u64);
+                                    // Donors of a pose: other bodies of this loaded set.
+                                    let at = ci * chunk + k;
+                                    let donors = cfg.pose_donors(at, records.len(), seed);
+                                    let mut reposed = Vec::with_capacity(donors.len());
+                                    for j in donors {
+                                        let mut other = (*rec).clone();
+                                        other.pose.clone_from(&records[j].pose);
+                                        reposed.push(source.mesh(&other)?);
+                                    }
+                                    let own = cfg.per_body - reposed.len();
+                                    let meshes: Vec<&TriangleMesh> =
+                                        std::iter::repeat_n(&mesh, own)
+                                            .chain(reposed.iter())
+                                            .collect();
+                                    cfg.render_each(&meshes, seed)?
+                                }
                                 None => Vec::new(),
                             };
                             bar.inc(1);

@@ -26,7 +26,9 @@ use crate::train::eval::RetrievalTruth;
 use crate::train::export::XNorm;
 use crate::train::nets::Gdvae;
 use crate::train::objective::{objective, LOSS_COLUMNS};
-use crate::train::samples::{load_samples, validation_samples, TrainingSplit, VALIDATION_SEED};
+use crate::train::samples::{
+    cross_pose_validation_samples, load_samples, validation_samples, TrainingSplit, VALIDATION_SEED,
+};
 use crate::train::validation::{Validation, VALIDATION_COLUMNS};
 
 /// Options of one `scantag train vae` run.
@@ -195,13 +197,14 @@ pub fn train_vae(run: &VaeRun) -> Result<VaeSummary> {
         &device,
     )?
     .ok_or_else(stopped_early)?;
-    // Runs on views: the same held-out bodies encoded once more (another
-    // view and subset), for the held-out view consistency of z_I.
-    let mut second_view = match cfg.views {
-        Some(_) => Some(
+    // Runs on views: the same held-out bodies seen once more, each in
+    // another held-out body's pose, for the held-out view consistency and
+    // one-view identity of z_I.
+    let mut second_view = match &cfg.views {
+        Some(views) => Some(
             encode_codes(
                 &ae,
-                &val,
+                &cross_pose_validation_samples(&data, &split, cfg.ae.surface_points, views)?,
                 cfg,
                 1,
                 0.0,
@@ -294,7 +297,7 @@ pub fn train_vae(run: &VaeRun) -> Result<VaeSummary> {
             x_norm.apply(&mut codes.x);
         }
         let mut rng = ChaCha8Rng::seed_from_u64(cfg.seed.wrapping_add(977 * epoch as u64 + 5));
-        let order = if cfg.vae.view_consistency > 0.0 {
+        let order = if cfg.vae.paired_views() {
             paired_order(train.len(), cfg.vae.augment_copies, &mut rng)
         } else {
             let mut o: Vec<usize> = (0..codes.len).collect();
@@ -308,12 +311,20 @@ pub fn train_vae(run: &VaeRun) -> Result<VaeSummary> {
             run.progress,
         );
         let mut sums = [0f64; LOSS_COLUMNS.len()];
-        let (pose_col, views_col) = (LOSS_COLUMNS.len() - 2, LOSS_COLUMNS.len() - 1);
+        let col = |name: &str| LOSS_COLUMNS.iter().position(|c| *c == name).unwrap_or(0);
+        let (pose_col, views_col, contrast_col) = (
+            col("pose_distill"),
+            col("view_consistency"),
+            col("view_contrast"),
+        );
         if teacher.is_none() {
             sums[pose_col] = f64::NAN;
         }
         if cfg.vae.view_consistency <= 0.0 {
             sums[views_col] = f64::NAN;
+        }
+        if cfg.vae.view_contrast <= 0.0 {
+            sums[contrast_col] = f64::NAN;
         }
         let t0 = Instant::now();
         for bi in 0..nb {
@@ -339,7 +350,12 @@ pub fn train_vae(run: &VaeRun) -> Result<VaeSummary> {
             for (k, p) in t.parts.iter().enumerate() {
                 sums[k + 1] += floats(p.clone().detach())?[0] as f64;
             }
-            for (col, p) in [(pose_col, &t.pose), (views_col, &t.views)] {
+            let optional = [
+                (pose_col, &t.pose),
+                (views_col, &t.views),
+                (contrast_col, &t.contrast),
+            ];
+            for (col, p) in optional {
                 if let Some(p) = p {
                     sums[col] += floats(p.clone().detach())?[0] as f64;
                 }

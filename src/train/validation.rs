@@ -33,7 +33,7 @@ use crate::train::losses::{hfvae_terms, spectral_loss, vae_reconstruction, view_
 use crate::train::nets::Gdvae;
 
 /// Metric columns a validation adds to the VAE log, in [`ValidationRow::values`] order.
-pub const VALIDATION_COLUMNS: [&str; 12] = [
+pub const VALIDATION_COLUMNS: [&str; 13] = [
     "val_l_v",
     "val_spectral",
     "val_tc_intra",
@@ -46,6 +46,7 @@ pub const VALIDATION_COLUMNS: [&str; 12] = [
     "val_et_zi",
     "val_score",
     "val_view_consistency",
+    "val_view_top1",
 ];
 
 /// Neighbours per query, as in the paper's protocol.
@@ -63,7 +64,9 @@ pub struct Validation {
     /// β and joint rotations (None for digits: no retrieval scores).
     pub truth: Option<RetrievalTruth>,
     /// A second encoding of the same shapes, row for row (another view,
-    /// subset and seed), for runs on views: `val_view_consistency`.
+    /// subset and seed, each body in another's pose:
+    /// `samples::cross_pose_validation_samples`), for runs on views:
+    /// `val_view_consistency`, `val_view_top1`.
     pub second_view: Option<CodeSet>,
 }
 
@@ -90,6 +93,10 @@ pub struct ValidationRow {
     /// [`view_consistency`] of μ_I over the pairs (a held-out body's two
     /// encodings): the fraction of z_I's spread within bodies.
     pub views: f64,
+    /// The fraction of held-out bodies whose first encoding's nearest μ_I
+    /// (Euclidean) among all the second encodings is their own: identity
+    /// from one view among n bodies, without labels (chance 1/n).
+    pub view_top1: f64,
 }
 
 impl ValidationRow {
@@ -104,6 +111,7 @@ impl ValidationRow {
         et_ze: f64::NAN,
         et_zi: f64::NAN,
         views: f64::NAN,
+        view_top1: f64::NAN,
     };
 
     /// `E_β(z_I)/E_β(z_E) + E_θ(z_E)/E_θ(z_I)`: 2 when the groups carry
@@ -113,7 +121,7 @@ impl ValidationRow {
     }
 
     /// The row's values in [`VALIDATION_COLUMNS`] order.
-    pub fn values(&self) -> [f64; 12] {
+    pub fn values(&self) -> [f64; 13] {
         [
             self.l_v,
             self.spectral,
@@ -127,6 +135,7 @@ impl ValidationRow {
             self.et_zi,
             self.score(),
             self.views,
+            self.view_top1,
         ]
     }
 }
@@ -184,7 +193,9 @@ impl Validation {
             let mu_b = v.encoder.forward(r2, x2).mu().narrow(1, from, zi);
             // Rows a₀, b₀, a₁, b₁, …: each body's two encodings paired.
             let paired = Tensor::cat(vec![mu_a, mu_b], 1).reshape([2 * set.len, zi]);
+            let rows = floats(paired.clone())?;
             row.views = floats(view_consistency(paired, 1e-12))?[0] as f64;
+            row.view_top1 = paired_top1(&rows, zi);
         }
         if let Some(truth) = &self.truth {
             let mu = floats(mu)?;
@@ -199,6 +210,31 @@ impl Validation {
         }
         Ok(row)
     }
+}
+
+/// For rows a₀, b₀, a₁, b₁, … of width `d`: the fraction of i whose
+/// nearest b (squared Euclidean, ties to the lower index) is bᵢ. O(n² d),
+/// n = 500 here.
+pub fn paired_top1(rows: &[f32], d: usize) -> f64 {
+    let n = rows.len() / (2 * d);
+    if n == 0 {
+        return f64::NAN;
+    }
+    let a = |i: usize| &rows[2 * i * d..(2 * i + 1) * d];
+    let b = |j: usize| &rows[(2 * j + 1) * d..(2 * j + 2) * d];
+    let dist =
+        |x: &[f32], y: &[f32]| -> f32 { x.iter().zip(y).map(|(p, q)| (p - q) * (p - q)).sum() };
+    let hits = (0..n)
+        .filter(|&i| {
+            let own = dist(a(i), b(i));
+            let beats = |j: usize| {
+                let dj = dist(a(i), b(j));
+                dj < own || (dj <= own && j < i)
+            };
+            !(0..n).any(|j| j != i && beats(j))
+        })
+        .count();
+    hits as f64 / n as f64
 }
 
 /// The HFVAE terms of [`hfvae_terms`] with the `n` codes as the whole
@@ -280,13 +316,16 @@ mod tests {
             v.measure(&vae, &cfg, &device).unwrap()
         };
         let none = measure(None);
-        assert!(none.views.is_nan());
+        assert!(none.views.is_nan() && none.view_top1.is_nan());
         let same = measure(Some(a.clone()));
         assert!(same.views.abs() < 1e-9, "{}", same.views);
+        assert_eq!(same.view_top1, 1.0);
         assert_eq!(same.l_v, none.l_v);
         let other = measure(Some(b.clone()));
         // Independent codes: the ratio near 1 (40 pairs, 5 dimensions).
         assert!(other.views > 0.3 && other.views < 3.0, "{}", other.views);
+        // … and one view names its body about as often as chance (1/40).
+        assert!(other.view_top1 <= 0.2, "{}", other.view_top1);
         let ar = &cfg.arch;
         let mu = |s: &CodeSet| {
             let idx: Vec<usize> = (0..n).collect();
@@ -322,5 +361,19 @@ mod tests {
             "{} vs {want}",
             other.views
         );
+    }
+
+    /// `paired_top1` on a hand-made case: bodies 0 and 2 are nearest their
+    /// own second view, body 1's first view is nearest body 2's; an exact
+    /// tie goes to the lower index.
+    #[test]
+    fn paired_top1_counts_own_nearest() {
+        // d = 1; rows a₀, b₀, a₁, b₁, a₂, b₂.
+        let rows = [0.0, 0.1, 5.0, 3.0, 6.0, 5.5];
+        assert!((paired_top1(&rows, 1) - 2.0 / 3.0).abs() < 1e-12);
+        // a₁ = 2 is 1 from b₀ = 1 and from its own b₁ = 3: b₀ wins the tie.
+        let tie = [0.0, 1.0, 2.0, 3.0];
+        assert!((paired_top1(&tie, 1) - 0.5).abs() < 1e-12);
+        assert!(paired_top1(&[], 1).is_nan());
     }
 }

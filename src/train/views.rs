@@ -62,6 +62,20 @@ pub struct ViewsConfig {
     /// takes N_S of them).
     #[serde(default = "max_points")]
     pub max_points: usize,
+    /// Fraction of each body's views rendered in *another* body's pose
+    /// (#13, session 33; its phenotype kept): the last
+    /// `round(repose · per_body)` views each take the pose of a different
+    /// body of the same loaded set, drawn at random. The spectral target
+    /// and the ground truth stay the body's own. With a view term
+    /// (`vae.view_contrast`, `vae.view_consistency`) two copies of a body
+    /// then mostly show it in two poses, so matching them needs its shape,
+    /// not its pose. 0 (the default) = every view in the body's own pose.
+    #[serde(default, skip_serializing_if = "is_zero")]
+    pub repose: f64,
+}
+
+fn is_zero(v: &f64) -> bool {
+    *v == 0.0
 }
 
 fn distance() -> [f64; 2] {
@@ -127,10 +141,61 @@ impl ViewsConfig {
     /// # Errors
     /// A preprocessing parameter error.
     pub fn render(&self, mesh: &TriangleMesh, seed: u64) -> Result<Vec<Vec<[f32; 3]>>> {
+        self.render_each(&[mesh], seed)
+    }
+
+    /// The same views with every one in the body's own pose (`repose` 0):
+    /// for what needs a view's pose to be its record's — the AE, whose
+    /// completion target is the body's own surface, and the validation
+    /// bodies' ground truth.
+    pub fn own_pose(&self) -> ViewsConfig {
+        ViewsConfig {
+            repose: 0.0,
+            ..self.clone()
+        }
+    }
+
+    /// Views reposed ([`ViewsConfig::repose`]) per body.
+    pub fn reposed_views(&self) -> usize {
+        ((self.repose.clamp(0.0, 1.0) * self.per_body as f64).round() as usize).min(self.per_body)
+    }
+
+    /// For a body of a loaded set of `n` bodies (seed as [`Self::render`]'s):
+    /// which of the others lends its pose to each reposed view (distinct
+    /// where `n` allows), one per [`Self::reposed_views`]. Its own random
+    /// stream, so the cameras of [`Self::render`] do not move.
+    pub fn pose_donors(&self, body: usize, n: usize, seed: u64) -> Vec<usize> {
+        let want = self.reposed_views();
+        if n < 2 || want == 0 {
+            return Vec::new();
+        }
+        let mut rng = ChaCha8Rng::seed_from_u64(seed ^ 0x7265_706f_7365);
+        let mut out: Vec<usize> = Vec::with_capacity(want);
+        while out.len() < want {
+            let j = rng.random_range(0..n - 1);
+            let j = if j >= body { j + 1 } else { j };
+            if !out.contains(&j) || out.len() + 1 >= n {
+                out.push(j);
+            }
+        }
+        out
+    }
+
+    /// [`Self::render`] with view `v` of the `per_body` rendered from
+    /// `meshes[v]` (the last mesh for every later view); of one mesh,
+    /// exactly `render`'s views. (The random stream runs on through each
+    /// view's noise, so a view's camera depends on the meshes before it.)
+    ///
+    /// # Errors
+    /// A preprocessing parameter error.
+    pub fn render_each(&self, meshes: &[&TriangleMesh], seed: u64) -> Result<Vec<Vec<[f32; 3]>>> {
         let mut rng = ChaCha8Rng::seed_from_u64(seed);
         let noise = Noise::default();
         let mut out = Vec::with_capacity(self.per_body);
-        for _ in 0..self.per_body {
+        for v in 0..self.per_body {
+            let Some(mesh) = meshes.get(v).or(meshes.last()) else {
+                return Ok(out);
+            };
             let booth = rng.random::<f64>() < self.booth;
             let az0 = rng.random_range(0.0..std::f64::consts::TAU);
             let sensors = if booth { 3 } else { 1 };
@@ -230,5 +295,57 @@ mod tests {
         let c = config(2, 0.5);
         assert_eq!(c.render(&mesh, 7).unwrap(), c.render(&mesh, 7).unwrap());
         assert_ne!(c.render(&mesh, 7).unwrap(), c.render(&mesh, 8).unwrap());
+    }
+
+    /// `render_each` takes view v from mesh v (the last mesh after): the
+    /// first view is `render`'s of the first mesh, the later ones lie on
+    /// the second mesh's surface, and the result is the same for a seed.
+    #[test]
+    fn render_each_takes_each_view_from_its_mesh() {
+        let (small, large) = (sphere(0.4, 32), sphere(0.6, 32));
+        let c = config(3, 0.0);
+        let mixed = c.render_each(&[&small, &large], 5).unwrap();
+        assert_eq!(mixed, c.render_each(&[&small, &large], 5).unwrap());
+        assert_eq!(
+            c.render_each(&[&small], 5).unwrap(),
+            c.render(&small, 5).unwrap()
+        );
+        assert_eq!(mixed.len(), 3);
+        assert_eq!(mixed[0], c.render(&small, 5).unwrap()[0]);
+        let mean_r = |v: &Vec<[f32; 3]>| {
+            v.iter()
+                .map(|p| (p[0] * p[0] + p[1] * p[1] + p[2] * p[2]).sqrt())
+                .sum::<f32>()
+                / v.len() as f32
+        };
+        assert!((mean_r(&mixed[0]) - 0.4).abs() < 0.03);
+        assert!((mean_r(&mixed[1]) - 0.6).abs() < 0.03);
+        assert!((mean_r(&mixed[2]) - 0.6).abs() < 0.03);
+    }
+
+    /// Pose donors: `round(repose · per_body)` of them, never the body
+    /// itself, distinct while the set allows, the same for a seed; none
+    /// without `repose` or without another body.
+    #[test]
+    fn pose_donors_are_other_bodies() {
+        let mut c = config(4, 0.0);
+        assert!(c.pose_donors(3, 10, 1).is_empty());
+        c.repose = 0.75;
+        assert_eq!(c.reposed_views(), 3);
+        for body in 0..10 {
+            let d = c.pose_donors(body, 10, body as u64);
+            assert_eq!(d.len(), 3);
+            assert!(d.iter().all(|&j| j != body && j < 10), "{d:?}");
+            let mut u = d.clone();
+            u.sort_unstable();
+            u.dedup();
+            assert_eq!(u.len(), 3, "{d:?}");
+            assert_eq!(d, c.pose_donors(body, 10, body as u64));
+        }
+        assert_eq!(c.pose_donors(0, 2, 9), vec![1, 1, 1]);
+        assert!(c.pose_donors(0, 1, 9).is_empty());
+        c.repose = 1.0;
+        assert_eq!(c.pose_donors(0, 50, 9).len(), 4);
+        assert_eq!(c.own_pose().reposed_views(), 0);
     }
 }
