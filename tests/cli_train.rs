@@ -583,6 +583,69 @@ fn the_validation_views_are_the_same_for_every_seed() {
     assert_ne!(fixed, seeded(7));
 }
 
+/// Reposed views (`[views] repose`, #13, session 33): a view that takes
+/// another body's pose is the render of this body's phenotype in the
+/// donor's pose (rebuilt here from the records), the own-pose views are
+/// unchanged by it, and the validation set keeps every view in its own
+/// pose whatever the config asks.
+#[test]
+fn reposed_views_keep_the_phenotype_and_take_a_donors_pose() {
+    use scantag::train::config::TrainConfig;
+    use scantag::train::dataset::{Dataset, ShapeSource, Split};
+    use scantag::train::samples::{load_samples, validation_samples, TrainingSplit};
+    use scantag::train::views::ViewsConfig;
+
+    let d = tempfile::tempdir().unwrap();
+    let data = Dataset::open(Path::new(&tiny_bodies(d.path()))).unwrap();
+    let cfg = TrainConfig::load(Path::new(&tiny_config(d.path(), 1))).unwrap();
+    let own: ViewsConfig = toml::from_str("per_body = 2").unwrap();
+    let reposed = ViewsConfig {
+        repose: 0.5,
+        ..own.clone()
+    };
+    let n = 6;
+    let load = |v: &ViewsConfig| {
+        load_samples(&data, Split::Train, 64, 0, Some(n), Some((v, 3)), false).unwrap()
+    };
+    let (plain, mixed) = (load(&own), load(&reposed));
+    let source = ShapeSource::open(&data.manifest, None).unwrap();
+    let records: Vec<_> = data.split(Split::Train).take(n).collect();
+    for (i, (p, m)) in plain.iter().zip(&mixed).enumerate() {
+        let seed = 3u64
+            .wrapping_mul(0x9E37_79B9_7F4A_7C15)
+            .wrapping_add(records[i].id as u64);
+        let donors = reposed.pose_donors(i, n, seed);
+        assert_eq!(donors.len(), 1);
+        assert_ne!(donors[0], i);
+        let mut other = records[i].clone();
+        other.pose.clone_from(&records[donors[0]].pose);
+        assert_ne!(other.pose, records[i].pose, "the donor's pose is another");
+        let (mine, theirs) = (
+            source.mesh(records[i]).unwrap(),
+            source.mesh(&other).unwrap(),
+        );
+        assert_eq!(
+            m.views,
+            reposed.render_each(&[&mine, &theirs], seed).unwrap()
+        );
+        assert_eq!(m.views[0], p.views[0], "the own-pose view is unchanged");
+        assert_ne!(m.views[1], p.views[1]);
+        assert_eq!(m.record.phenotype, p.record.phenotype);
+    }
+    let mut with = cfg.clone();
+    with.vae.validation_shapes = 4;
+    let split =
+        TrainingSplit::of_dataset(&data, with.ae.max_shapes, with.vae.validation_shapes).unwrap();
+    let strip = |v: Vec<scantag::train::samples::Sample>| -> Vec<_> {
+        v.into_iter().map(|s| s.views).collect()
+    };
+    assert_eq!(
+        strip(validation_samples(&data, &split, 64, Some(&reposed)).unwrap()),
+        strip(validation_samples(&data, &split, 64, Some(&own)).unwrap()),
+        "validation views stay in their own pose"
+    );
+}
+
 /// A shipped config with its network kept and its training cut to the
 /// tiny dataset (one epoch on 32 bodies, 256 surface points).
 fn shrunk_shipped_config(dir: &Path, name: &str) -> String {
