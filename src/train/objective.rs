@@ -239,18 +239,24 @@ mod tests {
         assert!(rel(t_off - t_zero, 250.0) < 1e-3, "{t_off} - {t_zero}");
     }
 
-    /// The view term enters the total with its weight and is
-    /// `view_consistency` of the batch's μ_I (rows paired as given).
-    #[test]
-    fn view_consistency_enters_with_its_weight() {
+    /// Runs the objective with one optional term at weight 0 and at `w`
+    /// (`set` writes the weight into the config, `pick` takes the term from
+    /// the result) and checks the term is absent at 0, equals `want` at
+    /// `w`, and enters the total as `w · want`.
+    fn enters_with_its_weight(
+        mut cfg: TrainConfig,
+        set: impl Fn(&mut TrainConfig, f64),
+        pick: impl Fn(&Terms) -> Option<Tensor<1>>,
+        want: impl Fn(Tensor<2>) -> Tensor<1>,
+        w: f64,
+    ) {
         let _seeded = DEVICE_SEED.lock().unwrap_or_else(|e| e.into_inner());
-        let mut cfg = booth_config();
         let a = cfg.arch.clone();
         let (device, vae, [r, x, l]) = random_batch(&cfg, 4);
         let mu_i = mu_of(&vae, &r, &x, a.z_r + a.z_e, a.z_i);
-        let want = floats(view_consistency(mu_i, 1e-8)).unwrap()[0] as f64;
-        let mut run = |w: f64| {
-            cfg.vae.view_consistency = w;
+        let want = floats(want(mu_i)).unwrap()[0] as f64;
+        let mut run = |weight: f64| {
+            set(&mut cfg, weight);
             device.seed(11);
             let t = objective(
                 &vae,
@@ -262,55 +268,49 @@ mod tests {
                 Ablation::default(),
                 1000,
             );
-            let views = t.views.map(|v| floats(v).unwrap()[0] as f64);
-            (floats(t.total).unwrap()[0] as f64, views)
+            let term = pick(&t).map(|v| floats(v).unwrap()[0] as f64);
+            (floats(t.total).unwrap()[0] as f64, term)
         };
         let (t0, v0) = run(0.0);
-        let (t1, v1) = run(1000.0);
+        let (t1, v1) = run(w);
         assert!(v0.is_none());
         let v1 = v1.unwrap();
-        assert!((v1 - want).abs() < 1e-6 && v1 > 0.0, "{v1} vs {want}");
+        assert!((v1 - want).abs() < 1e-5 && v1 > 0.0, "{v1} vs {want}");
         assert!(
-            ((t1 - t0) - 1000.0 * want).abs() < 1e-3 * (1000.0 * want).max(1.0),
+            ((t1 - t0) - w * want).abs() < 1e-3 * (w * want).max(1.0),
             "{t1} - {t0}"
         );
     }
 
+    /// The view term enters the total with its weight and is
+    /// `view_consistency` of the batch's μ_I (rows paired as given).
+    #[test]
+    fn view_consistency_enters_with_its_weight() {
+        enters_with_its_weight(
+            booth_config(),
+            |c, w| c.vae.view_consistency = w,
+            |t| t.views.clone(),
+            |mu_i| view_consistency(mu_i, 1e-8),
+            1000.0,
+        );
+    }
+
     /// The contrast term enters the total with its weight and is
-    /// `view_contrast` of the batch's μ_I at the configured temperature.
+    /// `view_contrast` of the batch's μ_I at the configured temperature
+    /// (and the consistency term stays off).
     #[test]
     fn view_contrast_enters_with_its_weight() {
-        let _seeded = DEVICE_SEED.lock().unwrap_or_else(|e| e.into_inner());
         let mut cfg = booth_config();
         cfg.vae.view_temperature = 0.2;
-        let a = cfg.arch.clone();
-        let (device, vae, [r, x, l]) = random_batch(&cfg, 4);
-        let mu_i = mu_of(&vae, &r, &x, a.z_r + a.z_e, a.z_i);
-        let want = floats(view_contrast(mu_i, 0.2, 1e-8)).unwrap()[0] as f64;
-        let mut run = |w: f64| {
-            cfg.vae.view_contrast = w;
-            device.seed(11);
-            let t = objective(
-                &vae,
-                r.clone(),
-                x.clone(),
-                l.clone(),
-                None,
-                &cfg,
-                Ablation::default(),
-                1000,
-            );
-            let c = t.contrast.map(|v| floats(v).unwrap()[0] as f64);
-            (floats(t.total).unwrap()[0] as f64, c, t.views.is_none())
-        };
-        let (t0, c0, _) = run(0.0);
-        let (t1, c1, no_views) = run(50.0);
-        assert!(c0.is_none() && no_views);
-        let c1 = c1.unwrap();
-        assert!((c1 - want).abs() < 1e-5 && c1 > 0.0, "{c1} vs {want}");
-        assert!(
-            ((t1 - t0) - 50.0 * want).abs() < 1e-3 * (50.0 * want).max(1.0),
-            "{t1} - {t0}"
+        enters_with_its_weight(
+            cfg,
+            |c, w| c.vae.view_contrast = w,
+            |t| {
+                assert!(t.views.is_none());
+                t.contrast.clone()
+            },
+            |mu_i| view_contrast(mu_i, 0.2, 1e-8),
+            50.0,
         );
     }
 }

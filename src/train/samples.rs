@@ -55,15 +55,18 @@ pub fn validation_samples(
 ) -> Result<Vec<Sample>> {
     // Every view in its body's own pose: the ground truth is the record's.
     let own = views.map(ViewsConfig::own_pose);
-    load_samples(
-        data,
-        Split::Train,
-        n_t,
-        split.train,
-        Some(split.validation),
-        own.as_ref().map(|v| (v, VALIDATION_SEED)),
-        false,
-    )
+    held_out(data, split, n_t, own.as_ref().map(|v| (v, VALIDATION_SEED)))
+}
+
+/// The validation shapes of `split` (after its training shapes), views as given.
+fn held_out(
+    data: &Dataset,
+    split: &TrainingSplit,
+    n_t: usize,
+    views: Option<(&ViewsConfig, u64)>,
+) -> Result<Vec<Sample>> {
+    let (skip, n) = (split.train, Some(split.validation));
+    load_samples(data, Split::Train, n_t, skip, n, views, false)
 }
 
 /// The held-out validation shapes of `split` once more, each with one view
@@ -86,15 +89,7 @@ pub fn cross_pose_validation_samples(
         repose: 1.0,
         ..views.clone()
     };
-    load_samples(
-        data,
-        Split::Train,
-        n_t,
-        split.train,
-        Some(split.validation),
-        Some((&one, VALIDATION_SEED ^ 0x7e58)),
-        false,
-    )
+    held_out(data, split, n_t, Some((&one, VALIDATION_SEED ^ 0x7e58)))
 }
 
 /// Which shapes of a dataset's training split each level uses: the first
