@@ -8,6 +8,7 @@ use serde::{Deserialize, Serialize};
 
 use crate::error::{Error, Location, Result};
 use crate::model::spec::ArchSpec;
+use crate::train::views::is_zero;
 
 /// A whole training configuration.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -99,10 +100,6 @@ pub struct AeConfig {
     /// 0 (the default) = off.
     #[serde(default, skip_serializing_if = "is_zero")]
     pub distill: f64,
-}
-
-fn is_zero(v: &f64) -> bool {
-    *v == 0.0
 }
 
 /// The GDVAE's settings (appendix C.2 and §4.3).

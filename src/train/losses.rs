@@ -396,11 +396,17 @@ pub fn view_consistency(mu: Tensor<2>, eps: f64) -> Tensor<1> {
     let pairs = mu.clone().reshape([b / 2, 2, d]);
     let gap = pairs.clone().narrow(1, 0, 1) - pairs.narrow(1, 1, 1);
     let within = (gap.clone() * gap).mean().div_scalar(2.0);
+    within / batch_variance(mu).add_scalar(eps)
+}
+
+/// The batch's unbiased variance of `mu` (`[B, d]`), averaged over the d
+/// dimensions: the unit both view terms measure distances in.
+fn batch_variance(mu: Tensor<2>) -> Tensor<1> {
+    let [b, d] = mu.dims();
     let centred = mu.clone() - mu.mean_dim(0);
-    let total = (centred.clone() * centred)
+    (centred.clone() * centred)
         .sum()
-        .div_scalar(((b.max(2) - 1) * d) as f64);
-    within / total.add_scalar(eps)
+        .div_scalar(((b.max(2) - 1) * d) as f64)
 }
 
 /// View contrast (#13, session 33; not in the paper): an InfoNCE over the
@@ -422,10 +428,7 @@ pub fn view_contrast(mu: Tensor<2>, temperature: f64, eps: f64) -> Tensor<1> {
     let pairs = mu.clone().reshape([p, 2, d]);
     let a = pairs.clone().narrow(1, 0, 1).reshape([p, d]);
     let v = pairs.narrow(1, 1, 1).reshape([p, d]);
-    let centred = mu.clone() - mu.mean_dim(0);
-    let total = (centred.clone() * centred)
-        .sum()
-        .div_scalar(((b.max(2) - 1) * d) as f64);
+    let total = batch_variance(mu);
     // ‖aᵢ − bⱼ‖² = ‖aᵢ‖² + ‖bⱼ‖² − 2 aᵢ·bⱼ, as a [P, P] table.
     let na = (a.clone() * a.clone()).sum_dim(1);
     let nb = (v.clone() * v.clone()).sum_dim(1).reshape([1, p]);

@@ -34,6 +34,10 @@ pub const LOSS_COLUMNS: [&str; 15] = [
     "view_contrast",
 ];
 
+/// Where the optional terms' columns start in [`LOSS_COLUMNS`]: they are
+/// its last three, in [`Terms::optional`] order.
+pub(crate) const OPTIONAL_FROM: usize = LOSS_COLUMNS.len() - 3;
+
 /// One batch's terms.
 pub(crate) struct Terms {
     pub(crate) total: Tensor<1>,
@@ -45,6 +49,13 @@ pub(crate) struct Terms {
     pub(crate) views: Option<Tensor<1>>,
     /// View contrast of μ_I, with its weight (rows paired).
     pub(crate) contrast: Option<Tensor<1>>,
+}
+
+impl Terms {
+    /// The optional terms, in the order of `LOSS_COLUMNS[OPTIONAL_FROM..]`.
+    pub(crate) fn optional(&self) -> [&Option<Tensor<1>>; 3] {
+        [&self.pose, &self.views, &self.contrast]
+    }
 }
 
 /// The GDVAE objective on one batch (`pose`: a teacher's `[B, z_e]`
@@ -219,12 +230,12 @@ mod tests {
             (total, parts)
         };
         let (t_none, p_none) = run(None);
+        assert_eq!(
+            LOSS_COLUMNS[OPTIONAL_FROM..],
+            ["pose_distill", "view_consistency", "view_contrast"]
+        );
         // Index among the parts (which skip the "loss" column).
-        let pose = LOSS_COLUMNS
-            .iter()
-            .position(|c| *c == "pose_distill")
-            .unwrap()
-            - 1;
+        let pose = OPTIONAL_FROM - 1;
         assert_eq!(p_none.len(), pose, "no pose term without targets");
         let (t_zero, p_zero) = run(Some(mu_e.clone()));
         let (t_off, p_off) = run(Some(mu_e.add_scalar(0.5)));

@@ -231,26 +231,15 @@ pub fn load_samples(
                             let mesh = source.mesh(rec)?;
                             let c = surface_points_of(&mesh, rec, n_t)?;
                             let views = match views {
-                                Some((cfg, seed)) => {
-                                    let seed = seed
-                                        .wrapping_mul(0x9E37_79B9_7F4A_7C15)
-                                        .wrapping_add(rec.id as u64);
-                                    // Donors of a pose: other bodies of this loaded set.
-                                    let at = ci * chunk + k;
-                                    let donors = cfg.pose_donors(at, records.len(), seed);
-                                    let mut reposed = Vec::with_capacity(donors.len());
-                                    for j in donors {
-                                        let mut other = (*rec).clone();
-                                        other.pose.clone_from(&records[j].pose);
-                                        reposed.push(source.mesh(&other)?);
-                                    }
-                                    let own = cfg.per_body - reposed.len();
-                                    let meshes: Vec<&TriangleMesh> =
-                                        std::iter::repeat_n(&mesh, own)
-                                            .chain(reposed.iter())
-                                            .collect();
-                                    cfg.render_each(&meshes, seed)?
-                                }
+                                Some((cfg, seed)) => render_views(
+                                    cfg,
+                                    source,
+                                    &mesh,
+                                    records,
+                                    ci * chunk + k,
+                                    seed.wrapping_mul(0x9E37_79B9_7F4A_7C15)
+                                        .wrapping_add(rec.id as u64),
+                                )?,
                                 None => Vec::new(),
                             };
                             bar.inc(1);
@@ -282,6 +271,28 @@ pub fn load_samples(
         out.extend(p?);
     }
     Ok(out)
+}
+
+/// The views of `records[at]` (whose own mesh is `mesh`): the reposed
+/// ones ([`ViewsConfig::repose`]) take the pose of other bodies of
+/// `records`, its phenotype kept.
+fn render_views(
+    cfg: &ViewsConfig,
+    source: &ShapeSource,
+    mesh: &TriangleMesh,
+    records: &[&ShapeRecord],
+    at: usize,
+    seed: u64,
+) -> Result<Vec<Vec<[f32; 3]>>> {
+    let mut reposed = Vec::new();
+    for j in cfg.pose_donors(at, records.len(), seed) {
+        let mut other = records[at].clone();
+        other.pose.clone_from(&records[j].pose);
+        reposed.push(source.mesh(&other)?);
+    }
+    let own = cfg.per_body - reposed.len();
+    let meshes: Vec<&TriangleMesh> = std::iter::repeat_n(mesh, own).chain(&reposed).collect();
+    cfg.render_each(&meshes, seed)
 }
 
 /// Rotates points about the height axis by `angle` radians.

@@ -25,7 +25,7 @@ use crate::train::dataset::{Dataset, Split};
 use crate::train::eval::RetrievalTruth;
 use crate::train::export::XNorm;
 use crate::train::nets::Gdvae;
-use crate::train::objective::{objective, LOSS_COLUMNS};
+use crate::train::objective::{objective, LOSS_COLUMNS, OPTIONAL_FROM};
 use crate::train::samples::{
     cross_pose_validation_samples, load_samples, validation_samples, TrainingSplit, VALIDATION_SEED,
 };
@@ -311,20 +311,16 @@ pub fn train_vae(run: &VaeRun) -> Result<VaeSummary> {
             run.progress,
         );
         let mut sums = [0f64; LOSS_COLUMNS.len()];
-        let col = |name: &str| LOSS_COLUMNS.iter().position(|c| *c == name).unwrap_or(0);
-        let (pose_col, views_col, contrast_col) = (
-            col("pose_distill"),
-            col("view_consistency"),
-            col("view_contrast"),
-        );
-        if teacher.is_none() {
-            sums[pose_col] = f64::NAN;
-        }
-        if cfg.vae.view_consistency <= 0.0 {
-            sums[views_col] = f64::NAN;
-        }
-        if cfg.vae.view_contrast <= 0.0 {
-            sums[contrast_col] = f64::NAN;
+        // The optional terms a run does not compute are NaN in its log.
+        let off = [
+            teacher.is_none(),
+            cfg.vae.view_consistency <= 0.0,
+            cfg.vae.view_contrast <= 0.0,
+        ];
+        for (k, off) in off.into_iter().enumerate() {
+            if off {
+                sums[OPTIONAL_FROM + k] = f64::NAN;
+            }
         }
         let t0 = Instant::now();
         for bi in 0..nb {
@@ -350,14 +346,9 @@ pub fn train_vae(run: &VaeRun) -> Result<VaeSummary> {
             for (k, p) in t.parts.iter().enumerate() {
                 sums[k + 1] += floats(p.clone().detach())?[0] as f64;
             }
-            let optional = [
-                (pose_col, &t.pose),
-                (views_col, &t.views),
-                (contrast_col, &t.contrast),
-            ];
-            for (col, p) in optional {
+            for (k, p) in t.optional().into_iter().enumerate() {
                 if let Some(p) = p {
-                    sums[col] += floats(p.clone().detach())?[0] as f64;
+                    sums[OPTIONAL_FROM + k] += floats(p.clone().detach())?[0] as f64;
                 }
             }
             let grads = GradientsParams::from_grads(t.total.backward(), &vae);

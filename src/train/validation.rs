@@ -25,6 +25,7 @@ use rand_chacha::ChaCha8Rng;
 use rand_distr::{Distribution, StandardNormal};
 
 use crate::error::Result;
+use crate::gallery::scan_flat;
 use crate::train::ae::floats;
 use crate::train::codes::{batch, CodeSet};
 use crate::train::config::TrainConfig;
@@ -213,25 +214,19 @@ impl Validation {
 }
 
 /// For rows a₀, b₀, a₁, b₁, … of width `d`: the fraction of i whose
-/// nearest b (squared Euclidean, ties to the lower index) is bᵢ. O(n² d),
-/// n = 500 here.
+/// nearest b is bᵢ, by the gallery's exact scan ([`scan_flat`]: squared
+/// Euclidean, a tie to the lower index). O(n² d), n = 500 here.
 pub fn paired_top1(rows: &[f32], d: usize) -> f64 {
-    let n = rows.len() / (2 * d);
+    let n = rows.len().checked_div(2 * d).unwrap_or(0);
     if n == 0 {
         return f64::NAN;
     }
-    let a = |i: usize| &rows[2 * i * d..(2 * i + 1) * d];
-    let b = |j: usize| &rows[(2 * j + 1) * d..(2 * j + 2) * d];
-    let dist =
-        |x: &[f32], y: &[f32]| -> f32 { x.iter().zip(y).map(|(p, q)| (p - q) * (p - q)).sum() };
+    let row = |k: usize| &rows[k * d..(k + 1) * d];
+    let seconds: Vec<f32> = (0..n).flat_map(|j| row(2 * j + 1).to_vec()).collect();
     let hits = (0..n)
         .filter(|&i| {
-            let own = dist(a(i), b(i));
-            let beats = |j: usize| {
-                let dj = dist(a(i), b(j));
-                dj < own || (dj <= own && j < i)
-            };
-            !(0..n).any(|j| j != i && beats(j))
+            let nearest = scan_flat(&seconds, d, row(2 * i), 1, |_| true);
+            nearest.first().is_some_and(|h| h.row == i)
         })
         .count();
     hits as f64 / n as f64

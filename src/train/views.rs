@@ -74,7 +74,9 @@ pub struct ViewsConfig {
     pub repose: f64,
 }
 
-fn is_zero(v: &f64) -> bool {
+/// serde's `skip_serializing_if` for settings that are off at 0 (the
+/// training config's weights use it too).
+pub(crate) fn is_zero(v: &f64) -> bool {
     *v == 0.0
 }
 
