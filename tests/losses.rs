@@ -451,6 +451,25 @@ fn exact_held_out_terms_meet_their_analytic_values() {
     );
 }
 
+/// The unbiased variance of each of the d columns of `mu` (`b` rows),
+/// averaged over the columns, by loops.
+fn batch_variance_by_loops(mu: &[f64], b: usize, d: usize) -> f64 {
+    let mut total = 0.0;
+    for j in 0..d {
+        let m: f64 = (0..b).map(|i| mu[i * d + j]).sum::<f64>() / b as f64;
+        total += (0..b).map(|i| (mu[i * d + j] - m).powi(2)).sum::<f64>() / (b - 1) as f64;
+    }
+    total / d as f64
+}
+
+/// `mu` with row `2k + 1` replaced by row `2k`: both views of each body
+/// one code.
+fn pairs_of_one_code(mu: &[f64], b: usize, d: usize) -> Vec<f64> {
+    (0..b * d)
+        .map(|k| mu[(k / d / 2) * 2 * d + k % d])
+        .collect()
+}
+
 /// View consistency against loops (within-pair variance over the batch's
 /// unbiased variance), its two limits (0 for identical views, about 1 for
 /// unrelated ones: 4,000 pairs, within 5 %), and its scale-freedom.
@@ -468,12 +487,7 @@ fn view_consistency_matches_loops_and_its_limits() {
         }
     }
     within /= (b / 2 * d) as f64;
-    let mut total = 0.0;
-    for j in 0..d {
-        let m: f64 = (0..b).map(|i| mu[i * d + j]).sum::<f64>() / b as f64;
-        total += (0..b).map(|i| (mu[i * d + j] - m).powi(2)).sum::<f64>() / (b - 1) as f64;
-    }
-    total /= d as f64;
+    let total = batch_variance_by_loops(&mu, b, d);
     close(got, within / total, 1e-5, "view consistency");
     let scaled: Vec<f64> = mu.iter().map(|v| 10.0 * v).collect();
     close(
@@ -483,9 +497,7 @@ fn view_consistency_matches_loops_and_its_limits() {
         "scale-free",
     );
     // Both views of each body the same code: 0.
-    let same: Vec<f64> = (0..b * d)
-        .map(|k| mu[(k / d / 2) * 2 * d + k % d])
-        .collect();
+    let same = pairs_of_one_code(&mu, b, d);
     assert!(vals(view_consistency(t2(&same, b, d), 0.0))[0].abs() < 1e-10);
     // Unrelated views: the within-pair and the batch variance estimate the same.
     let n = 8000;
@@ -510,12 +522,7 @@ fn view_contrast_matches_loops_and_its_limits() {
     let p = b / 2;
     let mu = rand_vec(&mut rng, b * d, 2.0);
     let got = vals(view_contrast(t2(&mu, b, d), tau, 0.0))[0];
-    let mut total = 0.0;
-    for j in 0..d {
-        let m: f64 = (0..b).map(|i| mu[i * d + j]).sum::<f64>() / b as f64;
-        total += (0..b).map(|i| (mu[i * d + j] - m).powi(2)).sum::<f64>() / (b - 1) as f64;
-    }
-    total /= d as f64;
+    let total = batch_variance_by_loops(&mu, b, d);
     let logit = |i: usize, j: usize| -> f64 {
         let s: f64 = (0..d)
             .map(|k| (mu[2 * i * d + k] - mu[(2 * j + 1) * d + k]).powi(2))
@@ -538,9 +545,7 @@ fn view_contrast_matches_loops_and_its_limits() {
         "scale-free",
     );
     // Both views of each body the same code: the partner wins by far.
-    let same: Vec<f64> = (0..b * d)
-        .map(|k| mu[(k / d / 2) * 2 * d + k % d])
-        .collect();
+    let same = pairs_of_one_code(&mu, b, d);
     let tight = vals(view_contrast(t2(&same, b, d), 0.001, 0.0))[0];
     assert!((0.0..0.05).contains(&tight), "{tight}");
     // A temperature that swamps every distance: chance, log P.
