@@ -10,14 +10,16 @@
 //! of near-uniform density, and the queries can run cell by cell: points
 //! are sorted by cell (radix sort), each cell looks up the point ranges of
 //! its 3×3×3 block once (nine z-columns, each one contiguous slice of the
-//! sorted points, found through a dense table of column starts) and copies
+//! sorted points, found through each column's table of cell starts) and copies
 //! them end to end into one scratch block, and its points scan only that
 //! (one call of the distance loop per point, vectorised where the CPU
 //! allows: `knn_kernel`). A point whose k-th distance is not yet inside
 //! the searched block widens its own search ring by ring, and past two
 //! rings (a point far from the rest) asks a kiddo kd-tree built on first
 //! need; so the result is exact for any cloud and the cell size only
-//! changes the speed. kiddo is also the
+//! changes the speed. Each settling of the best k is a selection
+//! pivoted on the bound the candidates came in under (`knn_select`).
+//! kiddo is also the
 //! reference in the tests. Measured: 2.7× faster than one kiddo query per
 //! point on 640×400 frames (62–65 vs 172.5 ms per 8 frames, one core, with
 //! the guess of the k-th distance and the tree after ring 2; 1.96× on the
@@ -29,6 +31,7 @@ use std::sync::OnceLock;
 use kiddo::{ImmutableKdTree, SquaredEuclidean};
 
 use super::knn_kernel::{Axes, Kernel, SLACK};
+use super::knn_select::select_k_smallest;
 use super::radix::radix_sort_pairs;
 
 type KdTree = ImmutableKdTree<f64, 3>;
@@ -45,12 +48,21 @@ struct Grid {
     keys: Vec<u64>,
     /// First sorted position of each (x, y) column, plus one end entry.
     column_start: Vec<u32>,
-    /// First sorted position of every cell, plus one end entry, when the
-    /// grid has few enough cells ([`DENSE_CELLS_PER_POINT`]): a column's
-    /// z-range is then two loads. Without it, two binary searches of the
-    /// column's keys (`perf`: they were a quarter of `scan_cells`' own
-    /// time on the shipped 640×400 frames, their compares mispredicting).
-    cell_start: Option<Vec<u32>>,
+    /// Per column, its first z cell and where its z table starts in
+    /// `z_starts` (`columns + 1` entries, so a column's table length is
+    /// the difference of two).
+    z_first: Vec<u32>,
+    z_table_at: Vec<u32>,
+    /// Each tabled column's cells' first sorted positions, from its first
+    /// to one past its last z cell: a column's z-range is then two loads.
+    /// A column whose z extent is large for its point count
+    /// ([`Z_TABLE_SLACK`]: a far outlier above a column's body points)
+    /// has no table and searches its keys instead. (`perf`: the two binary
+    /// searches were a quarter of `scan_cells`' own time on the shipped
+    /// 640×400 frames, their compares mispredicting; session 32's table
+    /// of every cell of the bounding box did not fit the frames whose
+    /// flying pixels stretch the box to the crop's walls.)
+    z_starts: Vec<u32>,
     /// Input index of each sorted point.
     order: Vec<u32>,
 }
@@ -78,7 +90,9 @@ impl Grid {
             axes: Default::default(),
             keys: Vec::new(),
             column_start: Vec::new(),
-            cell_start: None,
+            z_first: Vec::new(),
+            z_table_at: Vec::new(),
+            z_starts: Vec::new(),
             order: Vec::new(),
         };
         let mut pairs: Vec<(u64, u32)> = input
@@ -105,22 +119,35 @@ impl Grid {
         for c in 0..columns {
             column_start[c + 1] += column_start[c];
         }
-        let cells = columns as u64 * dims[2] as u64;
-        let cell_start = (cells <= (DENSE_CELLS_PER_POINT * n + 4096) as u64).then(|| {
-            let mut start = vec![0u32; cells as usize + 1];
-            for &(key, _) in &pairs {
-                start[key as usize + 1] += 1;
+        let keys: Vec<u64> = pairs.iter().map(|p| p.0).collect();
+        let dz = dims[2] as u64;
+        let mut z_first = vec![0u32; columns];
+        let mut z_table_at = vec![0u32; columns + 1];
+        let mut z_starts: Vec<u32> = Vec::new();
+        for c in 0..columns {
+            let (s, e) = (column_start[c] as usize, column_start[c + 1] as usize);
+            if s < e {
+                let (z0, z1) = (keys[s] % dz, keys[e - 1] % dz);
+                if z1 - z0 < (Z_TABLE_SLACK * (e - s) + Z_TABLE_SLACK) as u64 {
+                    z_first[c] = z0 as u32;
+                    let mut p = s;
+                    for z in z0..=z1 + 1 {
+                        while p < e && keys[p] % dz < z {
+                            p += 1;
+                        }
+                        z_starts.push(p as u32);
+                    }
+                }
             }
-            for c in 0..cells as usize {
-                start[c + 1] += start[c];
-            }
-            start
-        });
+            z_table_at[c + 1] = z_starts.len() as u32;
+        }
         Grid {
             axes,
-            keys: pairs.iter().map(|p| p.0).collect(),
+            keys,
             column_start,
-            cell_start,
+            z_first,
+            z_table_at,
+            z_starts,
             order: pairs.iter().map(|p| p.1).collect(),
             ..grid
         }
@@ -157,11 +184,26 @@ impl Grid {
         if x < 0 || y < 0 || x >= self.dims[0] || y >= self.dims[1] || z0 > z1 {
             return 0..0;
         }
-        let (k0, k1) = (self.key(x, y, z0), self.key(x, y, z1));
-        if let Some(start) = &self.cell_start {
-            return start[k0 as usize] as usize..start[k1 as usize + 1] as usize;
+        let column = (x * self.dims[1] + y) as usize;
+        let (at, end) = (
+            self.z_table_at[column] as usize,
+            self.z_table_at[column + 1] as usize,
+        );
+        if at == end {
+            // Empty, or no table.
+            let (k0, k1) = (self.key(x, y, z0), self.key(x, y, z1));
+            return self.column_searched(x, y, k0, k1);
         }
-        self.column_searched(x, y, k0, k1)
+        // The table covers cells first..first + (end − at − 1).
+        let first = i64::from(self.z_first[column]);
+        let (a, b) = ((z0 - first).max(0), (z1 - first).min((end - at - 2) as i64));
+        if a > b {
+            // Where the search would land: before the column's cells or
+            // after them.
+            let s = self.z_starts[if z1 < first { at } else { end - 1 }] as usize;
+            return s..s;
+        }
+        self.z_starts[at + a as usize] as usize..self.z_starts[at + b as usize + 1] as usize
     }
 
     /// [`Grid::column`] by binary search of the column's keys, for grids
@@ -257,19 +299,17 @@ impl Best {
         }
     }
 
-    /// Keeps the best `k` and updates `worst`.
+    /// Keeps the best `k` and updates `worst` (every candidate is at or
+    /// under `worst`, the bound it was admitted under: the selection's
+    /// first pivot comes from it).
     fn settle(&mut self) {
-        if self.len >= self.k {
-            let k = self.k;
-            let c = &mut self.buf[..self.len];
-            let kth = if c.len() > k {
-                // The k-th lands at k − 1, the rest below it.
-                *c.select_nth_unstable(k - 1).1
-            } else {
-                c.iter().copied().max().unwrap_or(u64::MAX)
-            };
+        if self.len > self.k {
+            let kth = select_k_smallest(&mut self.buf[..self.len], self.k, self.worst);
             self.worst = f64::from_bits(kth);
-            self.len = k;
+            self.len = self.k;
+        } else if self.len == self.k {
+            self.worst =
+                f64::from_bits(self.candidates().iter().copied().max().unwrap_or(u64::MAX));
         }
     }
 
@@ -395,11 +435,11 @@ fn mean_knn_distances_on(
     out
 }
 
-/// The cell table ([`Grid`]'s `cell_start`) is built when the grid has at
-/// most this many cells per point (plus 4,096): 4 bytes a cell, so about
-/// 32 bytes a point at most. A far outlier stretches the box into millions of
-/// cells; such grids search their columns instead.
-const DENSE_CELLS_PER_POINT: usize = 8;
+/// A column gets a z table ([`Grid`]'s `z_starts`) when its z extent in
+/// cells is under this many per point plus this many: the tables then
+/// hold at most about `2 · Z_TABLE_SLACK + 1` entries a point (4 bytes
+/// each) and a far outlier cannot blow them up.
+const Z_TABLE_SLACK: usize = 4;
 
 /// Rings searched on the grid before a point falls back to the kd-tree.
 /// On the shipped 640×400 frames ~2.5 % of the points get past ring 2; for

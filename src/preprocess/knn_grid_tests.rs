@@ -70,11 +70,11 @@ fn equals_kd_tree_on_shaped_clouds() {
     assert_same(&slab, 20, 7);
 }
 
-/// The cell table gives the ranges the binary search gives, on every
-/// column and z-range of a body-like grid; a box stretched by far
-/// outliers has no table (and the shaped clouds above run both).
+/// Every column range the z tables give equals the binary search's, on
+/// every column and z-range of a body-like grid (all its columns tabled)
+/// and on a grid stretched by a far outlier (whose column searches).
 #[test]
-fn cell_table_equals_column_search() {
+fn z_tables_equal_column_search() {
     use rand::{Rng, SeedableRng};
     let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(5);
     let pts: Vec<[f32; 3]> = (0..3000)
@@ -86,31 +86,49 @@ fn cell_table_equals_column_search() {
             ]
         })
         .collect();
-    let (lo, hi) = ([0.0; 3], [0.4, 0.3, 1.8]);
-    let grid = Grid::new(&pts, 0.05, lo, hi);
-    assert!(grid.cell_start.is_some());
-    for x in -1..=grid.dims[0] {
-        for y in -1..=grid.dims[1] {
-            for z0 in -1..=grid.dims[2] {
-                for z1 in [z0 - 1, z0, z0 + 2, grid.dims[2] + 1] {
-                    let got = grid.column(x, y, z0, z1);
-                    let (a, b) = (z0.max(0), z1.min(grid.dims[2] - 1));
-                    let inside =
-                        (0..grid.dims[0]).contains(&x) && (0..grid.dims[1]).contains(&y) && a <= b;
-                    let want = if inside {
-                        grid.column_searched(x, y, grid.key(x, y, a), grid.key(x, y, b))
-                    } else {
-                        0..0
-                    };
-                    assert_eq!(got, want, "column ({x}, {y}) z {z0}..={z1}");
+    let check = |grid: &Grid, zs: &[i64]| {
+        let mut tabled = 0;
+        for x in -1..=grid.dims[0] {
+            for y in -1..=grid.dims[1] {
+                if (0..grid.dims[0]).contains(&x) && (0..grid.dims[1]).contains(&y) {
+                    let c = (x * grid.dims[1] + y) as usize;
+                    tabled += usize::from(grid.z_table_at[c] < grid.z_table_at[c + 1]);
+                }
+                for &z0 in zs {
+                    for z1 in [z0 - 1, z0, z0 + 2, grid.dims[2] + 1] {
+                        let got = grid.column(x, y, z0, z1);
+                        let (a, b) = (z0.max(0), z1.min(grid.dims[2] - 1));
+                        let inside = (0..grid.dims[0]).contains(&x)
+                            && (0..grid.dims[1]).contains(&y)
+                            && a <= b;
+                        let want = if inside {
+                            grid.column_searched(x, y, grid.key(x, y, a), grid.key(x, y, b))
+                        } else {
+                            0..0
+                        };
+                        assert_eq!(got, want, "column ({x}, {y}) z {z0}..={z1}");
+                    }
                 }
             }
         }
-    }
+        tabled
+    };
+    let (lo, hi) = ([0.0; 3], [0.4, 0.3, 1.8]);
+    let grid = Grid::new(&pts, 0.05, lo, hi);
+    let all: Vec<i64> = (-1..=grid.dims[2]).collect();
+    let nonempty = grid.column_start.windows(2).filter(|w| w[0] < w[1]).count();
+    assert_eq!(check(&grid, &all), nonempty, "every nonempty column tabled");
     let mut far = pts.clone();
     far.push([0.0, 0.0, 5.0e4]);
     let grid = Grid::new(&far, 0.05, lo, [0.4, 0.3, 5.0e4]);
-    assert!(grid.cell_start.is_none(), "{:?} cells", grid.dims);
+    let top = grid.dims[2] - 1;
+    let some: Vec<i64> = (-1..40).chain(top - 2..=top + 1).collect();
+    let nonempty = grid.column_start.windows(2).filter(|w| w[0] < w[1]).count();
+    assert_eq!(
+        check(&grid, &some),
+        nonempty - 1,
+        "the far point's column searches"
+    );
 }
 
 #[test]

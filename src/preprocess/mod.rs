@@ -8,6 +8,7 @@ mod crop;
 mod finite;
 mod knn_grid;
 mod knn_kernel;
+mod knn_select;
 mod normalize;
 mod outliers;
 mod radix;
