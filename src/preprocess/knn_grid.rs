@@ -194,7 +194,8 @@ impl Grid {
             let (k0, k1) = (self.key(x, y, z0), self.key(x, y, z1));
             return self.column_searched(x, y, k0, k1);
         }
-        // The table covers cells first..first + (end − at − 1).
+        // The table covers cells first..=first + (end − at − 2): one
+        // entry per cell and one past the last.
         let first = i64::from(self.z_first[column]);
         let (a, b) = ((z0 - first).max(0), (z1 - first).min((end - at - 2) as i64));
         if a > b {
@@ -206,8 +207,8 @@ impl Grid {
         self.z_starts[at + a as usize] as usize..self.z_starts[at + b as usize + 1] as usize
     }
 
-    /// [`Grid::column`] by binary search of the column's keys, for grids
-    /// without the cell table (and the table's oracle in the tests).
+    /// [`Grid::column`] by binary search of the column's keys, for columns
+    /// without a z table (and the tables' oracle in the tests).
     fn column_searched(&self, x: i64, y: i64, k0: u64, k1: u64) -> std::ops::Range<usize> {
         let column = (x * self.dims[1] + y) as usize;
         let (s, e) = (
