@@ -8,9 +8,10 @@
 //! mispredict; ~200 ns a call in a scratch benchmark of such arrays).
 //! The candidates of a point on a surface are spread about evenly in
 //! squared distance up to the bound, so `bound · k / len` is a good first
-//! pivot: a branch-free partition around it, a second pivot scaled by
-//! `k / below` if that missed by more than [`NEAR`] places, then branch-free
-//! max (or min) passes move the split onto the k-th (~90 ns in the same
+//! pivot: a branch-free partition around it, then, while the split misses
+//! the k-th by more than [`NEAR`] places, the next pivot scaled by
+//! `k / below` (at most [`PARTITIONS`] partitions), then branch-free max
+//! (or min) passes move the split onto the k-th (~90 ns in the same
 //! benchmark). Should the values not behave so, the standard selection
 //! finishes what is left, so the cost is bounded either way.
 //!
