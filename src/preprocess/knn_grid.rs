@@ -121,22 +121,33 @@ impl Grid {
         }
         let keys: Vec<u64> = pairs.iter().map(|p| p.0).collect();
         let dz = dims[2] as u64;
+        // A column's z extent if it gets a table.
+        let tabled = |c: usize| {
+            let (s, e) = (column_start[c] as usize, column_start[c + 1] as usize);
+            (s < e)
+                .then(|| (keys[s] % dz, keys[e - 1] % dz))
+                .filter(|(z0, z1)| z1 - z0 < (Z_TABLE_SLACK * (e - s) + Z_TABLE_SLACK) as u64)
+        };
+        // Sized once: grown by pushes, the per-frame table went through
+        // every doubling, and the live pipeline's resident memory crept up
+        // (tests/pipeline_live.rs, `resident_memory_stays_flat_over_a_long_run`).
+        let entries: u64 = (0..columns)
+            .filter_map(tabled)
+            .map(|(z0, z1)| z1 - z0 + 2)
+            .sum();
         let mut z_first = vec![0u32; columns];
         let mut z_table_at = vec![0u32; columns + 1];
-        let mut z_starts: Vec<u32> = Vec::new();
+        let mut z_starts: Vec<u32> = Vec::with_capacity(entries as usize);
         for c in 0..columns {
             let (s, e) = (column_start[c] as usize, column_start[c + 1] as usize);
-            if s < e {
-                let (z0, z1) = (keys[s] % dz, keys[e - 1] % dz);
-                if z1 - z0 < (Z_TABLE_SLACK * (e - s) + Z_TABLE_SLACK) as u64 {
-                    z_first[c] = z0 as u32;
-                    let mut p = s;
-                    for z in z0..=z1 + 1 {
-                        while p < e && keys[p] % dz < z {
-                            p += 1;
-                        }
-                        z_starts.push(p as u32);
+            if let Some((z0, z1)) = tabled(c) {
+                z_first[c] = z0 as u32;
+                let mut p = s;
+                for z in z0..=z1 + 1 {
+                    while p < e && keys[p] % dz < z {
+                        p += 1;
                     }
+                    z_starts.push(p as u32);
                 }
             }
             z_table_at[c + 1] = z_starts.len() as u32;
