@@ -23,7 +23,7 @@
 /// How far (in places) the split may miss the k-th and still be moved
 /// onto it by max / min passes (each a pass over what is left); past it,
 /// another partition, or in the end the standard selection.
-pub(crate) const NEAR: usize = 4;
+const NEAR: usize = 4;
 
 /// Partitions tried before the standard selection takes what is left.
 const PARTITIONS: usize = 3;
