@@ -340,6 +340,20 @@ fn run_live_eval(l: LiveEvalArgs) -> anyhow::Result<()> {
     for (title, rate, chance) in identity_rows {
         println!("| {title} | {} | {chance:.2} |", row(&rate));
     }
+    // Where the enrolment cannot fit the metric (N − P ≤ width): "–".
+    let whitened: Vec<String> = r
+        .spaces
+        .iter()
+        .map(|s| {
+            s.identity_whitened_mean_top1
+                .map_or("–".into(), |v| format!("{v:.2}"))
+        })
+        .collect();
+    println!(
+        "| identity top-1, person mean, whitened within people | {} | {:.2} |",
+        whitened.join(" | "),
+        r.chance_top1
+    );
     println!("| E_θ (top-{}) | {} | 1.00 |", r.k, row(&|s| s.e_theta));
     println!(
         "\nE_θ floor (the true poses' own top-{} neighbours among the enrolled frames): {:.2}",

@@ -14,6 +14,7 @@ pub mod people;
 mod segment;
 mod snapshot;
 pub mod store;
+pub mod whiten;
 
 use std::collections::{HashMap, HashSet};
 use std::sync::Arc;

@@ -13,6 +13,7 @@ use super::live_eval::{posed_bones, LiveFrame};
 use crate::body::PHENOTYPE_LABELS;
 use crate::gallery::brute_force;
 use crate::gallery::people::{person_means, rank_means};
+use crate::gallery::whiten::Whitening;
 use crate::train::eval::{e_theta, pose_quaternions};
 use crate::{Error, Result};
 
@@ -31,6 +32,17 @@ pub struct SpaceScore {
     pub identity_mean_top1: f64,
     /// The same, top-3.
     pub identity_mean_top3: f64,
+    /// Identity top-1 by the person mean in the metric of the enrolment's
+    /// within-person covariance ([`crate::gallery::whiten`]; rule 20).
+    /// Absent where the enrolment cannot estimate it (N − P ≤ width).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub identity_whitened_mean_top1: Option<f64>,
+    /// The same, top-3.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub identity_whitened_mean_top3: Option<f64>,
+    /// Identity top-1 by the nearest enrolled frame, same metric.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub identity_whitened_top1: Option<f64>,
     /// Normalised E_θ of the top-k neighbours.
     pub e_theta: f64,
 }
@@ -173,12 +185,16 @@ pub fn score(enrolled: &[LiveFrame], queries: &[LiveFrame], k: usize) -> Result<
                 / k as f64;
         }
         let n = queries.len() as f64;
+        let whitened = whitened_identity(enrolled, queries, &g, |q| space_of(q, name));
         spaces.push(SpaceScore {
             space: name.to_string(),
             identity_top1: top1 as f64 / n,
             identity_top3: top3 as f64 / n,
             identity_mean_top1: mean1 as f64 / n,
             identity_mean_top3: mean3 as f64 / n,
+            identity_whitened_mean_top1: whitened.map(|w| w[0]),
+            identity_whitened_mean_top3: whitened.map(|w| w[1]),
+            identity_whitened_top1: whitened.map(|w| w[2]),
             e_theta: if all_pairs > 0.0 {
                 et / n / all_pairs
             } else {
@@ -223,6 +239,48 @@ pub fn score(enrolled: &[LiveFrame], queries: &[LiveFrame], k: usize) -> Result<
         readout_mean,
         spectrum_readout,
     })
+}
+
+/// Identity top-1 and top-3 by the whitened person mean and top-1 by the
+/// whitened nearest frame ([`Whitening`], fitted on the enrolment's rows
+/// `g` and labels); `None` where it cannot be fitted.
+fn whitened_identity(
+    enrolled: &[LiveFrame],
+    queries: &[LiveFrame],
+    g: &[Vec<f32>],
+    vector: impl Fn(&LiveFrame) -> Vec<f32>,
+) -> Option<[f64; 3]> {
+    let dim = g.first().map_or(0, Vec::len);
+    let w = Whitening::fit(
+        enrolled
+            .iter()
+            .zip(g)
+            .map(|(f, v)| (f.label.as_str(), v.as_slice())),
+        dim,
+    )?;
+    let mapped: Vec<Vec<f32>> = g.iter().map(|v| w.apply(v)).collect();
+    let means = person_means(
+        enrolled
+            .iter()
+            .zip(&mapped)
+            .map(|(f, v)| (f.label.as_str(), v.as_slice())),
+        dim,
+    );
+    let (mut mean1, mut mean3, mut near1) = (0usize, 0usize, 0usize);
+    for q in queries {
+        let mq = w.apply(&vector(q));
+        let by_mean = rank_means(&means, &mq, 3);
+        mean1 += usize::from(by_mean.first().is_some_and(|p| p.label == q.label));
+        mean3 += usize::from(by_mean.iter().any(|p| p.label == q.label));
+        let nearest = brute_force(&mapped, &mq, 1);
+        near1 += usize::from(
+            nearest
+                .first()
+                .is_some_and(|h| enrolled[h.row].label == q.label),
+        );
+    }
+    let n = queries.len() as f64;
+    Some([mean1 as f64 / n, mean3 as f64 / n, near1 as f64 / n])
 }
 
 /// Ridge strength, relative to the mean diagonal of the (standardised)
@@ -480,6 +538,34 @@ mod tests {
         let r = score(&enrolled, &queries, 1).unwrap();
         assert!(r.spaces.iter().all(|x| x.space != "spectrum"));
         assert!(r.spectrum_readout.is_empty());
+    }
+
+    /// A pose leak along (1, 1) in z_I, identity along x at 0.1 a person:
+    /// enrolled rows m_p + t·(1, 1), t ∈ {−1, 0, 1}; queries m_p +
+    /// 0.5·(1, 1). Euclidean, person p + 1's mean is nearer (0.01 − 0.1 +
+    /// 0.5 against 0.5), so only the last person is named (1/5). The
+    /// whitened rule (W_s = [[1, 0.9], [0.9, 1]]: 1.9 along the leak, 0.1
+    /// across) puts the own mean at 0.263 and the next at 0.368: 5/5.
+    #[test]
+    fn whitening_discounts_a_within_person_direction() {
+        let mut enrolled = Vec::new();
+        let mut queries = Vec::new();
+        for p in 0..5 {
+            let phen = [0.5, 0.5, 0.5, 0.5, 0.1 * p as f64, 0.5];
+            let l = format!("p{p}");
+            let m = 0.1 * p as f32;
+            for t in [-1.0f32, 0.0, 1.0] {
+                enrolled.push(frame(&l, phen, 0.0, vec![m + t, t], vec![0.0]));
+            }
+            queries.push(frame(&l, phen, 0.0, vec![m + 0.5, 0.5], vec![0.0]));
+        }
+        let r = score(&enrolled, &queries, 1).unwrap();
+        let zi = r.spaces.iter().find(|x| x.space == "z_i").unwrap();
+        assert!((zi.identity_mean_top1 - 0.2).abs() < 1e-12, "{zi:?}");
+        assert_eq!(zi.identity_whitened_mean_top1, Some(1.0), "{zi:?}");
+        // 1-d height: N − P = 10 > 1, fitted; z_E constant: refused.
+        let ze = r.spaces.iter().find(|x| x.space == "z_e").unwrap();
+        assert_eq!(ze.identity_whitened_mean_top1, None);
     }
 
     #[test]
