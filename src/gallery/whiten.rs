@@ -65,13 +65,10 @@ impl Whitening {
         }
         let mut w = DMatrix::<f64>::zeros(dim, dim);
         for vs in by_label.values() {
-            let mut mean = DVector::<f64>::zeros(dim);
-            for v in vs {
-                mean += DVector::from_iterator(dim, v.iter().map(|x| f64::from(*x)));
-            }
-            mean /= vs.len() as f64;
-            for v in vs {
-                let d = DVector::from_iterator(dim, v.iter().map(|x| f64::from(*x))) - &mean;
+            let rows: Vec<DVector<f64>> = vs.iter().map(|v| widened(v)).collect();
+            let mean = rows.iter().sum::<DVector<f64>>() / rows.len() as f64;
+            for r in &rows {
+                let d = r - &mean;
                 w += &d * d.transpose();
             }
         }
@@ -97,10 +94,16 @@ impl Whitening {
     /// `L⁻¹ v`: squared distances of mapped vectors are Mahalanobis
     /// distances under `W_s`. `v` must be [`Self::dim`] wide.
     pub fn apply(&self, v: &[f32]) -> Vec<f32> {
-        let d = self.dim();
-        let x = DVector::from_iterator(d, v.iter().take(d).map(|x| f64::from(*x)));
-        (&self.inv_factor * x).iter().map(|x| *x as f32).collect()
+        (&self.inv_factor * widened(&v[..self.dim()]))
+            .iter()
+            .map(|x| *x as f32)
+            .collect()
     }
+}
+
+/// `v` as an f64 column vector.
+fn widened(v: &[f32]) -> DVector<f64> {
+    DVector::from_iterator(v.len(), v.iter().map(|x| f64::from(*x)))
 }
 
 /// `(a − b)ᵀ W_s⁻¹ (a − b)` by inverting `W_s`: the plain formula, the
@@ -108,10 +111,7 @@ impl Whitening {
 pub fn mahalanobis_sq(w: &Whitening, a: &[f32], b: &[f32]) -> Option<f64> {
     let d = w.dim();
     let inv = w.covariance.clone().try_inverse()?;
-    let diff = DVector::from_iterator(
-        d,
-        a.iter().zip(b).map(|(x, y)| f64::from(*x) - f64::from(*y)),
-    );
+    let diff = widened(&a[..d]) - widened(&b[..d]);
     Some((diff.transpose() * inv * &diff)[(0, 0)])
 }
 

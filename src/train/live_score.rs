@@ -157,12 +157,14 @@ pub fn score(enrolled: &[LiveFrame], queries: &[LiveFrame], k: usize) -> Result<
                 .map(|(f, v)| (f.label.as_str(), v.as_slice())),
             g.first().map_or(0, Vec::len),
         );
-        for (qi, q) in queries.iter().enumerate() {
-            let by_mean = rank_means(&means, &space_of(q, name), 3);
+        // Each query's vector, once per space (three rules read it).
+        let qv: Vec<Vec<f32>> = queries.iter().map(|q| space_of(q, name)).collect();
+        for (qi, (q, v)) in queries.iter().zip(&qv).enumerate() {
+            let by_mean = rank_means(&means, v, 3);
             mean1 += usize::from(by_mean.first().is_some_and(|p| p.label == q.label));
             mean3 += usize::from(by_mean.iter().any(|p| p.label == q.label));
             // Every enrolled frame, nearest first (ties by index).
-            let order: Vec<usize> = brute_force(&g, &space_of(q, name), g.len())
+            let order: Vec<usize> = brute_force(&g, v, g.len())
                 .into_iter()
                 .map(|h| h.row)
                 .collect();
@@ -185,7 +187,7 @@ pub fn score(enrolled: &[LiveFrame], queries: &[LiveFrame], k: usize) -> Result<
                 / k as f64;
         }
         let n = queries.len() as f64;
-        let whitened = whitened_identity(enrolled, queries, &g, |q| space_of(q, name));
+        let whitened = whitened_identity(enrolled, queries, &g, &qv);
         spaces.push(SpaceScore {
             space: name.to_string(),
             identity_top1: top1 as f64 / n,
@@ -243,12 +245,13 @@ pub fn score(enrolled: &[LiveFrame], queries: &[LiveFrame], k: usize) -> Result<
 
 /// Identity top-1 and top-3 by the whitened person mean and top-1 by the
 /// whitened nearest frame ([`Whitening`], fitted on the enrolment's rows
-/// `g` and labels); `None` where it cannot be fitted.
+/// `g` and labels; `qv` the queries' vectors in the same space); `None`
+/// where it cannot be fitted.
 fn whitened_identity(
     enrolled: &[LiveFrame],
     queries: &[LiveFrame],
     g: &[Vec<f32>],
-    vector: impl Fn(&LiveFrame) -> Vec<f32>,
+    qv: &[Vec<f32>],
 ) -> Option<[f64; 3]> {
     let dim = g.first().map_or(0, Vec::len);
     let w = Whitening::fit(
@@ -267,8 +270,8 @@ fn whitened_identity(
         dim,
     );
     let (mut mean1, mut mean3, mut near1) = (0usize, 0usize, 0usize);
-    for q in queries {
-        let mq = w.apply(&vector(q));
+    for (q, v) in queries.iter().zip(qv) {
+        let mq = w.apply(v);
         let by_mean = rank_means(&means, &mq, 3);
         mean1 += usize::from(by_mean.first().is_some_and(|p| p.label == q.label));
         mean3 += usize::from(by_mean.iter().any(|p| p.label == q.label));
@@ -540,20 +543,23 @@ mod tests {
         assert!(r.spectrum_readout.is_empty());
     }
 
-    /// A pose leak along (1, 1) in z_I, identity along x at 0.1 a person:
+    /// A pose leak along (1, 1) in z_I, identity along x at 0.2 a person:
     /// enrolled rows m_p + t·(1, 1), t ∈ {−1, 0, 1}; queries m_p +
-    /// 0.5·(1, 1). Euclidean, person p + 1's mean is nearer (0.01 − 0.1 +
-    /// 0.5 against 0.5), so only the last person is named (1/5). The
-    /// whitened rule (W_s = [[1, 0.9], [0.9, 1]]: 1.9 along the leak, 0.1
-    /// across) puts the own mean at 0.263 and the next at 0.368: 5/5.
+    /// 0.5·(1, 1). Euclidean, person p + k's mean is at (0.5 − 0.2k)² +
+    /// 0.25 (0.34, 0.26, …) against the own 0.5, so only the last person
+    /// is named (1/5). The whitened rule (W = [[1, 1], [1, 1]], W_s =
+    /// [[1, 0.9], [0.9, 1]]: 1.9 along the leak, 0.1 across) puts the own
+    /// mean at 0.5/1.9 = 0.263, p + 1's at 0.64/3.8 + 0.2 = 0.368 and
+    /// p − 1's at 1.44/3.8 + 0.2 = 0.579: 5/5. (At 0.1 a person p + 1's
+    /// would tie the own at 0.263.)
     #[test]
     fn whitening_discounts_a_within_person_direction() {
         let mut enrolled = Vec::new();
         let mut queries = Vec::new();
         for p in 0..5 {
-            let phen = [0.5, 0.5, 0.5, 0.5, 0.1 * p as f64, 0.5];
+            let phen = [0.5, 0.5, 0.5, 0.5, 0.2 * p as f64, 0.5];
             let l = format!("p{p}");
-            let m = 0.1 * p as f32;
+            let m = 0.2 * p as f32;
             for t in [-1.0f32, 0.0, 1.0] {
                 enrolled.push(frame(&l, phen, 0.0, vec![m + t, t], vec![0.0]));
             }
@@ -563,9 +569,11 @@ mod tests {
         let zi = r.spaces.iter().find(|x| x.space == "z_i").unwrap();
         assert!((zi.identity_mean_top1 - 0.2).abs() < 1e-12, "{zi:?}");
         assert_eq!(zi.identity_whitened_mean_top1, Some(1.0), "{zi:?}");
-        // 1-d height: N − P = 10 > 1, fitted; z_E constant: refused.
+        // z_E (0) and the height (1 m) are constant: no spread, refused.
         let ze = r.spaces.iter().find(|x| x.space == "z_e").unwrap();
         assert_eq!(ze.identity_whitened_mean_top1, None);
+        let height = r.spaces.iter().find(|x| x.space == "height").unwrap();
+        assert_eq!(height.identity_whitened_mean_top1, None);
     }
 
     #[test]
