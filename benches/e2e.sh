@@ -6,7 +6,8 @@
 # 2. Replays them through `scantag run` in LIVE mode, paced at the recorded
 #    30 fps (`?realtime=1`: the simulator's ray casting is not on the host's
 #    bill, as a real sensor's work is not), one sensor and the 3-sensor booth,
-#    N = 1024, models/small-bodies, shape + pose lookups, JSON lines to a file.
+#    N = 1024, models/small-bodies unless E2E_MODEL names another, shape + pose
+#    lookups, JSON lines to a file.
 # 3. Replays each unpaced in REPLAY mode (lossless, as fast as it goes) for
 #    the throughput ceiling.
 # Prints one JSON summary per run and a Markdown table.
@@ -14,7 +15,9 @@
 #   bash benches/e2e.sh [FRAMES]     (default 600 frames = 20 s per paced run)
 #   E2E_WORK=DIR keeps (and reuses) the recordings; E2E_ONLY="640x400:1" runs one row pair;
 #   E2E_VOXEL=0.02 sets the voxel edge (default 0.01 m, as the shipped pipelines);
-#   E2E_QUEUE=2 the channel depth (default 4); E2E_SCANTAG=BIN, E2E_SIM=BIN other builds.
+#   E2E_QUEUE=2 the channel depth (default 4); E2E_SCANTAG=BIN, E2E_SIM=BIN other builds;
+#   E2E_MODEL=DIR the model (default models/small-bodies), E2E_SUBSETS=K its
+#   averaged subsets (default 1), E2E_POSE_MODEL=DIR a pose model (default none).
 set -euo pipefail
 cd "$(dirname "$0")/.."
 frames=${1:-600}
@@ -58,7 +61,8 @@ pipeline() { # file mode size sensors realtime
     [ "$n" -gt 1 ] && printf '[fusion]\ntolerance_ms = 40\ntime_base = "arrival"\n'
     printf '[preprocess]\ncrop = { min = [-1.0, -1.0, -1.2], max = [1.0, 1.0, 1.2] }\nvoxel = %s\n' "${E2E_VOXEL:-0.01}"
     printf 'outliers = { neighbors = 20, std_ratio = 2.0 }\n'
-    printf '[model]\npath = "models/small-bodies"\n'
+    printf '[model]\npath = "%s"\nsubsets = %s\n' "${E2E_MODEL:-models/small-bodies}" "${E2E_SUBSETS:-1}"
+    [ -n "${E2E_POSE_MODEL:-}" ] && printf 'pose_path = "%s"\n' "$E2E_POSE_MODEL"
     printf '[gallery]\npath = "recordings/3people-enrolled.gallery"\nspaces = ["shape", "pose"]\nk = 3\n'
     printf '[[sink]]\nkind = "jsonl"\npath = "%s/tags.jsonl"\n' "$work"
   } >"$f"

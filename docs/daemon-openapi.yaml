@@ -107,7 +107,8 @@ paths:
                   status: {type: string, enum: [ok, degraded], description: "degraded: a replicated gallery's replica no longer follows its stream"}
                   entries: {type: integer}
                   model: {type: string}
-                  trained: {type: boolean}
+                  pose_model: {type: string, description: "only with --pose-model: the model whose z_E the daemon's codes of posted clouds take"}
+                  trained: {type: boolean, description: "the model (and the pose model, if any) trained"}
                   uptime_s: {type: number}
                   replication:
                     type: object

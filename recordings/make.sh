@@ -4,7 +4,9 @@
 # (`bash recordings/make.sh ten` makes only the ten-people eval set;
 # `bash recordings/make.sh val DIR [SEED]` makes a validation set of ten
 # other people into DIR, not shipped: what settings are chosen on, so that
-# ten-* is only ever reported; SEED (default 2001) makes another such set.)
+# ten-* is only ever reported; SEED (default 2001) makes another such set;
+# `bash recordings/make.sh galleries` rebuilds only the two shipped
+# galleries from the shipped recordings, e.g. after a pipeline's model changed.)
 set -euo pipefail
 cargo build -q --release -p firmware-sim -p scantag
 sim=target/release/firmware-sim
@@ -38,9 +40,21 @@ record front-640x400 40 --extrinsic "$front" --seed 8 --people 1 --hold 20 --wid
 # seed 70), 5 frames per pose; and the gallery pipelines/replay.toml queries,
 # encoded through that pipeline's own preprocessing.
 record enrol-3people 45 --extrinsic "$front" --seed 7 --pose-seed 70 --people 3 --hold 5
-"$scantag" gallery build --model models/small-views-sw30 --from recordings/enrol-3people.mcap \
-  --pipeline pipelines/replay.toml --out recordings/3people-enrolled.gallery
-echo "recordings/3people-enrolled.gallery: $(stat -c %s recordings/3people-enrolled.gallery) bytes"
+fi
+# The galleries the single-sensor pipelines query, encoded by their own
+# models (X and z_I of small-views-sw30, z_E of the pose model small-bodies:
+# `[model] pose_path`) and preprocessing.
+gallery() { # recording pipeline out
+  "$scantag" gallery build --model models/small-views-sw30 --pose-model models/small-bodies \
+    --from "$1" --pipeline "$2" --out "$3"
+  echo "$3: $(stat -c %s "$3") bytes"
+}
+if [ "${1:-all}" = all ] || [ "${1:-all}" = galleries ]; then
+  gallery recordings/enrol-3people.mcap pipelines/replay.toml recordings/3people-enrolled.gallery
+fi
+if [ "${1:-all}" = galleries ]; then
+  gallery recordings/ten-enrol-front.mcap pipelines/replay-ten.toml recordings/ten-enrolled.gallery
+  exit 0
 fi
 # Held-out people for `scantag eval live` (#13): ten people (seed 1001) no
 # training run draws, seen by the three sensors of
@@ -70,6 +84,4 @@ fi
 booth enrol 1002
 booth query 1003
 # README command 1's gallery: the ten enrolled through pipelines/replay-ten.toml.
-"$scantag" gallery build --model models/small-views-sw30 --from recordings/ten-enrol-front.mcap \
-  --pipeline pipelines/replay-ten.toml --out recordings/ten-enrolled.gallery
-echo "recordings/ten-enrolled.gallery: $(stat -c %s recordings/ten-enrolled.gallery) bytes"
+gallery recordings/ten-enrol-front.mcap pipelines/replay-ten.toml recordings/ten-enrolled.gallery

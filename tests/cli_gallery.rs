@@ -137,3 +137,37 @@ fn build_query_add_remove_stats() {
         .unwrap();
     assert!(!out.status.success() && String::from_utf8_lossy(&out.stderr).contains("g.gallery"));
 }
+
+/// Enrolling "as `scantag run` encodes its frames" (`--pipeline`) takes
+/// z_E from the pipeline's pose model: without `--pose-model` naming it the
+/// build is refused, saying what to pass; with it, the build reproduces the
+/// shipped gallery of `recordings/make.sh` byte for byte.
+#[test]
+fn a_pipeline_with_a_pose_model_enrols_only_with_it() {
+    let d = tempfile::tempdir().unwrap();
+    let out = d.path().join("g.gallery");
+    let build = |extra: &[&str]| {
+        Command::new(env!("CARGO_BIN_EXE_scantag"))
+            .current_dir(env!("CARGO_MANIFEST_DIR"))
+            .args(["gallery", "build", "--model", "models/small-views-sw30"])
+            .args(["--from", "recordings/enrol-3people.mcap"])
+            .args(["--pipeline", "pipelines/replay.toml"])
+            .args(["--out", out.to_str().unwrap()])
+            .args(extra)
+            .output()
+            .unwrap()
+    };
+    let refused = build(&[]);
+    assert!(!refused.status.success());
+    let err = String::from_utf8_lossy(&refused.stderr);
+    assert!(err.contains("--pose-model ./models/small-bodies"), "{err}");
+    assert!(!out.exists(), "nothing written when refused");
+    let o = build(&["--pose-model", "models/small-bodies"]);
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let shipped = std::path::Path::new(env!("CARGO_MANIFEST_DIR"))
+        .join("recordings/3people-enrolled.gallery");
+    assert_eq!(
+        std::fs::read(&out).unwrap(),
+        std::fs::read(shipped).unwrap()
+    );
+}

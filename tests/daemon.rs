@@ -502,3 +502,47 @@ fn a_pipeline_pushes_its_tags_into_the_daemon_and_queries_it() {
     assert_eq!(s["tags"], 24, "{s}");
     assert_eq!(s["lookup_failures"], 48, "two spaces × 24 frames: {s}");
 }
+
+/// `serve --pose-model` (#13): the codes the daemon makes of a posted cloud
+/// take z_E from the pose model and z_R, z_I from the model — checked
+/// against two daemons of one model each — and `/v1/health` names both.
+#[test]
+fn a_pose_model_gives_the_daemons_codes_their_z_e() {
+    let d = tempfile::tempdir().unwrap();
+    let root = Path::new(env!("CARGO_MANIFEST_DIR"));
+    let (shape, pose) = (
+        root.join("models/small-views-sw30"),
+        root.join("models/small-bodies"),
+    );
+    let pose_arg = pose.to_str().unwrap();
+    let both = spawn_with_model(
+        &shape,
+        &d.path().join("a.gallery"),
+        &["--pose-model", pose_arg],
+    );
+    let alone = spawn_with_model(&shape, &d.path().join("b.gallery"), &[]);
+    let posed = spawn_with_model(&pose, &d.path().join("c.gallery"), &[]);
+    let a = agent();
+    let codes = |srv: &Daemon| -> Value {
+        let (s, q) = post(
+            &a,
+            &format!("{}/v1/query", srv.url),
+            &json!({"points": cloud(5, 400), "space": "shape", "k": 1}),
+            None,
+        );
+        assert_eq!(s, 200, "{q}");
+        q["codes"].clone()
+    };
+    let (b, s, p) = (codes(&both), codes(&alone), codes(&posed));
+    assert_eq!(b["z_e"], p["z_e"]);
+    assert_eq!(b["z_i"], s["z_i"]);
+    assert_eq!(b["z_r"], s["z_r"]);
+    assert_ne!(s["z_e"], p["z_e"]);
+    let (_, h) = get(&a, &format!("{}/v1/health", both.url));
+    let h: Value = serde_json::from_str(&h).unwrap();
+    assert_eq!(h["pose_model"], pose_arg);
+    assert_eq!(h["trained"], true);
+    let (_, h) = get(&a, &format!("{}/v1/health", alone.url));
+    let h: Value = serde_json::from_str(&h).unwrap();
+    assert!(h.get("pose_model").is_none(), "{h}");
+}

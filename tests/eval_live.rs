@@ -32,6 +32,14 @@ const SHIPPED_BOOTH_TOP1_FLOOR: f64 = 0.85;
 /// session 26): measured 0.78 (47 of 60; `small-views-distill` 0.88,
 /// `small-views-warm` 0.85 / 0.80; `small-views-zeta` 0.80).
 const SHIPPED_ONE_SENSOR_TOP1_FLOOR: f64 = 0.75;
+/// #13's pose bar for the shipped pipelines on these recordings: E_θ of
+/// the tags' z_E at most 0.85 and at least 0.08 below z_I's. Measured
+/// since session 37 (z_E from the pose model `models/small-bodies`,
+/// `[model] pose_path`; docs/rule-log.md rule 28): booth 0.802 against
+/// z_I 0.963, one sensor 0.795 against 0.968 (the layouts' models alone:
+/// 0.851 and 0.893).
+const SHIPPED_POSE_E_THETA_AT_MOST: f64 = 0.85;
+const SHIPPED_POSE_BELOW_SHAPE_BY: f64 = 0.08;
 
 fn set(name: &str) -> Vec<PathBuf> {
     SENSORS
@@ -184,6 +192,15 @@ fn the_shipped_model_on_held_out_people_booth_and_single_sensor() {
     // (measured 0.95 vs 0.22).
     let height = space(&r, "height")["identity_top1"].as_f64().unwrap();
     assert!(top1 > height, "z_I {top1} vs height alone {height}");
+    let pose_bar = |r: &serde_json::Value, layout: &str| {
+        let ze = space(r, "z_e")["e_theta"].as_f64().unwrap();
+        let zi = space(r, "z_i")["e_theta"].as_f64().unwrap();
+        assert!(
+            ze <= SHIPPED_POSE_E_THETA_AT_MOST && zi - ze >= SHIPPED_POSE_BELOW_SHAPE_BY,
+            "{layout}: E_θ z_E {ze}, z_I {zi}"
+        );
+    };
+    pose_bar(&r, "booth");
     // The same evaluation twice: identical (lossless, deterministic replay).
     let again = eval_live(
         "pipelines/booth-3-sensors.toml",
@@ -200,9 +217,7 @@ fn the_shipped_model_on_held_out_people_booth_and_single_sensor() {
     assert!(single.status.success());
     let s: serde_json::Value = serde_json::from_slice(&single.stdout).unwrap();
     assert_eq!(s["queries"], 60);
-    // E_θ is normalised by its all-pairs mean: random retrieval is ~1.
-    let et = space(&s, "z_e")["e_theta"].as_f64().unwrap();
-    assert!(et > 0.0 && et < 1.2, "{et}");
+    pose_bar(&s, "one sensor");
 }
 
 /// `models/small-views-spectral` (#13: views, a spectral head on the AE;
@@ -461,4 +476,37 @@ fn the_frames_written_out_reproduce_the_reported_identity() {
         "E_θ of z_E {} recomputed, {reported_e} reported",
         top / all
     );
+}
+
+/// `--pose-model` (#13, rule 28) scores a two-model tag: its z_I and X
+/// figures are the model's alone, its z_E figures the pose model's alone,
+/// to the last digit (both encoders read the same prepared points); and
+/// `--model` alone drops the pipeline's pose model. The report names both.
+#[test]
+fn a_pose_model_is_scored_as_its_own_z_e() {
+    let (e, q) = (
+        [Path::new(ROOT).join("recordings/enrol-3people.mcap")],
+        [Path::new(ROOT).join("recordings/front-3people.mcap")],
+    );
+    let spaces = |extra: &[&str]| -> Vec<serde_json::Value> {
+        let o = eval_live_with("pipelines/replay.toml", &e, &q, extra);
+        assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+        let r: serde_json::Value = serde_json::from_slice(&o.stdout).unwrap();
+        // The report names the models it scored: `--model`'s, and the
+        // pose model only where `--pose-model` named one.
+        assert_eq!(r["model"].as_str(), Some(extra[1]));
+        assert_eq!(r["pose_model"].as_str(), extra.get(3).copied());
+        r["spaces"].as_array().unwrap().clone()
+    };
+    let space =
+        |v: &[serde_json::Value], s: &str| v.iter().find(|x| x["space"] == s).unwrap().clone();
+    let (shape, pose) = ("models/small-views-sw30", "models/small-bodies");
+    let both = spaces(&["--model", shape, "--pose-model", pose]);
+    let alone = spaces(&["--model", shape]);
+    let posed = spaces(&["--model", pose]);
+    for s in ["z_i", "x"] {
+        assert_eq!(space(&both, s), space(&alone, s), "{s}");
+    }
+    assert_eq!(space(&both, "z_e"), space(&posed, "z_e"));
+    assert_ne!(space(&alone, "z_e"), space(&posed, "z_e"));
 }

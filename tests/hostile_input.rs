@@ -469,7 +469,15 @@ fn issue_14_8_runs_that_tag_nothing_exit_non_zero() {
         "replay.toml's model moved: update this test"
     );
     let text = base.replace(model, "path = \"models/small-digits\"");
-    let p = write(d.path(), "mismatch.toml", text.as_bytes());
+    // …and so is a pose model that takes other inputs than the model.
+    let p = write(d.path(), "pose-mismatch.toml", text.as_bytes());
+    assert_clean_error(&scantag_run(&p), "as a pose model it must take the inputs");
+    let pose = "pose_path = \"models/small-bodies\"";
+    assert!(
+        base.contains(pose),
+        "replay.toml's pose model moved: update this test"
+    );
+    let p = write(d.path(), "mismatch.toml", text.replace(pose, "").as_bytes());
     assert_clean_error(&scantag_run(&p), "codes of sizes");
 }
 

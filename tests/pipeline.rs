@@ -250,6 +250,7 @@ fn replay_config(out: &Path) -> PipelineConfig {
     cfg.sources[0].spec =
         SourceSpec::recording(Path::new(ROOT).join("recordings/front-3people.mcap"));
     cfg.model = Path::new(ROOT).join(&cfg.model);
+    cfg.pose_model = cfg.pose_model.map(|p| Path::new(ROOT).join(p));
     if let Some(g) = cfg.gallery.as_mut() {
         g.source = GallerySource::File(Path::new(ROOT).join("recordings/3people-enrolled.gallery"));
     }
@@ -271,8 +272,10 @@ fn run_to_end(cfg: &PipelineConfig) -> scantag::pipeline::RunSummary {
 /// rewritten in session 14 when the file's model became
 /// `models/small-views-metric` with 8 averaged subsets (#13), and in
 /// session 21 for `models/small-views-warm`, in session 22 for
-/// `models/small-views-distill`, and in session 26 for
-/// `models/small-views-sw30`. Rewrite with
+/// `models/small-views-distill`, in session 26 for
+/// `models/small-views-sw30`, and in session 37 for its pose model
+/// `models/small-bodies` (`[model] pose_path`: z_E and the pose matches
+/// moved, z_R and z_I did not). Rewrite with
 /// `SCANTAG_BLESS=1 cargo test --test pipeline replay_tags_match` after a
 /// change that is meant to move them.
 const GOLDEN_TAGS: &str = "tests/data/replay-tags.jsonl";
@@ -621,5 +624,77 @@ fn status_lines_go_to_the_callers_callback() {
     assert!(
         lines.windows(2).all(|w| tags(&w[0]) <= tags(&w[1])),
         "{lines:?}"
+    );
+}
+
+/// `[model] pose_path` (#13, rule 28): every tag's z_E is the pose model's
+/// and its z_I and z_R the model's. The oracle is two runs of one model
+/// each: the two-model run must match one in z_E and the other in z_I and
+/// z_R, tag for tag (and the two single models' z_E must differ, or the
+/// test could not fail).
+#[test]
+fn a_pose_model_gives_the_tags_their_z_e_and_nothing_else() {
+    let d = tempfile::tempdir().unwrap();
+    let tags = |model: &str, pose: Option<&str>| -> Vec<serde_json::Value> {
+        let out = d.path().join("tags.jsonl");
+        let mut cfg = replay_config(&out);
+        cfg.model = Path::new(ROOT).join(model);
+        cfg.pose_model = pose.map(|p| Path::new(ROOT).join(p));
+        cfg.gallery = None;
+        cfg.max_frames = Some(12);
+        run_to_end(&cfg);
+        std::fs::read_to_string(&out)
+            .unwrap()
+            .lines()
+            .map(|l| serde_json::from_str(l).unwrap())
+            .collect()
+    };
+    let (shape, pose) = ("models/small-views-sw30", "models/small-bodies");
+    let both = tags(shape, Some(pose));
+    let alone = tags(shape, None);
+    let posed = tags(pose, None);
+    assert_eq!(both.len(), 12);
+    assert_eq!((alone.len(), posed.len()), (12, 12));
+    for ((b, s), p) in both.iter().zip(&alone).zip(&posed) {
+        assert_eq!(b["seq"], s["seq"]);
+        assert_eq!(b["z_e"], p["z_e"]);
+        assert_eq!(b["z_i"], s["z_i"]);
+        assert_eq!(b["z_r"], s["z_r"]);
+        assert_ne!(s["z_e"], p["z_e"]);
+    }
+    // Written in a file, relative to the directory it is read against.
+    let text = "[[source]]\nurl = \"x.mcap\"\n[model]\npath = \"m\"\npose_path = \"models/p\"\n";
+    let cfg = PipelineConfig::parse(Path::new("p.toml"), text, Path::new("/etc/st")).unwrap();
+    assert_eq!(
+        cfg.pose_model.as_deref(),
+        Some(Path::new("/etc/st/models/p"))
+    );
+}
+
+/// A pose model that takes other inputs than the model is refused at
+/// start, naming both.
+#[test]
+fn a_pose_model_of_other_inputs_is_refused_at_start() {
+    let d = tempfile::tempdir().unwrap();
+    let p = d.path().join("pose");
+    std::fs::create_dir(&p).unwrap();
+    let src = Path::new(ROOT).join("models/small-bodies");
+    for f in ["encoder.onnx", "encoder.nnef.tar"] {
+        std::fs::copy(src.join(f), p.join(f)).unwrap();
+    }
+    let mut card: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(src.join("model.json")).unwrap()).unwrap();
+    card["normalization"] = serde_json::json!("centroid");
+    std::fs::write(p.join("model.json"), card.to_string()).unwrap();
+    let mut cfg = replay_config(&d.path().join("tags.jsonl"));
+    cfg.pose_model = Some(p.clone());
+    let e = run(&cfg, Arc::new(AtomicBool::new(false)), None)
+        .expect_err("refused")
+        .to_string();
+    assert!(
+        e.contains("pose model")
+            && e.contains("\"centroid-metric\" normalisation")
+            && e.contains("points, \"centroid\""),
+        "{e}"
     );
 }

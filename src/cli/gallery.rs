@@ -7,7 +7,7 @@ use clap::{Args, Subcommand};
 
 use scantag::cloud::{self, CloudFormat, PointCloud};
 use scantag::gallery::{store, Dims, Entry, Gallery, Space};
-use scantag::model::Encoder;
+use scantag::model::TagEncoder;
 use scantag::recording::ReplaySource;
 use scantag::sensor::{SensorFrame, Source};
 
@@ -43,6 +43,10 @@ pub struct BuildArgs {
     /// Model folder.
     #[arg(long)]
     pub model: PathBuf,
+    /// A second model whose z_E the entries take (a pipeline's `[model]
+    /// pose_path`): X, z_R and z_I stay `--model`'s.
+    #[arg(long)]
+    pub pose_model: Option<PathBuf>,
     /// A folder of .ply/.pcd/.obj/.off files, a dataset folder (manifest.json), or a .mcap recording.
     #[arg(long)]
     pub from: PathBuf,
@@ -92,6 +96,10 @@ pub struct AddArgs {
     /// Model folder.
     #[arg(long)]
     pub model: PathBuf,
+    /// A second model whose z_E the entries take (a pipeline's `[model]
+    /// pose_path`): X, z_R and z_I stay `--model`'s.
+    #[arg(long)]
+    pub pose_model: Option<PathBuf>,
     /// Entry id (default: the file stem).
     #[arg(long)]
     pub id: Option<String>,
@@ -119,6 +127,11 @@ pub struct QueryArgs {
     /// Model folder.
     #[arg(long)]
     pub model: PathBuf,
+    /// A second model whose z_E the query's codes take (the one the
+    /// gallery's entries were made with, if any): X, z_R and z_I stay
+    /// `--model`'s.
+    #[arg(long)]
+    pub pose_model: Option<PathBuf>,
     /// pose (z_E), shape (z_I), full (z), ae (X), or person (labels by
     /// the mean z_I of their entries).
     #[arg(long, default_value = "shape")]
@@ -148,7 +161,7 @@ fn read_any(path: &Path, mesh_points: usize) -> anyhow::Result<PointCloud> {
 }
 
 fn entry(
-    enc: &Encoder,
+    enc: &TagEncoder,
     id: String,
     label: String,
     source: String,
@@ -241,7 +254,7 @@ fn import(a: ImportArgs) -> anyhow::Result<()> {
 #[cfg(feature = "bodies")]
 fn add_from_dataset(
     a: &BuildArgs,
-    enc: &Encoder,
+    enc: &TagEncoder,
     g: &mut Gallery,
     limit: usize,
     bar: &indicatif::ProgressBar,
@@ -281,7 +294,7 @@ fn add_from_dataset(
 #[cfg(not(feature = "bodies"))]
 fn add_from_dataset(
     a: &BuildArgs,
-    _: &Encoder,
+    _: &TagEncoder,
     _: &mut Gallery,
     _: usize,
     _: &indicatif::ProgressBar,
@@ -292,6 +305,32 @@ fn add_from_dataset(
     )
 }
 
+/// Entries enrolled "as `scantag run` encodes its frames" must take z_E
+/// from the model the pipeline takes it from: a pipeline with a pose model
+/// needs `--pose-model` naming it (and one without, none).
+fn same_pose_model(
+    pipeline: &Path,
+    file: Option<&Path>,
+    given: Option<&Path>,
+) -> anyhow::Result<()> {
+    let canon = |p: &Path| std::fs::canonicalize(p).unwrap_or_else(|_| p.to_path_buf());
+    match (file, given) {
+        (None, None) => Ok(()),
+        (Some(f), Some(g)) if canon(f) == canon(g) => Ok(()),
+        (Some(f), _) => bail!(
+            "{} takes z_E from the pose model {}: pass `--pose-model {}` so entries match its tags",
+            pipeline.display(),
+            f.display(),
+            f.display()
+        ),
+        (None, Some(g)) => bail!(
+            "{} has no pose model, but `--pose-model {}` was given: its tags' z_E would not match the entries'",
+            pipeline.display(),
+            g.display()
+        ),
+    }
+}
+
 /// A recording's frames through the pipeline's own stages, run in order on
 /// this thread: `scantag run`'s extrinsic (the pipeline file's, else the
 /// recording's) and preprocess stage, then its encode stage. Without a
@@ -299,7 +338,7 @@ fn add_from_dataset(
 /// Resampling is seeded with each frame's sequence number, as `run` does.
 fn add_from_recording(
     a: &BuildArgs,
-    enc: &Encoder,
+    enc: &TagEncoder,
     g: &mut Gallery,
     limit: usize,
     bar: &indicatif::ProgressBar,
@@ -312,6 +351,7 @@ fn add_from_recording(
         Some(p) => {
             let cfg = scantag::pipeline::PipelineConfig::load(p)
                 .with_context(|| format!("reading {}", p.display()))?;
+            same_pose_model(p, cfg.pose_model.as_deref(), a.pose_model.as_deref())?;
             let file = cfg.sources.first().and_then(|s| s.extrinsic);
             (
                 scantag::pipeline::in_world_frame(replay, file),
@@ -325,7 +365,7 @@ fn add_from_recording(
     // frame's sequence number): enrolled codes are the tags a run of the
     // same recording makes, and `eval live`'s enrolment codes.
     let mut pre =
-        PreprocessStage::new(geometry, &enc.card, ResampleSeed::Sequence).with_subsets(subsets);
+        PreprocessStage::new(geometry, enc.card(), ResampleSeed::Sequence).with_subsets(subsets);
     let mut encode = EncodeStage::new(enc.clone(), std::time::Duration::ZERO);
     while let Some(f) = src.next_frame()? {
         if g.len() >= limit {
@@ -362,8 +402,8 @@ fn add_from_recording(
 }
 
 fn build(a: BuildArgs) -> anyhow::Result<()> {
-    let enc = Encoder::load(&a.model)?;
-    let mut g = Gallery::new(Dims::of_model(&enc.card.arch));
+    let enc = TagEncoder::load(&a.model, a.pose_model.as_deref())?;
+    let mut g = Gallery::new(Dims::of_model(&enc.arch()));
     // Indexed by nothing here: the file is written, never queried.
     g.set_auto_merge(false);
     let limit = a.limit.unwrap_or(usize::MAX);
@@ -418,7 +458,7 @@ pub fn run_gallery(a: GalleryArgs) -> anyhow::Result<()> {
     match a.command {
         GalleryCommand::Build(b) => build(b),
         GalleryCommand::Add(a) => {
-            let enc = Encoder::load(&a.model)?;
+            let enc = TagEncoder::load(&a.model, a.pose_model.as_deref())?;
             let mut g = store::load(&a.gallery)?;
             let id = a.id.unwrap_or_else(|| {
                 a.input
@@ -454,14 +494,14 @@ pub fn run_gallery(a: GalleryArgs) -> anyhow::Result<()> {
             Ok(())
         }
         GalleryCommand::Query(q) => {
-            let enc = Encoder::load(&q.model)?;
+            let enc = TagEncoder::load(&q.model, q.pose_model.as_deref())?;
             let g = store::load(&q.gallery)?;
-            if g.dims() != Dims::of_model(&enc.card.arch) {
+            if g.dims() != Dims::of_model(&enc.arch()) {
                 bail!(
                     "{} was built with codes {:?}; the model gives {:?}",
                     q.gallery.display(),
                     g.dims(),
-                    Dims::of_model(&enc.card.arch)
+                    Dims::of_model(&enc.arch())
                 );
             }
             let space = Space::parse(&q.space)?;

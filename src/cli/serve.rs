@@ -11,6 +11,10 @@ pub struct ServeArgs {
     /// Model folder.
     #[arg(long)]
     pub model: PathBuf,
+    /// A second model whose z_E the daemon's codes of posted clouds take
+    /// (a pipeline's `[model] pose_path`; X, z_R and z_I stay `--model`'s).
+    #[arg(long)]
+    pub pose_model: Option<PathBuf>,
     /// Gallery file (created empty when missing; `G.wal` beside it is its
     /// write-ahead log), or a replicated gallery on NATS JetStream,
     /// `nats://HOST:PORT[,HOST:PORT…]/NAME` (docs/fleet.md).
@@ -51,6 +55,7 @@ pub fn run_serve(a: ServeArgs) -> anyhow::Result<()> {
     }
     scantag::daemon::serve(&scantag::daemon::ServeConfig {
         model: a.model,
+        pose_model: a.pose_model,
         gallery: a.gallery,
         gallery_replicas: a.gallery_replicas.clamp(1, 5),
         listen: a.listen,

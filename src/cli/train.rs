@@ -245,9 +245,14 @@ pub struct LiveEvalArgs {
     /// model are used; its sources' URLs, gallery and sinks are not.
     #[arg(long)]
     pub pipeline: PathBuf,
-    /// Model folder (default: the pipeline's).
+    /// Model folder (default: the pipeline's). Given, it is scored alone:
+    /// the pipeline's pose model is dropped unless `--pose-model` names one.
     #[arg(long)]
     pub model: Option<PathBuf>,
+    /// A model whose z_E replaces the model's (default: the pipeline's
+    /// `[model] pose_path`, unless `--model` is given).
+    #[arg(long)]
+    pub pose_model: Option<PathBuf>,
     /// Random subsets encoded and averaged per frame (default: the
     /// pipeline's `[model] subsets`, else 1), for enrolment and queries.
     #[arg(long, value_parser = clap::value_parser!(u16).range(1..=scantag::pipeline::config::MAX_SUBSETS as i64))]
@@ -287,10 +292,16 @@ fn run_live_eval(l: LiveEvalArgs) -> anyhow::Result<()> {
     if let Some(k) = l.subsets {
         cfg.encoder_subsets = usize::from(k);
     }
+    if let Some(m) = &l.model {
+        cfg.model = m.clone();
+        cfg.pose_model = None;
+    }
+    if let Some(p) = &l.pose_model {
+        cfg.pose_model = Some(p.clone());
+    }
     let (mut enrolled, _) =
-        live_eval::collect(&cfg, &l.enrol, l.model.as_ref()).context("replaying the enrolment")?;
-    let (mut queries, _) =
-        live_eval::collect(&cfg, &l.query, l.model.as_ref()).context("replaying the queries")?;
+        live_eval::collect(&cfg, &l.enrol).context("replaying the enrolment")?;
+    let (mut queries, _) = live_eval::collect(&cfg, &l.query).context("replaying the queries")?;
     if l.true_spectrum > 0 {
         let model = scantag::body::BodyModel::load(&l.body_model)
             .with_context(|| format!("loading {}", l.body_model.display()))?;
@@ -305,8 +316,20 @@ fn run_live_eval(l: LiveEvalArgs) -> anyhow::Result<()> {
             .with_context(|| format!("writing {}", path.display()))?;
     }
     if l.json {
-        println!("{}", serde_json::to_string_pretty(&r)?);
+        // Which models made the codes scored, beside the figures.
+        let mut v = serde_json::to_value(&r)?;
+        v["model"] = serde_json::json!(cfg.model);
+        v["pose_model"] = serde_json::json!(cfg.pose_model);
+        println!("{}", serde_json::to_string_pretty(&v)?);
         return Ok(());
+    }
+    match &cfg.pose_model {
+        Some(p) => println!(
+            "model {}, z_E from the pose model {}\n",
+            cfg.model.display(),
+            p.display()
+        ),
+        None => println!("model {}\n", cfg.model.display()),
     }
     let ceiling = if l.true_spectrum > 0 {
         " true spectrum |"

@@ -378,10 +378,13 @@ async fn health(AxState(st): AxState<Shared>) -> Json<Value> {
     let mut h = json!({
         "status": if following { "ok" } else { "degraded" },
         "entries": st.len(),
-        "model": st.encoder.dir,
-        "trained": st.encoder.card.trained,
+        "model": st.encoder.dir(),
+        "trained": st.encoder.trained(),
         "uptime_s": st.started.elapsed().as_secs_f64(),
     });
+    if let Some(p) = st.encoder.pose_dir() {
+        h["pose_model"] = json!(p);
+    }
     if let Some(r) = replication {
         h["replication"] = r;
     }

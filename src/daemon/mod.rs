@@ -16,7 +16,7 @@ use std::net::SocketAddr;
 use std::path::PathBuf;
 use std::sync::Arc;
 
-use crate::model::Encoder;
+use crate::model::TagEncoder;
 use crate::{Error, Result};
 
 pub use state::State;
@@ -26,6 +26,8 @@ pub use state::State;
 pub struct ServeConfig {
     /// Model folder.
     pub model: PathBuf,
+    /// A model whose z_E replaces the model's (`--pose-model`).
+    pub pose_model: Option<PathBuf>,
     /// Gallery file (created empty when missing; its WAL sits beside it),
     /// or a replicated gallery `nats://HOST:PORT[,…]/NAME` (feature `nats`).
     pub gallery: PathBuf,
@@ -49,7 +51,7 @@ pub struct ServeConfig {
 /// When the model or gallery cannot be opened, the address cannot be bound,
 /// or the final save fails.
 pub fn serve(cfg: &ServeConfig) -> Result<()> {
-    let encoder = Encoder::load(&cfg.model)?;
+    let encoder = TagEncoder::load(&cfg.model, cfg.pose_model.as_deref())?;
     let mut rt = tokio::runtime::Builder::new_multi_thread();
     if cfg.threads > 0 {
         rt.worker_threads(cfg.threads);
@@ -78,7 +80,11 @@ pub fn serve(cfg: &ServeConfig) -> Result<()> {
 }
 
 /// The gallery file's state, or a replicated gallery's (on `rt`).
-fn open_state(rt: &tokio::runtime::Runtime, encoder: Encoder, cfg: &ServeConfig) -> Result<State> {
+fn open_state(
+    rt: &tokio::runtime::Runtime,
+    encoder: TagEncoder,
+    cfg: &ServeConfig,
+) -> Result<State> {
     let named = cfg.gallery.to_string_lossy();
     if named.starts_with("nats://") {
         #[cfg(feature = "nats")]

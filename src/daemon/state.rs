@@ -20,7 +20,7 @@ use arc_swap::ArcSwap;
 use super::metrics::Metrics;
 use super::wal::{self, Op, Wal};
 use crate::gallery::{store, Dims, Entry, Gallery, Match, Snapshot, Space};
-use crate::model::{Codes, Encoder};
+use crate::model::{Codes, TagEncoder};
 use crate::{Error, Result};
 
 /// Compact (save the gallery, empty the log) after this many logged
@@ -31,7 +31,7 @@ pub const COMPACT_EVERY: usize = 1000;
 /// Everything the handlers share.
 pub struct State {
     /// The model.
-    pub encoder: Encoder,
+    pub encoder: TagEncoder,
     core: Arc<Core>,
     /// Gallery file.
     pub gallery_path: PathBuf,
@@ -159,8 +159,8 @@ impl State {
     ///
     /// # Errors
     /// A damaged gallery file, a gallery made for other code sizes, or I/O.
-    pub fn open(encoder: Encoder, gallery_path: &Path, token: Option<String>) -> Result<State> {
-        let dims = Dims::of_model(&encoder.card.arch);
+    pub fn open(encoder: TagEncoder, gallery_path: &Path, token: Option<String>) -> Result<State> {
+        let dims = Dims::of_model(&encoder.arch());
         let mut g = if gallery_path.exists() {
             store::load(gallery_path)?
         } else {
@@ -230,12 +230,12 @@ impl State {
     /// As [`super::replica::GalleryLog::open`].
     #[cfg(feature = "nats")]
     pub async fn open_replicated(
-        encoder: Encoder,
+        encoder: TagEncoder,
         url: super::replica::GalleryUrl,
         replicas: usize,
         token: Option<String>,
     ) -> Result<State> {
-        let dims = Dims::of_model(&encoder.card.arch);
+        let dims = Dims::of_model(&encoder.arch());
         let mut g = Gallery::new(dims);
         g.build_indexes();
         g.set_auto_merge(false);

@@ -3,7 +3,7 @@
 //! ONNX graphs written from them (`onnx`, behind the `onnx` feature), the
 //! loading of a graph in either of its forms, ONNX or NNEF ([`plan`]), and
 //! the tract runtimes that load a model folder: [`encoder`] (clouds →
-//! codes) and [`decoder`] (codes → points), and one operator of our own
+//! codes; [`tag_encoder`]: one model, or z_E from a second) and [`decoder`] (codes → points), and one operator of our own
 //! for their plans ([`axis_max`]: PointNet's max-pool). This is the only module that
 //! imports tract.
 
@@ -18,6 +18,7 @@ pub mod nnef_reader;
 pub mod onnx;
 pub mod plan;
 pub mod spec;
+pub mod tag_encoder;
 pub mod weights;
 
 pub use decoder::Decoder;
@@ -27,4 +28,5 @@ pub use encoder::write_folder;
 pub use encoder::{read_card, Codes, Encoder, POINTS_PER_RUN};
 pub use plan::ModelFormat;
 pub use spec::{ArchSpec, ModelCard};
+pub use tag_encoder::TagEncoder;
 pub use weights::EncoderWeights;

@@ -298,6 +298,9 @@ pub struct PipelineConfig {
     pub crop: Option<Aabb>,
     /// Model folder.
     pub model: PathBuf,
+    /// A second model folder whose z_E replaces the model's in every tag
+    /// (`[model] pose_path`; [`crate::model::TagEncoder`]).
+    pub pose_model: Option<PathBuf>,
     /// Encoder delay (tests, benchmarks).
     pub encoder_delay_ms: u64,
     /// Random subsets of every frame encoded, their codes averaged

@@ -209,6 +209,7 @@ fn parse(path: &Path, text: &str, base: &Path) -> Result<PipelineConfig> {
         outliers,
         crop,
         model: resolve(base, &raw.model.path),
+        pose_model: raw.model.pose_path.as_ref().map(|p| resolve(base, p)),
         encoder_delay_ms: raw.model.delay_ms,
         encoder_subsets,
         gallery,

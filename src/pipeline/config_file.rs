@@ -98,6 +98,9 @@ pub(super) struct RawCrop {
 #[serde(deny_unknown_fields)]
 pub(super) struct RawModel {
     pub(super) path: PathBuf,
+    /// A model whose z_E the tags take (the pose model).
+    #[serde(default)]
+    pub(super) pose_path: Option<PathBuf>,
     /// Test and benchmark knob: sleep this long per frame in the encoder.
     #[serde(default)]
     pub(super) delay_ms: u64,

@@ -1,24 +1,28 @@
-//! The encode stage: a model-ready cloud in, its codes out (tract).
+//! The encode stage: a model-ready cloud in, its codes out (tract; z_E
+//! from the pipeline's pose model where it names one).
 
 use std::time::Duration;
 
 use super::envelope::{Encoded, Header, Prepared};
 use super::stage::Stage;
 use super::stats::StageId;
-use crate::model::{Codes, Encoder};
+use crate::model::{Codes, TagEncoder};
 use crate::Result;
 
 /// Runs the encoder on the prepared points.
 pub struct EncodeStage {
-    encoder: Encoder,
+    encoder: TagEncoder,
     delay: Duration,
 }
 
 impl EncodeStage {
     /// `delay` slows every frame down on purpose (tests of the live queue
     /// policy, `pipeline.encoder_delay_ms`).
-    pub fn new(encoder: Encoder, delay: Duration) -> EncodeStage {
-        EncodeStage { encoder, delay }
+    pub fn new(encoder: impl Into<TagEncoder>, delay: Duration) -> EncodeStage {
+        EncodeStage {
+            encoder: encoder.into(),
+            delay,
+        }
     }
 }
 

@@ -21,7 +21,7 @@ use super::sources::open_sources;
 use super::stage::{run_stage, Link, Output};
 use super::stats::{Counters, RunSummary, StageId};
 use super::supervise::{supervise, StatusFn};
-use crate::model::Encoder;
+use crate::model::TagEncoder;
 use crate::sensor::SourceStats;
 use crate::{Error, Result};
 
@@ -40,12 +40,12 @@ pub fn run(
 }
 
 /// Opens the retriever and checks that its gallery holds this model's codes.
-fn open_retriever(cfg: &PipelineConfig, encoder: &Encoder) -> Result<Option<Retriever>> {
+fn open_retriever(cfg: &PipelineConfig, encoder: &TagEncoder) -> Result<Option<Retriever>> {
     let retriever = cfg.gallery.as_ref().map(Retriever::open).transpose()?;
     if let Some(Retriever::Local(g)) = &retriever {
         // `serve` refuses this pairing; so does `run` (#14): every lookup
         // would fail.
-        let want = crate::gallery::Dims::of_model(&encoder.card.arch);
+        let want = crate::gallery::Dims::of_model(&encoder.arch());
         if g.dims() != want {
             return Err(Error::invalid(
                 "gallery",
@@ -86,7 +86,7 @@ pub fn run_with_sinks(
     status: Option<&StatusFn<'_>>,
 ) -> Result<RunSummary> {
     let t0 = Instant::now();
-    let encoder = Encoder::load(&cfg.model)?;
+    let encoder = TagEncoder::load(&cfg.model, cfg.pose_model.as_deref())?;
     let retriever = open_retriever(cfg, &encoder)?;
     let source = open_sources(cfg)?;
     let mut slots = cfg
@@ -126,7 +126,7 @@ pub fn run_with_sinks(
         .unwrap_or_default();
     let pre = PreprocessStage::new(
         cfg.preprocess_steps(),
-        &encoder.card,
+        encoder.card(),
         ResampleSeed::Sequence,
     )
     .with_subsets(cfg.encoder_subsets);

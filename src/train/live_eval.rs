@@ -141,18 +141,14 @@ impl Sink for TruthCollector {
 }
 
 /// `cfg` made to replay `recordings` (one per configured source, in order,
-/// each keeping that source's extrinsic) losslessly through `model`, with no
-/// gallery and no sinks of its own. Several sources fuse on device time:
+/// each keeping that source's extrinsic) losslessly through its model (and
+/// pose model; `eval live --model` sets them on `cfg`), with no gallery and no sinks of its own. Several sources fuse on device time:
 /// recordings of a booth are of hardware-synchronised sensors
 /// (firmware-sim `--sync`).
 ///
 /// # Errors
 /// When the counts differ.
-pub fn replay_config(
-    cfg: &PipelineConfig,
-    recordings: &[PathBuf],
-    model: Option<&PathBuf>,
-) -> Result<PipelineConfig> {
+pub fn replay_config(cfg: &PipelineConfig, recordings: &[PathBuf]) -> Result<PipelineConfig> {
     if recordings.len() != cfg.sources.len() {
         return Err(Error::invalid(
             "eval live",
@@ -172,9 +168,6 @@ pub fn replay_config(
     c.max_frames = None;
     c.gallery = None;
     c.sinks.clear();
-    if let Some(m) = model {
-        c.model = m.clone();
-    }
     Ok(c)
 }
 
@@ -186,9 +179,8 @@ pub fn replay_config(
 pub fn collect(
     cfg: &PipelineConfig,
     recordings: &[PathBuf],
-    model: Option<&PathBuf>,
 ) -> Result<(Vec<LiveFrame>, RunSummary)> {
-    let c = replay_config(cfg, recordings, model)?;
+    let c = replay_config(cfg, recordings)?;
     let sink = TruthCollector::default();
     let summary = crate::pipeline::run_with_sinks(
         &c,

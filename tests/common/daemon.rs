@@ -29,9 +29,14 @@ impl Drop for Daemon {
 }
 
 pub fn spawn(gallery: &Path, extra: &[&str]) -> Daemon {
+    spawn_with_model(&model(), gallery, extra)
+}
+
+/// [`spawn`] with another model folder.
+pub fn spawn_with_model(model: &Path, gallery: &Path, extra: &[&str]) -> Daemon {
     let mut child = Command::new(BIN)
         .args(["serve", "--model"])
-        .arg(model())
+        .arg(model)
         .arg("--gallery")
         .arg(gallery)
         .args(["--listen", "127.0.0.1:0", "--threads", "2"])
