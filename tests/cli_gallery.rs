@@ -171,3 +171,29 @@ fn a_pipeline_with_a_pose_model_enrols_only_with_it() {
         std::fs::read(shipped).unwrap()
     );
 }
+
+/// Both shipped galleries record the encoder of the pipelines that query
+/// them (which `scantag run` checks against its own, probe codes and all:
+/// tests/hostile_input.rs), so a gallery rebuilt with another model, or a
+/// pipeline edited to another, is refused rather than answered.
+#[test]
+fn the_shipped_galleries_name_their_encoders() {
+    for g in [
+        "recordings/3people-enrolled.gallery",
+        "recordings/ten-enrolled.gallery",
+    ] {
+        let out = Command::new(env!("CARGO_BIN_EXE_scantag"))
+            .current_dir(env!("CARGO_MANIFEST_DIR"))
+            .args(["gallery", "stats", g])
+            .output()
+            .unwrap();
+        assert!(
+            out.status.success(),
+            "{}",
+            String::from_utf8_lossy(&out.stderr)
+        );
+        let s: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+        assert_eq!(s["model"], "small-views-sw30", "{g}: {s}");
+        assert_eq!(s["pose_model"], "small-bodies", "{g}: {s}");
+    }
+}

@@ -546,3 +546,68 @@ fn a_pose_model_gives_the_daemons_codes_their_z_e() {
     let h: Value = serde_json::from_str(&h).unwrap();
     assert!(h.get("pose_model").is_none(), "{h}");
 }
+
+/// A daemon's gallery records the encoder that made its codes: one started
+/// on a new gallery by one model refuses, at its next start, another model
+/// of the same code sizes (which would answer every query silently wrong),
+/// and so does one given the shipped gallery without its pose model.
+#[test]
+fn serve_refuses_a_gallery_another_encoder_made() {
+    let d = tempfile::tempdir().unwrap();
+    let root = Path::new(env!("CARGO_MANIFEST_DIR"));
+    let g = d.path().join("new.gallery");
+    drop(spawn_with_model(
+        &root.join("models/small-views-sw30"),
+        &g,
+        &[],
+    ));
+    let stats = Command::new(BIN)
+        .args(["gallery", "stats"])
+        .arg(&g)
+        .output()
+        .unwrap();
+    let stats: Value = serde_json::from_slice(&stats.stdout).unwrap();
+    assert_eq!(stats["model"], "small-views-sw30", "{stats}");
+    assert_eq!(stats["pose_model"], Value::Null, "{stats}");
+    let refused = |model: &str, gallery: &Path, needle: &str| {
+        let mut child = Command::new(BIN)
+            .args(["serve", "--model"])
+            .arg(root.join("models").join(model))
+            .arg("--gallery")
+            .arg(gallery)
+            .args(["--listen", "127.0.0.1:0"])
+            .env_remove("SCANTAG_TOKEN")
+            .stdout(std::process::Stdio::null())
+            .stderr(std::process::Stdio::piped())
+            .spawn()
+            .unwrap();
+        // Bounded: a daemon that starts instead is killed and fails the test.
+        let t0 = Instant::now();
+        let status = loop {
+            if let Some(s) = child.try_wait().unwrap() {
+                break Some(s);
+            }
+            if t0.elapsed() > Duration::from_secs(60) {
+                let _ = child.kill();
+                break None;
+            }
+            std::thread::sleep(Duration::from_millis(50));
+        };
+        let mut err = String::new();
+        std::io::Read::read_to_string(&mut child.stderr.take().unwrap(), &mut err).unwrap();
+        assert_eq!(status.and_then(|s| s.code()), Some(1), "{err}");
+        assert!(err.contains(needle) && !err.contains("panicked"), "{err}");
+    };
+    refused(
+        "small-views-booth",
+        &g,
+        "was built with model small-views-sw30; this run encodes with model small-views-booth",
+    );
+    let shipped = d.path().join("shipped.gallery");
+    std::fs::copy(root.join("recordings/3people-enrolled.gallery"), &shipped).unwrap();
+    refused(
+        "small-views-sw30",
+        &shipped,
+        "was built with model small-views-sw30 with pose model small-bodies",
+    );
+}

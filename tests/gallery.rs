@@ -519,3 +519,55 @@ fn file_round_trip_and_damage() {
         .to_string()
         .contains("v9"));
 }
+
+/// The provenance record (format v3) round-trips; a file without it (v2,
+/// as written before) loads with none; a record this build cannot read is
+/// skipped with the entries kept; a v2 reader would skip the record as an
+/// unknown kind, which the minimum readable version (2) still promises.
+#[test]
+fn the_encoder_record_round_trips_and_is_optional() {
+    let root = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("models");
+    let enc = scantag::model::TagEncoder::load(
+        &root.join("small-views-sw30"),
+        Some(&root.join("small-bodies")),
+    )
+    .unwrap();
+    let mut g = Gallery::for_encoder(&enc).unwrap();
+    let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(4);
+    for i in 0..5 {
+        g.add(Entry {
+            id: format!("e{i}"),
+            label: "p".into(),
+            metadata: serde_json::Value::Null,
+            source: String::new(),
+            codes: codes(&mut rng, g.dims(), false),
+        })
+        .unwrap();
+    }
+    let p = g.provenance().unwrap().clone();
+    assert_eq!(p.model, "small-views-sw30");
+    assert_eq!(p.pose_model.as_deref(), Some("small-bodies"));
+    let bytes = store::to_bytes(&g);
+    assert_eq!(u16::from_le_bytes([bytes[8], bytes[9]]), 3);
+    assert_eq!(u16::from_le_bytes([bytes[10], bytes[11]]), 2);
+    let back = store::from_bytes(std::path::Path::new("g"), &bytes).unwrap();
+    assert_eq!(back.provenance(), Some(&p));
+    assert!(back.entries().eq(g.entries()));
+
+    g.set_provenance(None);
+    let bare = store::from_bytes(std::path::Path::new("g"), &store::to_bytes(&g)).unwrap();
+    assert!(bare.provenance().is_none());
+    assert!(bare.entries().eq(g.entries()));
+
+    // The record's JSON damaged by another writer (the CRC recomputed, so
+    // only the record is wrong): skipped, every entry kept.
+    let mut b = bytes.clone();
+    let at = b.windows(7).position(|w| w == b"\"model\"").unwrap();
+    b[at + 1..at + 6].copy_from_slice(b"mode!");
+    let end = b.len() - (5 + 12);
+    let crc = crc32fast::hash(&b[..end]);
+    b[end + 5..end + 9].copy_from_slice(&crc.to_le_bytes());
+    let skipped = store::from_bytes(std::path::Path::new("g"), &b).unwrap();
+    assert!(skipped.provenance().is_none());
+    assert_eq!(skipped.len(), 5);
+}

@@ -479,6 +479,23 @@ fn issue_14_8_runs_that_tag_nothing_exit_non_zero() {
     );
     let p = write(d.path(), "mismatch.toml", text.replace(pose, "").as_bytes());
     assert_clean_error(&scantag_run(&p), "codes of sizes");
+    // A gallery of another encoder with the same code sizes: before the
+    // gallery recorded its encoder this ran, every match meaningless.
+    // Without the pose model, z_E is the views model's own…
+    let p = write(d.path(), "no-pose.toml", base.replace(pose, "").as_bytes());
+    assert_clean_error(
+        &scantag_run(&p),
+        "was built with model small-views-sw30 with pose model small-bodies; this run \
+         encodes with model small-views-sw30, whose codes differ (z_e",
+    );
+    // …and another views model of the same sizes makes another z_I.
+    let other = base.replace(model, "path = \"models/small-views-booth\"");
+    let p = write(d.path(), "other-model.toml", other.as_bytes());
+    assert_clean_error(
+        &scantag_run(&p),
+        "this run encodes with model small-views-booth with pose model small-bodies, \
+         whose codes differ (z_i",
+    );
 }
 
 #[test]

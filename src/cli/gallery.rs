@@ -26,6 +26,8 @@ pub enum GalleryCommand {
     Build(BuildArgs),
     /// Build (or extend) a gallery from entries with their codes, one JSON
     /// object per line (the daemon's entry objects): the bulk path, no model run.
+    /// A new gallery records no model (the codes were made elsewhere, so
+    /// nothing checks them against the model that queries it).
     Import(ImportArgs),
     /// Add one cloud or mesh file.
     Add(AddArgs),
@@ -33,7 +35,8 @@ pub enum GalleryCommand {
     Remove(RemoveArgs),
     /// The k nearest entries to a file's codes in one space (JSON).
     Query(QueryArgs),
-    /// Entry count, dimensions, labels and index kinds (JSON).
+    /// Entry count, dimensions, labels, index kinds and the model (and pose
+    /// model) the codes came from, null where the file records none (JSON).
     Stats(StatsArgs),
 }
 
@@ -401,9 +404,20 @@ fn add_from_recording(
     Ok(())
 }
 
+/// Refuses a gallery whose codes another encoder made (see
+/// `gallery::provenance`).
+fn check_codes_from(path: &Path, g: &Gallery, enc: &TagEncoder) -> anyhow::Result<()> {
+    let now = scantag::gallery::Provenance::of(enc)?;
+    Ok(scantag::gallery::provenance::check_gallery(
+        path,
+        g.provenance(),
+        &now,
+    )?)
+}
+
 fn build(a: BuildArgs) -> anyhow::Result<()> {
     let enc = TagEncoder::load(&a.model, a.pose_model.as_deref())?;
-    let mut g = Gallery::new(Dims::of_model(&enc.arch()));
+    let mut g = Gallery::for_encoder(&enc)?;
     // Indexed by nothing here: the file is written, never queried.
     g.set_auto_merge(false);
     let limit = a.limit.unwrap_or(usize::MAX);
@@ -460,6 +474,7 @@ pub fn run_gallery(a: GalleryArgs) -> anyhow::Result<()> {
         GalleryCommand::Add(a) => {
             let enc = TagEncoder::load(&a.model, a.pose_model.as_deref())?;
             let mut g = store::load(&a.gallery)?;
+            check_codes_from(&a.gallery, &g, &enc)?;
             let id = a.id.unwrap_or_else(|| {
                 a.input
                     .file_stem()
@@ -504,6 +519,7 @@ pub fn run_gallery(a: GalleryArgs) -> anyhow::Result<()> {
                     Dims::of_model(&enc.arch())
                 );
             }
+            check_codes_from(&q.gallery, &g, &enc)?;
             let space = Space::parse(&q.space)?;
             let (codes, _) = enc.encode_cloud(&read_any(&q.input, 4096)?, 0)?;
             let matches = g.query(space, &space.vector(&codes), q.k)?;
@@ -525,7 +541,14 @@ pub fn run_gallery(a: GalleryArgs) -> anyhow::Result<()> {
                 .collect();
             println!(
                 "{}",
-                serde_json::json!({"entries": g.len(), "dims": g.dims(), "labels": n_labels, "kd_tree": kd})
+                serde_json::json!({
+                    "entries": g.len(),
+                    "dims": g.dims(),
+                    "labels": n_labels,
+                    "kd_tree": kd,
+                    "model": g.provenance().map(|p| &p.model),
+                    "pose_model": g.provenance().and_then(|p| p.pose_model.as_ref()),
+                })
             );
             Ok(())
         }

@@ -19,7 +19,7 @@ use arc_swap::ArcSwap;
 
 use super::metrics::Metrics;
 use super::wal::{self, Op, Wal};
-use crate::gallery::{store, Dims, Entry, Gallery, Match, Snapshot, Space};
+use crate::gallery::{provenance, store, Dims, Entry, Gallery, Match, Provenance, Snapshot, Space};
 use crate::model::{Codes, TagEncoder};
 use crate::{Error, Result};
 
@@ -164,7 +164,7 @@ impl State {
         let mut g = if gallery_path.exists() {
             store::load(gallery_path)?
         } else {
-            Gallery::new(dims)
+            Gallery::for_encoder(&encoder)?
         };
         if g.dims() != dims {
             return Err(Error::invalid(
@@ -177,6 +177,8 @@ impl State {
                 ),
             ));
         }
+        // Codes of another model of these sizes would be answered silently.
+        provenance::check_gallery(gallery_path, g.provenance(), &Provenance::of(&encoder)?)?;
         let wp = wal_path(gallery_path);
         let r = wal::replay(&wp)?;
         if let Some(d) = &r.damage {
@@ -235,8 +237,7 @@ impl State {
         replicas: usize,
         token: Option<String>,
     ) -> Result<State> {
-        let dims = Dims::of_model(&encoder.arch());
-        let mut g = Gallery::new(dims);
+        let mut g = Gallery::for_encoder(&encoder)?;
         g.build_indexes();
         g.set_auto_merge(false);
         let core = Arc::new(Core {

@@ -11,6 +11,7 @@ mod index;
 mod kd;
 mod pca;
 pub mod people;
+pub mod provenance;
 mod segment;
 mod snapshot;
 pub mod store;
@@ -23,6 +24,7 @@ use serde::{Deserialize, Serialize};
 
 pub use index::{brute_force, scan_flat, Hit, SpaceIndex, KD_MAX_DIM, PCA_MIN_ROWS};
 pub use pca::{PcaIndex, MAX_RESIDUAL_SHARE};
+pub use provenance::Provenance;
 use segment::Segment;
 pub use snapshot::Snapshot;
 
@@ -293,6 +295,7 @@ pub struct Gallery {
     ids: HashMap<Arc<str>, u64>,
     next_key: u64,
     auto_merge: bool,
+    provenance: Option<Provenance>,
 }
 
 /// Entries pending (delta + dead) before [`Gallery::needs_merge`] says a
@@ -387,6 +390,7 @@ pub struct BulkLoad {
     dims: Dims,
     ids: HashMap<Arc<str>, u64>,
     items: Vec<(u64, Arc<Entry>)>,
+    provenance: Option<Provenance>,
 }
 
 impl BulkLoad {
@@ -396,7 +400,13 @@ impl BulkLoad {
             dims,
             ids: HashMap::new(),
             items: Vec::new(),
+            provenance: None,
         }
+    }
+
+    /// Records the encoder the entries came from ([`Gallery::provenance`]).
+    pub fn set_provenance(&mut self, p: Option<Provenance>) {
+        self.provenance = p;
     }
 
     /// Code sizes.
@@ -438,6 +448,7 @@ impl BulkLoad {
             ids: self.ids,
             next_key: n as u64,
             auto_merge: true,
+            provenance: self.provenance,
         }
     }
 }
@@ -450,7 +461,30 @@ impl Gallery {
             ids: HashMap::new(),
             next_key: 0,
             auto_merge: true,
+            provenance: None,
         }
+    }
+
+    /// An empty gallery for the codes of `enc`, recording it.
+    ///
+    /// # Errors
+    /// As [`Provenance::of`].
+    pub fn for_encoder(enc: &crate::model::TagEncoder) -> Result<Gallery> {
+        let mut g = Gallery::new(Dims::of_model(&enc.arch()));
+        g.provenance = Some(Provenance::of(enc)?);
+        Ok(g)
+    }
+
+    /// The encoder the entries came from, when the gallery records it
+    /// ([`provenance`]): saved with the gallery and checked by whoever
+    /// queries it with codes of their own.
+    pub fn provenance(&self) -> Option<&Provenance> {
+        self.provenance.as_ref()
+    }
+
+    /// Sets (or clears) [`Gallery::provenance`].
+    pub fn set_provenance(&mut self, p: Option<Provenance>) {
+        self.provenance = p;
     }
 
     /// A gallery of `entries` (in this order), indexed once.

@@ -3,33 +3,40 @@
 //! kind 1 the code sizes (JSON), kind 2 one entry (JSON, v1 files), kind 3
 //! one entry in binary (v2, written since #16: a 1M-entry gallery is 0.5 GB
 //! instead of 1.3 GB of JSON floats and loads in seconds; layout at
-//! [`encode_entry`]), kind 0xFF the end (CRC-32 of every byte before it, u64
-//! entry count). Both entry kinds are read. Unknown kinds are
+//! [`encode_entry`]), kind 4 the encoder the codes came from (JSON of
+//! [`Provenance`], v3, written when the gallery knows it; a v2 reader skips
+//! it as an unknown kind, so v3 files stay readable by v2 builds), kind 0xFF
+//! the end (CRC-32 of every byte before it, u64 entry count). Both entry
+//! kinds are read. Unknown kinds are
 //! skipped, so later versions can add records; a missing end record, a CRC
 //! mismatch, a truncated record or bytes after the end record is a clear
 //! error. An entry record that is intact (the CRC holds) but that this build
 //! will not take (over the entry limits, bad JSON from another writer) is
-//! skipped with a warning: one entry never makes the file unreadable (#14).
+//! skipped with a warning: one entry never makes the file unreadable (#14);
+//! so is a provenance record this build cannot read (the gallery then
+//! counts as one that records none).
 //! Written atomically (temp file, fsync, rename).
 
 use std::io::Write;
 use std::path::Path;
 
-use super::{BulkLoad, Dims, Entry, Gallery};
+use super::{BulkLoad, Dims, Entry, Gallery, Provenance};
 use crate::error::Location;
 use crate::model::Codes;
 use crate::{Error, Result};
 
 /// The first bytes of every gallery file.
 pub const MAGIC: &[u8; 8] = b"STAGGALL";
-const VERSION: u16 = 2;
+const VERSION: u16 = 3;
 /// Files hold binary entries (kind 3), which a v1 reader would skip as an
 /// unknown kind and then miscount: it must refuse them by version instead.
+/// v3 only adds the provenance record, which v2 readers skip.
 const MIN_READABLE: u16 = 2;
 const MAX_RECORD: usize = 16 << 20;
 const KIND_DIMS: u8 = 1;
 const KIND_ENTRY_JSON: u8 = 2;
 const KIND_ENTRY: u8 = 3;
+const KIND_PROVENANCE: u8 = 4;
 const KIND_END: u8 = 0xFF;
 
 /// Writes records, hashing every byte for the end record.
@@ -192,6 +199,9 @@ pub fn write_to(g: &Gallery, out: &mut dyn Write) -> std::io::Result<()> {
         KIND_DIMS,
         &serde_json::to_vec(&g.dims()).unwrap_or_default(),
     )?;
+    if let Some(p) = g.provenance() {
+        w.record(KIND_PROVENANCE, &serde_json::to_vec(p).unwrap_or_default())?;
+    }
     let mut body = Vec::new();
     for e in g.entries() {
         encode_entry(e, &mut body);
@@ -274,6 +284,17 @@ fn parse(path: &Path, b: &[u8]) -> Result<BulkLoad> {
                     .map_err(|e| perr(pos, format!("dims record: {e}")))?;
                 // Indexed once at the end.
                 gallery = Some(BulkLoad::new(d));
+            }
+            KIND_PROVENANCE => {
+                let g = gallery
+                    .as_mut()
+                    .ok_or_else(|| perr(pos, "provenance before the dims record".into()))?;
+                match serde_json::from_slice::<Provenance>(body) {
+                    Ok(p) => g.set_provenance(Some(p)),
+                    Err(why) => {
+                        tracing::warn!(gallery = %path.display(), byte = pos, %why, "skipping a provenance record this build does not read");
+                    }
+                }
             }
             KIND_ENTRY | KIND_ENTRY_JSON => {
                 let g = gallery
