@@ -61,12 +61,24 @@ pipeline() { # file mode size sensors realtime
     [ "$n" -gt 1 ] && printf '[fusion]\ntolerance_ms = 40\ntime_base = "arrival"\n'
     printf '[preprocess]\ncrop = { min = [-1.0, -1.0, -1.2], max = [1.0, 1.0, 1.2] }\nvoxel = %s\n' "${E2E_VOXEL:-0.01}"
     printf 'outliers = { neighbors = 20, std_ratio = 2.0 }\n'
-    printf '[model]\npath = "%s"\nsubsets = %s\n' "${E2E_MODEL:-models/small-bodies}" "${E2E_SUBSETS:-1}"
+    printf '[model]\npath = "%s"\nsubsets = %s\n' "$model" "${E2E_SUBSETS:-1}"
     [ -n "${E2E_POSE_MODEL:-}" ] && printf 'pose_path = "%s"\n' "$E2E_POSE_MODEL"
-    printf '[gallery]\npath = "recordings/3people-enrolled.gallery"\nspaces = ["shape", "pose"]\nk = 3\n'
+    printf '[gallery]\npath = "%s"\nspaces = ["shape", "pose"]\nk = 3\n' "$gallery"
     printf '[[sink]]\nkind = "jsonl"\npath = "%s/tags.jsonl"\n' "$work"
   } >"$f"
 }
+# The shipped gallery records its encoder (small-views-sw30, z_E from
+# small-bodies) and `run` refuses it to any other: another model or pose
+# model gets the same 45 frames enrolled by itself (the model's own input
+# steps; the lookups cost the same).
+model=${E2E_MODEL:-models/small-bodies}
+if [ "$model" = models/small-views-sw30 ] && [ "${E2E_POSE_MODEL:-}" = models/small-bodies ]; then
+  gallery=recordings/3people-enrolled.gallery
+else
+  gallery=$work/enrolled.gallery
+  "$scantag" gallery build --model "$model" ${E2E_POSE_MODEL:+--pose-model "$E2E_POSE_MODEL"} \
+    --from recordings/enrol-3people.mcap --out "$gallery" >/dev/null
+fi
 for size in 320x240 640x400; do
   for i in 0 1 2; do record "$size" "$i" & done
   wait

@@ -44,7 +44,7 @@ fn pipeline(dir: &Path, recordings: &[&str], port: u16, sink: &str) -> PathBuf {
     let t = format!(
         "[pipeline]\nmode = \"replay\"\nqueue = 4\n{sources}{fusion}\
          [preprocess]\ncrop = {crop}\nvoxel = {voxel}\noutliers = {{ neighbors = 20, std_ratio = 2.0 }}\n\
-         [model]\npath = \"{ROOT}/models/small-views-sw30\"\n\
+         [model]\npath = \"{ROOT}/models/small-views-sw30\"\npose_path = \"{ROOT}/models/small-bodies\"\n\
          [gallery]\npath = \"{ROOT}/recordings/{gallery}.gallery\"\nspaces = [\"shape\", \"pose\"]\nk = 3\n\
          [[sink]]\nkind = \"jsonl\"\npath = \"{jsonl}\"\n\
          [[sink]]\nkind = \"foxglove\"\nlisten = \"127.0.0.1:{port}\"\n{sink}\n",

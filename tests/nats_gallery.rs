@@ -422,7 +422,7 @@ fn replay_tags(dir: &Path, name: &str, gallery: &str) -> Vec<Value> {
         format!(
             "[[source]]\nurl = \"{root}/recordings/front-3people.mcap\"\n\
              [preprocess]\ncrop = {crop}\nvoxel = 0.01\noutliers = {{ neighbors = 20, std_ratio = 2.0 }}\n\
-             [model]\npath = \"{root}/models/small-views-sw30\"\nsubsets = 8\n\
+             [model]\npath = \"{root}/models/small-views-sw30\"\npose_path = \"{root}/models/small-bodies\"\nsubsets = 8\n\
              [gallery]\n{gallery}\nspaces = [\"shape\", \"pose\"]\nk = 3\n\
              [[sink]]\nkind = \"jsonl\"\npath = \"{}\"\nno_timing = true\n",
             out.display()

@@ -82,7 +82,7 @@ fn pipeline(dir: &Path, url: &str, mode: &str, delay_ms: u64, nats: &str, sink: 
         "[pipeline]\nmode = \"{mode}\"\nqueue = 4\n\
          [[source]]\nurl = \"{url}\"\n\
          [preprocess]\ncrop = {crop}\nvoxel = 0.01\noutliers = {{ neighbors = 20, std_ratio = 2.0 }}\n\
-         [model]\npath = \"{ROOT}/models/small-views-sw30\"\ndelay_ms = {delay_ms}\n\
+         [model]\npath = \"{ROOT}/models/small-views-sw30\"\npose_path = \"{ROOT}/models/small-bodies\"\ndelay_ms = {delay_ms}\n\
          [gallery]\npath = \"{ROOT}/recordings/3people-enrolled.gallery\"\nspaces = [\"shape\", \"pose\"]\nk = 3\n\
          [[sink]]\nkind = \"jsonl\"\npath = \"{jsonl}\"\n\
          [[sink]]\nkind = \"nats\"\nurl = \"{nats}\"\nsite = \"lab\"\n{sink}\n",

@@ -56,7 +56,7 @@ fn pipeline_file(
     let crop = "{ min = [-1.0, -1.0, -1.2], max = [1.0, 1.0, 1.2] }";
     t.push_str(&format!(
         "[preprocess]\ncrop = {crop}\nvoxel = 0.01\noutliers = {{ neighbors = 20, std_ratio = 2.0 }}\n\
-         [model]\npath = \"{ROOT}/models/small-views-sw30\"\n\
+         [model]\npath = \"{ROOT}/models/small-views-sw30\"\npose_path = \"{ROOT}/models/small-bodies\"\n\
          [gallery]\npath = \"{ROOT}/recordings/3people-enrolled.gallery\"\nspaces = [\"shape\", \"pose\"]\nk = 3\n\
          [[sink]]\nkind = \"jsonl\"\npath = \"{}\"\n",
         out.display()

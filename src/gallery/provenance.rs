@@ -189,6 +189,14 @@ mod tests {
         assert_eq!(views.first_difference(&copied), None);
         assert_ne!(views.model, copied.model, "the name is for messages only");
 
+        // The embedded build reads encoder.nnef.tar: the same model, so
+        // the shipped galleries (built from encoder.onnx) serve it too.
+        let nnef =
+            crate::model::Encoder::load_format(&src, crate::model::ModelFormat::Nnef).unwrap();
+        assert!(nnef.graph.ends_with("encoder.nnef.tar"));
+        let nnef = Provenance::of(&TagEncoder::single(nnef)).unwrap();
+        assert_eq!(views.first_difference(&nnef), None);
+
         let bodies = Provenance::of(&load("small-bodies", None)).unwrap();
         let paired = Provenance::of(&load("small-views-sw30", Some("small-bodies"))).unwrap();
         let (field, diff) = views.first_difference(&bodies).unwrap();
