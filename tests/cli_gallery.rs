@@ -182,17 +182,8 @@ fn the_shipped_galleries_name_their_encoders() {
         "recordings/3people-enrolled.gallery",
         "recordings/ten-enrolled.gallery",
     ] {
-        let out = Command::new(env!("CARGO_BIN_EXE_scantag"))
-            .current_dir(env!("CARGO_MANIFEST_DIR"))
-            .args(["gallery", "stats", g])
-            .output()
-            .unwrap();
-        assert!(
-            out.status.success(),
-            "{}",
-            String::from_utf8_lossy(&out.stderr)
-        );
-        let s: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+        let path = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join(g);
+        let s = run(&["gallery", "stats", path.to_str().unwrap()]);
         assert_eq!(s["model"], "small-views-sw30", "{g}: {s}");
         assert_eq!(s["pose_model"], "small-bodies", "{g}: {s}");
     }
