@@ -40,6 +40,21 @@ fn pipeline_file(
     out: &Path,
     extra: &str,
 ) -> PathBuf {
+    // A gallery of this model's own codes (the shipped one is refused: its
+    // z_E is small-bodies'). One encoder a frame, as these tests' budgets
+    // (RSS growth, drops) were set with; the enrolment is the shipped
+    // recording's 45 frames by the model's own input steps.
+    let gallery = dir.join("enrolled.gallery");
+    let o = Command::new(env!("CARGO_BIN_EXE_scantag"))
+        .args(["gallery", "build", "--model"])
+        .arg(Path::new(ROOT).join("models/small-views-sw30"))
+        .arg("--from")
+        .arg(Path::new(ROOT).join("recordings/enrol-3people.mcap"))
+        .arg("--out")
+        .arg(&gallery)
+        .output()
+        .unwrap();
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
     // A 6-frame jitter buffer (200 ms at 30 fps): a stage that stalls on
     // the shared cores catches up instead of dropping.
     let mut t = format!("[pipeline]\nmode = \"live\"\nqueue = 6\n{extra}\n");
@@ -56,9 +71,10 @@ fn pipeline_file(
     let crop = "{ min = [-1.0, -1.0, -1.2], max = [1.0, 1.0, 1.2] }";
     t.push_str(&format!(
         "[preprocess]\ncrop = {crop}\nvoxel = 0.01\noutliers = {{ neighbors = 20, std_ratio = 2.0 }}\n\
-         [model]\npath = \"{ROOT}/models/small-views-sw30\"\npose_path = \"{ROOT}/models/small-bodies\"\n\
-         [gallery]\npath = \"{ROOT}/recordings/3people-enrolled.gallery\"\nspaces = [\"shape\", \"pose\"]\nk = 3\n\
+         [model]\npath = \"{ROOT}/models/small-views-sw30\"\n\
+         [gallery]\npath = \"{}\"\nspaces = [\"shape\", \"pose\"]\nk = 3\n\
          [[sink]]\nkind = \"jsonl\"\npath = \"{}\"\n",
+        gallery.display(),
         out.display()
     ));
     let p = dir.join("live.toml");
