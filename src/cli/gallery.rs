@@ -404,17 +404,6 @@ fn add_from_recording(
     Ok(())
 }
 
-/// Refuses a gallery whose codes another encoder made (see
-/// `gallery::provenance`).
-fn check_codes_from(path: &Path, g: &Gallery, enc: &TagEncoder) -> anyhow::Result<()> {
-    let now = scantag::gallery::Provenance::of(enc)?;
-    Ok(scantag::gallery::provenance::check_gallery(
-        path,
-        g.provenance(),
-        &now,
-    )?)
-}
-
 fn build(a: BuildArgs) -> anyhow::Result<()> {
     let enc = TagEncoder::load(&a.model, a.pose_model.as_deref())?;
     let mut g = Gallery::for_encoder(&enc)?;
@@ -474,7 +463,7 @@ pub fn run_gallery(a: GalleryArgs) -> anyhow::Result<()> {
         GalleryCommand::Add(a) => {
             let enc = TagEncoder::load(&a.model, a.pose_model.as_deref())?;
             let mut g = store::load(&a.gallery)?;
-            check_codes_from(&a.gallery, &g, &enc)?;
+            g.check_encoder(&a.gallery, &enc)?;
             let id = a.id.unwrap_or_else(|| {
                 a.input
                     .file_stem()
@@ -519,7 +508,7 @@ pub fn run_gallery(a: GalleryArgs) -> anyhow::Result<()> {
                     Dims::of_model(&enc.arch())
                 );
             }
-            check_codes_from(&q.gallery, &g, &enc)?;
+            g.check_encoder(&q.gallery, &enc)?;
             let space = Space::parse(&q.space)?;
             let (codes, _) = enc.encode_cloud(&read_any(&q.input, 4096)?, 0)?;
             let matches = g.query(space, &space.vector(&codes), q.k)?;

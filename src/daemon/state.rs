@@ -19,7 +19,7 @@ use arc_swap::ArcSwap;
 
 use super::metrics::Metrics;
 use super::wal::{self, Op, Wal};
-use crate::gallery::{provenance, store, Dims, Entry, Gallery, Match, Provenance, Snapshot, Space};
+use crate::gallery::{store, Dims, Entry, Gallery, Match, Snapshot, Space};
 use crate::model::{Codes, TagEncoder};
 use crate::{Error, Result};
 
@@ -178,7 +178,7 @@ impl State {
             ));
         }
         // Codes of another model of these sizes would be answered silently.
-        provenance::check_gallery(gallery_path, g.provenance(), &Provenance::of(&encoder)?)?;
+        g.check_encoder(gallery_path, &encoder)?;
         let wp = wal_path(gallery_path);
         let r = wal::replay(&wp)?;
         if let Some(d) = &r.damage {

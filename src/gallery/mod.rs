@@ -482,6 +482,19 @@ impl Gallery {
         self.provenance.as_ref()
     }
 
+    /// Refuses codes of `enc` when the gallery (read from `path`) records
+    /// another encoder ([`provenance::check_gallery`]).
+    ///
+    /// # Errors
+    /// As [`provenance::check_gallery`] and [`Provenance::of`].
+    pub fn check_encoder(
+        &self,
+        path: &std::path::Path,
+        enc: &crate::model::TagEncoder,
+    ) -> Result<()> {
+        provenance::check_gallery(path, self.provenance(), &Provenance::of(enc)?)
+    }
+
     /// Sets (or clears) [`Gallery::provenance`].
     pub fn set_provenance(&mut self, p: Option<Provenance>) {
         self.provenance = p;

@@ -60,8 +60,7 @@ fn open_retriever(cfg: &PipelineConfig, encoder: &TagEncoder) -> Result<Option<R
         if let Some(super::config::GallerySource::File(path)) =
             cfg.gallery.as_ref().map(|c| &c.source)
         {
-            let now = crate::gallery::Provenance::of(encoder)?;
-            crate::gallery::provenance::check_gallery(path, g.provenance(), &now)?;
+            g.check_encoder(path, encoder)?;
         }
     }
     Ok(retriever)
